@@ -28,8 +28,9 @@ use std::str::FromStr;
 ///   previous belief is all zero.
 /// - [`Reading::Literal`] (`literal`): the pseudo-code as printed. Inside the loop over `s_j`,
 ///   after adding column `j` to row `i`, the row receives `(dH of that single addition, 1)`,
-///   for every `i` with `prev_belief[i] > 0` and every known `j` (additions of zero give
-///   `dH = 0` samples). Zero samples dilute the average, so this reading habituates fastest.
+///   for every known `i` and `j` (additions of zero give `dH = 0` samples, so a row with zero
+///   previous belief receives `n` zero samples whenever its action is taken). Zero samples
+///   dilute the average, so this reading habituates fastest, also on rows never visited.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Reading {
@@ -224,7 +225,8 @@ pub struct UpdateReport {
     /// The action whose rows were updated.
     pub action: usize,
     /// Per aspect `s_i`: the entropy change `H_k - H_{k-1}` of row `(s_i, action)` over the whole
-    /// step (0 for rows with zero previous belief). Under [`Reading::Literal`] the samples are
+    /// step (0 for rows with zero previous belief, whose counts do not change). Under
+    /// [`Reading::Literal`] the samples are
     /// the per-addition changes, which sum to this value up to rounding.
     pub dh: Vec<f64>,
     /// Number of reward samples pushed into the smoothers.
@@ -412,9 +414,19 @@ impl Atg {
             _ => None,
         };
         let (window, reading, n_actions) = (self.window, self.reading, self.n_actions);
-        for (i, &p) in prev_belief.iter().enumerate() {
+        for i in 0..n {
+            let p = at(prev_belief, i);
             if p <= 0.0 {
-                // The row gains p * belief[j] = 0 everywhere: unchanged, and no sample.
+                // The row gains p * belief[j] = 0 everywhere, so its counts are unchanged. As
+                // printed, Algorithm 1 still visits it: under `Literal` each of its `n` inner
+                // iterations pushes a zero entropy change; the other readings give no sample.
+                if reading == Reading::Literal {
+                    let row = &mut self.rows[i * n_actions + action];
+                    for _ in 0..n {
+                        row.smoother.push(0.0, 1.0, window);
+                    }
+                    report.samples += n;
+                }
                 continue;
             }
             let row = &mut self.rows[i * n_actions + action];
@@ -799,7 +811,7 @@ mod tests {
         atg.ensure_aspects(2);
         // Row 0 gains 0.5 in column 0 (H stays 0), then 0.5 in column 1 (H becomes ln 2).
         let r = atg.update(&[1.0, 0.0], 0, &[0.5, 0.5]);
-        assert_eq!(r.samples, 2);
+        assert_eq!(r.samples, 4);
         let samples: Vec<_> = atg.smoother(0, 0).samples().collect();
         assert_eq!(samples.len(), 3);
         assert_eq!(samples[0], (1.0, 2.0));
@@ -807,8 +819,10 @@ mod tests {
         assert!(close(samples[2].0, 2f64.ln()) && samples[2].1 == 1.0);
         assert!(close(atg.reward(0, 0), (2.0 + 2f64.ln()) / 4.0));
         assert!(close(r.dh[0], 2f64.ln()));
-        // Row 1 had zero previous belief: no samples.
-        assert_eq!(atg.smoother(1, 0).samples().len(), 1);
+        // Row 1 had zero previous belief: as printed, it still receives two zero samples.
+        let samples1: Vec<_> = atg.smoother(1, 0).samples().collect();
+        assert_eq!(samples1, vec![(1.0, 2.0), (0.0, 1.0), (0.0, 1.0)]);
+        assert!(close(atg.reward(1, 0), 0.5));
         // Second step: outcome certainly s0. Row 0 gains 1 in column 0: (1.5, 0.5) from
         // (0.5, 0.5), then a zero addition for column 1 (dH = 0).
         atg.update(&[1.0, 0.0], 0, &[1.0, 0.0]);
