@@ -24,6 +24,8 @@ pub enum Command {
     Blobs(BlobsArgs),
     /// Run one service of a run's process set (started by `imsl run`, by hand or a supervisor).
     Node(NodeArgs),
+    /// Per-hop and end-to-end latency of a running run, from its message timestamps.
+    Latency(LatencyArgs),
 }
 
 /// How the five stages are executed.
@@ -222,4 +224,14 @@ pub struct NodeArgs {
     /// Driver override for the camera or actuator service.
     #[arg(long)]
     pub driver: Option<String>,
+}
+
+#[derive(Clone, Debug, Args)]
+pub struct LatencyArgs {
+    /// Name of the running run (the `--run` it was started with).
+    #[arg(long)]
+    pub run: String,
+    /// How long to observe, in seconds; 0 observes until Ctrl-C or the end of the run.
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
 }

@@ -23,6 +23,7 @@ pub fn dispatch(command: Command) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Node(args) => crate::service::run_node(&args),
+        Command::Latency(args) => crate::introspect_latency::latency(&args.run, args.seconds),
     }
 }
 

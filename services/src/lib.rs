@@ -2,16 +2,20 @@
 //! transport, and the `imsl` command line.
 
 pub mod cli;
+pub mod clock;
 pub mod commands;
 pub mod config;
 pub mod experiment;
 pub mod finish;
 pub mod inproc;
+pub mod introspect_latency;
 pub mod monitor;
 pub mod node;
+pub mod observe;
 pub mod outputs;
 pub mod plot;
 pub mod ports;
 pub mod service;
 pub mod supervisor;
+pub mod timing;
 pub mod transport;

@@ -2,12 +2,14 @@
 //! ports on iceoryx2, resumes its checkpoint if there is one, and runs its loop.
 
 use crate::cli::{NodeArgs, Service};
+use crate::clock::MonotonicClock;
 use crate::config::{Run, RunSpec};
 use crate::inproc::{actuator_driver_at, camera_driver, learner_stage};
 use crate::node::{
     Exit, NodeError, run_actuator, run_aspects, run_camera, run_features, run_learner,
 };
 use crate::ports::{FrameInbox, FrameOutbox, Inbox, Outbox, PortError};
+use crate::timing::{Timing, TimingLog};
 use crate::transport::{
     FramePublisher, FrameSubscriber, Message, Publisher, Subscriber, Transport, TransportError,
 };
@@ -24,6 +26,7 @@ use serde::Serialize;
 use serde::de::DeserializeOwned;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::rc::Rc;
 
 /// The run description inside a run folder.
 pub const RUN_FILE: &str = "run.json";
@@ -44,45 +47,76 @@ fn port_error(e: TransportError) -> PortError {
     }
 }
 
-impl<T: Message> Inbox<T> for Subscriber<T> {
+/// A transport port of a service with the service's [`Timing`]: receiving ports record when
+/// each input arrived, publishing ports stamp `t_ns` on each output just before the send.
+pub struct Timed<P> {
+    port: P,
+    timing: Rc<Timing>,
+}
+
+impl<P> Timed<P> {
+    /// `port`, timed by `timing` (shared by all ports of one service).
+    pub fn new(port: P, timing: &Rc<Timing>) -> Self {
+        Timed {
+            port,
+            timing: timing.clone(),
+        }
+    }
+
+    /// The underlying transport port.
+    pub fn port(&self) -> &P {
+        &self.port
+    }
+}
+
+impl<T: Message> Inbox<T> for Timed<Subscriber<T>> {
     fn recv_with<R>(&mut self, f: impl FnOnce(&T) -> R) -> Result<R, PortError> {
         loop {
-            if let Some(sample) = self.recv(None).map_err(port_error)? {
+            if let Some(sample) = self.port.recv(None).map_err(port_error)? {
+                self.timing.received(sample.stamp());
                 return Ok(f(&sample));
             }
         }
     }
 }
 
-impl<T: Message + Default> Outbox<T> for Publisher<T> {
+impl<T: Message + Default> Outbox<T> for Timed<Publisher<T>> {
     fn publish_with<R>(&mut self, f: impl FnOnce(&mut T) -> R) -> Result<R, PortError> {
-        let mut loan = self.loan().map_err(port_error)?;
+        let mut loan = self.port.loan().map_err(port_error)?;
         let r = f(&mut loan);
+        let at = self.timing.stamp(loan.stamp_mut());
+        let k = loan.stamp().k;
         loan.send().map_err(port_error)?;
+        self.timing.published(k, at);
         Ok(r)
     }
 }
 
-impl FrameInbox for FrameSubscriber {
+impl FrameInbox for Timed<FrameSubscriber> {
     fn recv_frame<R>(&mut self, f: impl FnOnce(&FrameHeader, &[u8]) -> R) -> Result<R, PortError> {
         loop {
-            if let Some(sample) = self.recv(None).map_err(port_error)? {
+            if let Some(sample) = self.port.recv(None).map_err(port_error)? {
+                self.timing.received(&sample.header().stamp);
                 return Ok(f(sample.header(), sample.payload()));
             }
         }
     }
 }
 
-impl FrameOutbox for FramePublisher {
+impl FrameOutbox for Timed<FramePublisher> {
     fn publish_frame<R>(
         &mut self,
         len: usize,
         f: impl FnOnce(&mut FrameHeader, &mut [u8]) -> R,
     ) -> Result<R, PortError> {
-        let mut loan = self.loan(len).map_err(port_error)?;
+        let mut loan = self.port.loan(len).map_err(port_error)?;
         let (header, payload) = loan.parts_mut();
         let r = f(header, payload);
+        let header = loan.header_mut();
+        let at = self.timing.stamp(&mut header.stamp);
+        let k = header.stamp.k;
         loan.send().map_err(port_error)?;
+        self.timing.published(k, at);
         Ok(r)
     }
 }
@@ -144,18 +178,20 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
     let transport = Transport::open(&run.spec.run, args.service.name())
         .with_context(|| format!("opening the transport of run {}", run.spec.run))?;
     let dir = &args.dir;
+    let log = TimingLog::from_env(dir, args.service.name())?;
+    let timing = Rc::new(Timing::new(Box::new(MonotonicClock), log));
     let mut log = |m: &str| eprintln!("imsl {}: {m}", args.service.name());
     let result = match args.service {
         Service::Camera => {
             let mut stage = CameraStage::new(camera_driver(&run)?);
-            let mut inbox = transport.subscriber::<ActuatorState>()?;
-            let mut out = transport.frame_publisher(stage.format().layout())?;
+            let mut inbox = Timed::new(transport.subscriber::<ActuatorState>()?, &timing);
+            let mut out = Timed::new(transport.frame_publisher(stage.format().layout())?, &timing);
             run_camera(&mut stage, &mut inbox, &mut out, &mut log)
         }
         Service::FeatureExtraction => {
             let mut stage = FeatureStage::new(FeatureExtractor::new(run.features.clone()));
-            let mut inbox = transport.frame_subscriber()?;
-            let mut out = transport.publisher::<FeatureSet>()?;
+            let mut inbox = Timed::new(transport.frame_subscriber()?, &timing);
+            let mut out = Timed::new(transport.publisher::<FeatureSet>()?, &timing);
             run_features(&mut stage, &mut inbox, &mut out)
         }
         Service::AspectInference => {
@@ -164,8 +200,8 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
                 Some(state) => AspectStage::from_state(state),
                 None => AspectStage::new(AspectBank::new(run.aspects.clone())),
             };
-            let mut inbox = transport.subscriber::<FeatureSet>()?;
-            let mut out = transport.publisher::<Belief>()?;
+            let mut inbox = Timed::new(transport.subscriber::<FeatureSet>()?, &timing);
+            let mut out = Timed::new(transport.publisher::<Belief>()?, &timing);
             run_aspects(
                 &mut stage,
                 &mut inbox,
@@ -179,8 +215,8 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
                 Some(state) => LearnerStage::from_state(state),
                 None => learner_stage(&run)?,
             };
-            let mut inbox = transport.subscriber::<Belief>()?;
-            let mut out = transport.publisher::<Command>()?;
+            let mut inbox = Timed::new(transport.subscriber::<Belief>()?, &timing);
+            let mut out = Timed::new(transport.publisher::<Command>()?, &timing);
             run_learner(
                 &mut stage,
                 &mut inbox,
@@ -195,8 +231,8 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
                 Some(r) => ActuatorStage::resume(actuator_driver_at(&run, Some(r.theta))?, r),
                 None => ActuatorStage::new(actuator_driver_at(&run, None)?),
             };
-            let mut inbox = transport.subscriber::<Command>()?;
-            let mut out = transport.publisher::<ActuatorState>()?;
+            let mut inbox = Timed::new(transport.subscriber::<Command>()?, &timing);
+            let mut out = Timed::new(transport.publisher::<ActuatorState>()?, &timing);
             run_actuator(
                 &mut stage,
                 &mut inbox,

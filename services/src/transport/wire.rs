@@ -3,7 +3,7 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 use imsl_common::msg::{
-    ActuatorState, Belief, Command, FeatureSet, FrameHeader, PlainMessage, Topic,
+    ActuatorState, Belief, Command, FeatureSet, FrameHeader, PlainMessage, Stamp, Topic,
 };
 use std::fmt::Debug;
 
@@ -18,6 +18,11 @@ pub unsafe trait WireType: PlainMessage + Debug {
     /// of the same protocol version agrees, and it carries the protocol version so that
     /// incompatible binaries refuse to connect instead of misreading bytes.
     const TYPE_NAME: &'static str;
+
+    /// The message's [`Stamp`].
+    fn stamp(&self) -> &Stamp;
+    /// The message's [`Stamp`], to fill in (the shells set `t_ns` just before a send).
+    fn stamp_mut(&mut self) -> &mut Stamp;
 }
 
 /// A fixed-size message published on its own topic.
@@ -45,18 +50,48 @@ unsafe impl<T: WireType> ZeroCopySend for Wire<T> {
 // all-zero pattern is a valid value.
 unsafe impl WireType for ActuatorState {
     const TYPE_NAME: &'static str = "imsl/v1/ActuatorState";
+    fn stamp(&self) -> &Stamp {
+        &self.stamp
+    }
+    fn stamp_mut(&mut self) -> &mut Stamp {
+        &mut self.stamp
+    }
 }
 unsafe impl WireType for FrameHeader {
     const TYPE_NAME: &'static str = "imsl/v1/FrameHeader";
+    fn stamp(&self) -> &Stamp {
+        &self.stamp
+    }
+    fn stamp_mut(&mut self) -> &mut Stamp {
+        &mut self.stamp
+    }
 }
 unsafe impl WireType for FeatureSet {
     const TYPE_NAME: &'static str = "imsl/v1/FeatureSet";
+    fn stamp(&self) -> &Stamp {
+        &self.stamp
+    }
+    fn stamp_mut(&mut self) -> &mut Stamp {
+        &mut self.stamp
+    }
 }
 unsafe impl WireType for Belief {
     const TYPE_NAME: &'static str = "imsl/v1/Belief";
+    fn stamp(&self) -> &Stamp {
+        &self.stamp
+    }
+    fn stamp_mut(&mut self) -> &mut Stamp {
+        &mut self.stamp
+    }
 }
 unsafe impl WireType for Command {
     const TYPE_NAME: &'static str = "imsl/v1/Command";
+    fn stamp(&self) -> &Stamp {
+        &self.stamp
+    }
+    fn stamp_mut(&mut self) -> &mut Stamp {
+        &mut self.stamp
+    }
 }
 
 impl Message for ActuatorState {
