@@ -17,7 +17,7 @@ use std::os::unix::net::{UnixListener, UnixStream};
 use std::process::{Child, Command as Process, Stdio};
 use std::time::{Duration, Instant};
 
-type Res<T> = Result<T, Box<dyn std::error::Error>>;
+pub(crate) type Res<T> = Result<T, Box<dyn std::error::Error>>;
 
 const LAYOUT: FrameLayout = FrameLayout {
     width: 640,
@@ -29,7 +29,7 @@ const WARMUP_FRACTION: usize = 10;
 const PATIENCE: Option<Duration> = Some(Duration::from_secs(30));
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Case {
+pub(crate) enum Case {
     RawSmall,
     ImslSmall,
     UdsSmallBytes,
@@ -54,7 +54,7 @@ impl Case {
         Case::UdsFramePostcard,
     ];
 
-    fn name(self) -> &'static str {
+    pub(crate) fn name(self) -> &'static str {
         match self {
             Case::RawSmall => "small: raw iceoryx2 (Listener wait)",
             Case::ImslSmall => "small: imsl transport",
@@ -634,7 +634,9 @@ fn micros(d: Duration) -> f64 {
     d.as_secs_f64() * 1e6
 }
 
-fn run_case(case: Case) -> Res<(Duration, Duration)> {
+/// Runs `case` against a peer process (this executable, re-run with `IMSL_BENCH_PEER`; its
+/// `main` must call [`run_peer_if_asked`] first); the median and p99 round trip.
+pub(crate) fn run_case(case: Case) -> Res<(Duration, Duration)> {
     let run = format!("bench-{}-{}", std::process::id(), case.key().to_lowercase());
     let socket = format!(
         "/tmp/imsl-bench-{}-{}.sock",
@@ -675,12 +677,20 @@ fn fill_cost() -> Res<Duration> {
     Ok(percentile(&times, 0.5))
 }
 
-fn main() -> Res<()> {
-    if let Ok(key) = std::env::var("IMSL_BENCH_PEER") {
+/// Runs the peer side of a case if this process was started as a peer by [`run_case`].
+pub(crate) fn run_peer_if_asked() -> Option<Res<()>> {
+    let key = std::env::var("IMSL_BENCH_PEER").ok()?;
+    Some((|| {
         let case = Case::from_key(&key).ok_or("unknown case")?;
         let run = std::env::var("IMSL_BENCH_RUN")?;
         let socket = std::env::var("IMSL_BENCH_SOCKET")?;
-        return pong(case, &run, &socket);
+        pong(case, &run, &socket)
+    })())
+}
+
+fn main() -> Res<()> {
+    if let Some(peer) = run_peer_if_asked() {
+        return peer;
     }
     imsl_services::transport::quiet_iceoryx2_logs();
 
