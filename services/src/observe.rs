@@ -202,9 +202,13 @@ mod tests {
             let mut obs =
                 Observer::open(&run, "observer", &[Topic::Command, Topic::Belief]).unwrap();
             for k in 0..3u64 {
-                let mut c = Command::default();
-                c.stamp = Stamp::new(k);
-                c.stamp.t_ns = 100 + k;
+                let c = Command {
+                    stamp: Stamp {
+                        t_ns: 100 + k,
+                        ..Stamp::new(k)
+                    },
+                    ..Default::default()
+                };
                 commands.send(&c).unwrap();
             }
             beliefs.send_with(|b| b.stamp = Stamp::new(7)).unwrap();
