@@ -5,6 +5,7 @@
 mod support;
 
 use imsl_services::transport::leftover_files;
+use std::io::{BufRead, BufReader, Read};
 use std::process::Stdio;
 use std::time::Duration;
 use support::*;
@@ -124,4 +125,62 @@ fn latency_of_a_run_that_is_not_running_is_a_clear_error() {
     );
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--seconds -1"));
+}
+
+#[test]
+fn latency_ends_when_the_observed_run_is_stopped_and_leaves_nothing_behind() {
+    let tmp = TempDir::new("latstop");
+    let out = tmp.path().join("p");
+    let name = run_name("latstop");
+    let mut run = imsl()
+        .args([
+            "run",
+            "--quiet",
+            "--max-actions",
+            "100000",
+            "--run",
+            &name,
+            "--out",
+        ])
+        .arg(&out)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .spawn()
+        .expect("start imsl run");
+    let dir = out.join(".imsl");
+    for _ in 0..12000 {
+        if dir.join("learner.ckpt").exists() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let mut observer = imsl()
+        .args(["latency", "--run", &name, "--seconds", "0"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start imsl latency");
+    // The first line comes once the observer has subscribed; then stop the run under it.
+    let mut stderr = BufReader::new(observer.stderr.take().expect("stderr"));
+    let mut first = String::new();
+    stderr.read_line(&mut first).expect("read stderr");
+    assert!(first.contains("observing run"), "{first}");
+    std::thread::sleep(Duration::from_millis(500));
+    signal(run.id(), "TERM");
+    let status = wait_with_watchdog(&mut run, WATCHDOG);
+    assert!(status.success(), "imsl run exited with {status}");
+    let status = wait_with_watchdog(&mut observer, WATCHDOG);
+    let mut table = String::new();
+    observer
+        .stdout
+        .take()
+        .expect("stdout")
+        .read_to_string(&mut table)
+        .expect("read stdout");
+    let latency_ok = status.success();
+    assert!(latency_ok, "{table}");
+    assert!(table.contains("run stopped"), "{table}");
+    let files = leftover_files(&name).expect("list leftovers");
+    assert!(files.is_empty(), "run {name} left files behind: {files:?}");
 }

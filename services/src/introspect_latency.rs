@@ -201,6 +201,7 @@ pub fn latency(run: &str, seconds: f64) -> Result<ExitCode> {
         }
     );
     let mut interrupted = false;
+    let mut gone = false;
     loop {
         let left = limit.map(|l| l.saturating_sub(start.elapsed()));
         if left.is_some_and(|l| l.is_zero()) || stats.done {
@@ -209,7 +210,14 @@ pub fn latency(run: &str, seconds: f64) -> Result<ExitCode> {
         // Wake at least once a second to notice a run that went away.
         let wait = left.map_or(Duration::from_secs(1), |l| l.min(Duration::from_secs(1)));
         match observer.wait(Some(wait)) {
-            Ok(_) => {}
+            Ok(true) => {}
+            // Quiet for a second: stop if every service of the run has gone (stopped).
+            Ok(false) => {
+                if observer.publisher_count() == 0 {
+                    gone = true;
+                    break;
+                }
+            }
             Err(e) if e.is_interrupted() => {
                 interrupted = true;
                 break;
@@ -221,6 +229,7 @@ pub fn latency(run: &str, seconds: f64) -> Result<ExitCode> {
             stats.observe(m.topic(), s.k, s.t_ns, s.flags, clock.now_ns());
         })?;
     }
+    observer.close()?;
     let secs = start.elapsed().as_secs_f64();
     println!(
         "run {run}: {} cycles in {secs:.1} s ({:.1} cycles/s){}",
@@ -228,6 +237,8 @@ pub fn latency(run: &str, seconds: f64) -> Result<ExitCode> {
         stats.cycles() as f64 / secs.max(1e-9),
         if stats.done {
             ", run finished"
+        } else if gone {
+            ", run stopped"
         } else if interrupted {
             ", interrupted"
         } else {

@@ -7,7 +7,7 @@
 //! never blocks between waits); it never publishes, so the pipeline never waits for it.
 
 use crate::transport::{
-    FrameSubscriber, Subscriber, Transport, TransportError, Waitable, run_config,
+    FrameSubscriber, Subscriber, Transport, TransportError, Waitable, cleanup_run, run_config,
 };
 use iceoryx2::prelude::*;
 use imsl_common::msg::{ActuatorState, Belief, Command, FeatureSet, FrameHeader, Stamp, Topic};
@@ -114,9 +114,28 @@ impl Observer {
         })
     }
 
+    /// Closes the observer's node and then cleans up after the run: if the run stopped while
+    /// it was observed, the run's own cleanup had to leave what this node still held (the
+    /// run's global segment); with the run still live only dead nodes are touched.
+    pub fn close(self) -> Result<(), TransportError> {
+        let run = self.transport.run().to_string();
+        drop(self);
+        cleanup_run(&run).map(|_| ())
+    }
+
     /// The observer's transport.
     pub fn transport(&self) -> &Transport {
         &self.transport
+    }
+
+    /// Publishers registered on the subscribed topics: 0 once every service of the run has
+    /// exited (the observer's own subscriptions keep the services themselves alive).
+    pub fn publisher_count(&self) -> usize {
+        self.state.as_ref().map_or(0, |s| s.publisher_count())
+            + self.frame.as_ref().map_or(0, |s| s.publisher_count())
+            + self.features.as_ref().map_or(0, |s| s.publisher_count())
+            + self.belief.as_ref().map_or(0, |s| s.publisher_count())
+            + self.command.as_ref().map_or(0, |s| s.publisher_count())
     }
 
     /// Blocks until a subscribed topic has data (`Ok(true)`) or `timeout` passed (`Ok(false)`);
@@ -212,6 +231,7 @@ mod tests {
                 commands.send(&c).unwrap();
             }
             beliefs.send_with(|b| b.stamp = Stamp::new(7)).unwrap();
+            assert_eq!(obs.publisher_count(), 2);
             let mut seen = Vec::new();
             while seen.len() < 4 {
                 assert!(obs.wait(Some(Duration::from_secs(10))).unwrap(), "no data");
@@ -222,7 +242,14 @@ mod tests {
             let cmds: Vec<_> = seen.iter().filter(|s| s.0 == Topic::Command).collect();
             assert_eq!(cmds.len(), 3);
             assert_eq!(cmds[2].2, 102);
+            drop((commands, beliefs));
+            assert_eq!(obs.publisher_count(), 0);
+            drop(t);
+            obs.close().unwrap();
         }
-        crate::transport::cleanup_run(&run).unwrap();
+        assert_eq!(
+            crate::transport::leftover_files(&run).unwrap(),
+            Vec::<std::path::PathBuf>::new()
+        );
     }
 }

@@ -319,6 +319,12 @@ impl FrameSubscriber {
         &self.name
     }
 
+    /// Publishers registered on the frame topic now (a killed one counts until it is cleaned
+    /// up).
+    pub fn publisher_count(&self) -> usize {
+        self.inner.service.dynamic_config().number_of_publishers()
+    }
+
     /// The next frame without blocking, if one is queued. A frame whose payload does not match
     /// its header is an error (and is released).
     pub fn try_recv(&mut self) -> Result<Option<FrameSample>, TransportError> {

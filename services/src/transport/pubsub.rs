@@ -419,6 +419,11 @@ impl<T: Message> Subscriber<T> {
         &self.name
     }
 
+    /// Publishers registered on the topic now (a killed one counts until it is cleaned up).
+    pub fn publisher_count(&self) -> usize {
+        self.inner.service.dynamic_config().number_of_publishers()
+    }
+
     /// The next message without blocking, if one is queued.
     pub fn try_recv(&mut self) -> Result<Option<Sample<T>>, TransportError> {
         self.receive()
