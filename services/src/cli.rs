@@ -24,6 +24,111 @@ pub enum Command {
     Blobs(BlobsArgs),
     /// Run one service of a run's process set (started by `imsl run`, by hand or a supervisor).
     Node(NodeArgs),
+    /// Start the process set of a launch file (TOML) and supervise it.
+    Launch(LaunchArgs),
+    /// Write deployment files for a launch file.
+    #[command(subcommand)]
+    Deploy(Deploy),
+    /// List the topics of a run (or of every run) with their publishers and subscribers.
+    Topics(TopicsArgs),
+    /// Print a topic's messages as one-line summaries (a read-only observer).
+    Echo(EchoArgs),
+    /// Measure a topic's message rate over a sliding window (a read-only observer).
+    Hz(HzArgs),
+    /// Show a supervised run: processes, cycle, aspects, M1, restarts and topic health.
+    Status(StatusArgs),
+}
+
+#[derive(Clone, Debug, Args)]
+pub struct LaunchArgs {
+    /// The launch file (TOML): see launch/ for examples.
+    pub file: PathBuf,
+    /// Run name, overriding the file's `run.name` (default: the file's, else unique).
+    #[arg(long)]
+    pub run: Option<String>,
+    /// Output folder, overriding the file's `run.out`.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print no progress line.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Deploy {
+    /// systemd units: one per service plus imsl-<run>.target.
+    Systemd(SystemdArgs),
+}
+
+#[derive(Clone, Debug, Args)]
+pub struct SystemdArgs {
+    /// The launch file the units start the services from.
+    pub file: PathBuf,
+    /// Folder to write the units to.
+    #[arg(long, default_value = ".")]
+    pub out: PathBuf,
+    /// Run name, overriding the file's `run.name` (one of the two is required).
+    #[arg(long)]
+    pub run: Option<String>,
+    /// The imsl executable the units run (default: this one).
+    #[arg(long)]
+    pub exe: Option<PathBuf>,
+    /// User the services run as (default: systemd's, root).
+    #[arg(long)]
+    pub user: Option<String>,
+}
+
+#[derive(Clone, Debug, Args)]
+pub struct TopicsArgs {
+    /// The run (default: every run found).
+    #[arg(long)]
+    pub run: Option<String>,
+}
+
+#[derive(Clone, Debug, Args)]
+pub struct EchoArgs {
+    /// actuator_state, frame, features, belief or command.
+    pub topic: String,
+    /// The run.
+    #[arg(long)]
+    pub run: String,
+    /// Stop after this many messages.
+    #[arg(long)]
+    pub count: Option<u64>,
+    /// Give up when no message arrives for this many seconds.
+    #[arg(long)]
+    pub timeout: Option<f64>,
+}
+
+#[derive(Clone, Debug, Args)]
+pub struct HzArgs {
+    /// actuator_state, frame, features, belief or command.
+    pub topic: String,
+    /// The run.
+    #[arg(long)]
+    pub run: String,
+    /// Messages in the sliding window.
+    #[arg(long, default_value_t = 100)]
+    pub window: usize,
+    /// Stop after this many reports (one a second).
+    #[arg(long)]
+    pub count: Option<u64>,
+    /// Give up when no message arrives for this many seconds.
+    #[arg(long)]
+    pub timeout: Option<f64>,
+}
+
+#[derive(Clone, Debug, Args)]
+pub struct StatusArgs {
+    /// The run.
+    #[arg(long)]
+    pub run: String,
+    /// The run folder (default: the one its supervisor registered).
+    #[arg(long)]
+    pub dir: Option<PathBuf>,
+    /// Print the status as JSON.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// How the five stages are executed.
@@ -216,10 +321,23 @@ pub struct NodeArgs {
     /// Which service to run.
     #[arg(value_enum)]
     pub service: Service,
-    /// The run folder written by `imsl run` (holds run.json and the checkpoints).
+    /// The run folder (holds the checkpoints; with no --launch, also the run.json written by
+    /// `imsl run`). Default with --launch: the launch file's `<out>/.imsl`.
+    #[arg(long, required_unless_present = "launch")]
+    pub dir: Option<PathBuf>,
+    /// The run to join (default: the launch file's `run.name`, or run.json's).
     #[arg(long)]
-    pub dir: PathBuf,
+    pub run: Option<String>,
+    /// The run's launch file: parameters, driver, affinity and scheduling of the service.
+    #[arg(long)]
+    pub launch: Option<PathBuf>,
     /// Driver override for the camera or actuator service.
     #[arg(long)]
     pub driver: Option<String>,
+    /// CPU cores to pin the service to (`0,1`), overriding the launch file.
+    #[arg(long)]
+    pub cpus: Option<String>,
+    /// Real-time scheduling (`fifo:20`, `rr:5:required`), overriding the launch file.
+    #[arg(long)]
+    pub sched: Option<String>,
 }

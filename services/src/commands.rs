@@ -1,6 +1,9 @@
 //! The `imsl` subcommands: thin glue from parsed arguments to the libraries.
 
-use crate::cli::{BlobsArgs, Command, Experiment, Mode, RenderArgs, RunArgs};
+use crate::cli::{
+    BlobsArgs, Command, Deploy, Experiment, LaunchArgs, Mode, RenderArgs, RunArgs, SystemdArgs,
+};
+use crate::launch::Launch;
 use crate::config::RunSpec;
 use crate::finish::write_outputs;
 use crate::inproc::run_inproc;
@@ -23,6 +26,12 @@ pub fn dispatch(command: Command) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Node(args) => crate::service::run_node(&args),
+        Command::Launch(args) => launch(&args),
+        Command::Deploy(Deploy::Systemd(args)) => deploy_systemd(&args),
+        Command::Topics(args) => crate::introspect::topics(&args),
+        Command::Echo(args) => crate::introspect::echo(&args),
+        Command::Hz(args) => crate::introspect::hz(&args),
+        Command::Status(args) => crate::introspect::status(&args),
     }
 }
 
@@ -87,6 +96,10 @@ impl ProgressLine {
 
 fn run(args: &RunArgs) -> Result<ExitCode> {
     let name = args.run.clone().unwrap_or_else(unique_run_name);
+    if args.mode == Mode::Processes {
+        let launch = Launch::from_run_args(args)?;
+        return supervise(&launch, &name, args.quiet);
+    }
     let spec = RunSpec::from_args(
         &args.common,
         name,
@@ -98,40 +111,21 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
     )?;
     let run = spec.validate()?;
     let line = ProgressLine::new(args.quiet);
-    let summary = match args.mode {
-        Mode::Inproc => {
-            let result = run_inproc(&run, &mut |p| line.update(p))?;
-            line.finish();
-            write_outputs(
-                &args.out,
-                &run,
-                &result.monitor,
-                &result.learner,
-                &result.bank,
-                0,
-            )?
-        }
-        Mode::Processes => {
-            let dir = args.out.join(".imsl");
-            let supervised =
-                crate::supervisor::run_processes(&run, &dir, &mut |p| line.update(p), &mut |m| {
-                    line.log(m)
-                })?;
-            line.finish();
-            if supervised.interrupted {
-                eprintln!("imsl: interrupted; writing the outputs so far");
-            }
-            let r = &supervised.result;
-            write_outputs(
-                &args.out,
-                &run,
-                &r.monitor,
-                &r.learner,
-                &r.bank,
-                supervised.restarts,
-            )?
-        }
-    };
+    let result = run_inproc(&run, &mut |p| line.update(p))?;
+    line.finish();
+    let summary = write_outputs(
+        &args.out,
+        &run,
+        &result.monitor,
+        &result.learner,
+        &result.bank,
+        0,
+    )?;
+    print_summary(&summary, &args.out);
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_summary(summary: &crate::outputs::Summary, out: &std::path::Path) {
     println!(
         "{} on {}: {} actions, {} aspects, M1 {:.6}, {} (outputs in {})",
         summary.strategy,
@@ -144,7 +138,87 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
         } else {
             "not habituated"
         },
-        args.out.display()
+        out.display()
+    );
+}
+
+/// `imsl launch FILE`.
+fn launch(args: &LaunchArgs) -> Result<ExitCode> {
+    let mut launch = Launch::load(&args.file)?;
+    if let Some(out) = &args.out {
+        launch.out = out.clone();
+    }
+    let name = launch
+        .run_name(args.run.as_deref())
+        .unwrap_or_else(unique_run_name);
+    supervise(&launch, &name, args.quiet)
+}
+
+/// Runs `launch` as run `name` under the supervisor and writes its outputs.
+fn supervise(launch: &Launch, name: &str, quiet: bool) -> Result<ExitCode> {
+    let run = launch.run(name)?;
+    let line = ProgressLine::new(quiet);
+    let dir = launch.run_dir();
+    let supervised = crate::supervisor::run_processes(
+        &run,
+        launch,
+        &dir,
+        &mut |p| line.update(p),
+        &mut |m| line.log(m),
+    )?;
+    line.finish();
+    if supervised.interrupted {
+        eprintln!("imsl: interrupted; writing the outputs so far");
+    }
+    if let Some(why) = &supervised.stopped {
+        eprintln!("imsl: stopped: {why}; writing the outputs so far");
+    }
+    let r = &supervised.result;
+    let summary = write_outputs(
+        &launch.out,
+        &run,
+        &r.monitor,
+        &r.learner,
+        &r.bank,
+        supervised.restarts,
+    )?;
+    print_summary(&summary, &launch.out);
+    Ok(if supervised.stopped.is_some() {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+/// `imsl deploy systemd FILE`.
+fn deploy_systemd(args: &SystemdArgs) -> Result<ExitCode> {
+    let launch = Launch::load(&args.file)?;
+    let Some(name) = launch.run_name(args.run.as_deref()) else {
+        anyhow::bail!(
+            "{}: units need a fixed run name: give --run NAME or set run.name in the file",
+            args.file.display()
+        );
+    };
+    crate::transport::validate_run_name(&name)?;
+    let launch_path = std::fs::canonicalize(&args.file)
+        .with_context(|| format!("resolving {}", args.file.display()))?;
+    let exe = match &args.exe {
+        Some(exe) => std::path::absolute(exe).with_context(|| format!("resolving {}", exe.display()))?,
+        None => std::env::current_exe().context("locating the imsl executable")?,
+    };
+    let units = crate::deploy::systemd_units(&launch, &name, &launch_path, &exe, args.user.as_deref());
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    for unit in &units {
+        let path = args.out.join(&unit.name);
+        crate::outputs::write_text(&path, &unit.text)?;
+        println!("wrote {}", path.display());
+    }
+    println!(
+        "install: sudo cp {}/imsl-{name}* /etc/systemd/system/ && sudo systemctl daemon-reload \
+         && sudo systemctl enable --now {}",
+        args.out.display(),
+        crate::deploy::target_name(&name)
     );
     Ok(ExitCode::SUCCESS)
 }

@@ -506,6 +506,85 @@ impl Launch {
     }
 }
 
+/// What `imsl node` runs: the validated run, its run folder, and the placement of the service.
+pub struct NodeSetup {
+    pub run: Run,
+    pub dir: PathBuf,
+    pub affinity: Option<CpuSet>,
+    pub scheduling: Option<Scheduling>,
+}
+
+impl NodeSetup {
+    /// From `imsl node` arguments: with `--launch FILE` the run comes from the launch file
+    /// (named by `--run` or the file) and the folder defaults to the file's `<out>/.imsl`;
+    /// without, from `--dir DIR/run.json` (whose name `--run` must match if given).
+    pub fn resolve(args: &crate::cli::NodeArgs) -> anyhow::Result<NodeSetup> {
+        use anyhow::{Context, bail};
+        let (run, dir, mut affinity, mut scheduling) = match &args.launch {
+            Some(file) => {
+                let launch = Launch::load(file)?;
+                let Some(name) = launch.run_name(args.run.as_deref()) else {
+                    bail!(
+                        "{}: the run needs a name: give --run NAME or set run.name in the file",
+                        file.display()
+                    );
+                };
+                let run = launch.run(&name)?;
+                let dir = args.dir.clone().unwrap_or_else(|| launch.run_dir());
+                std::fs::create_dir_all(&dir)
+                    .with_context(|| format!("creating the run folder {}", dir.display()))?;
+                let plan = launch.plan(args.service);
+                (run, dir, plan.affinity.clone(), plan.scheduling)
+            }
+            None => {
+                let Some(dir) = args.dir.clone() else {
+                    bail!("give --dir RUN_DIR or --launch FILE");
+                };
+                let run = crate::service::load_run(&dir)?;
+                if let Some(name) = &args.run
+                    && *name != run.spec.run
+                {
+                    bail!(
+                        "--run {name}: the run folder {} belongs to run {}",
+                        dir.display(),
+                        run.spec.run
+                    );
+                }
+                (run, dir, None, None)
+            }
+        };
+        if let Some(cpus) = &args.cpus {
+            affinity = Some(CpuSet::parse_arg(cpus).map_err(anyhow::Error::msg)?);
+        }
+        if let Some(sched) = &args.sched {
+            scheduling = Some(Scheduling::parse_arg(sched).map_err(anyhow::Error::msg)?);
+        }
+        Ok(NodeSetup {
+            run,
+            dir,
+            affinity,
+            scheduling,
+        })
+    }
+
+    /// Applies the affinity and scheduling to this process; a warning goes to `log`. `Err`: the
+    /// service must not run (a required priority is not permitted, or no core is usable).
+    pub fn apply_placement(
+        &self,
+        log: &mut dyn FnMut(&str),
+    ) -> Result<(), crate::placement::PlacementError> {
+        if let Some(cpus) = &self.affinity {
+            crate::placement::apply_affinity(cpus)?;
+        }
+        if let Some(s) = &self.scheduling
+            && let Some(warning) = crate::placement::apply_scheduling(s)?
+        {
+            log(&warning);
+        }
+        Ok(())
+    }
+}
+
 struct Validator<'a> {
     origin: &'a str,
     base: &'a Path,

@@ -1,5 +1,6 @@
-//! `imsl node SERVICE --dir RUN_DIR`: one service of the process set. Builds the service's
-//! ports on iceoryx2, resumes its checkpoint if there is one, and runs its loop.
+//! `imsl node SERVICE --dir RUN_DIR` or `--run NAME --launch FILE`: one service of the process
+//! set. Applies its CPU affinity and scheduling, builds the service's ports on iceoryx2, resumes
+//! its checkpoint if there is one, and runs its loop.
 
 use crate::cli::{NodeArgs, Service};
 use crate::config::{Run, RunSpec};
@@ -129,7 +130,14 @@ pub fn aspects_checkpoint(dir: &Path) -> Result<Option<AspectState>> {
 
 /// Runs one service until the run is done or a signal stops it.
 pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
-    let mut run = load_run(&args.dir)?;
+    let setup = crate::launch::NodeSetup::resolve(args)?;
+    let mut log = |m: &str| eprintln!("imsl {}: {m}", args.service.name());
+    // Before any thread or port exists, so everything the service creates inherits it.
+    if let Err(e) = setup.apply_placement(&mut log) {
+        log(&format!("error: {e}"));
+        return Ok(ExitCode::from(crate::launch::EXIT_CONFIG));
+    }
+    let mut run = setup.run;
     if let Some(driver) = &args.driver {
         let spec = imsl_common::driver::DriverSpec::parse(driver).context("--driver")?;
         match args.service {
@@ -143,8 +151,7 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
     }
     let transport = Transport::open(&run.spec.run, args.service.name())
         .with_context(|| format!("opening the transport of run {}", run.spec.run))?;
-    let dir = &args.dir;
-    let mut log = |m: &str| eprintln!("imsl {}: {m}", args.service.name());
+    let dir = &setup.dir;
     let result = match args.service {
         Service::Camera => {
             let mut stage = CameraStage::new(camera_driver(&run)?);

@@ -1,15 +1,21 @@
-//! `imsl run --mode processes`: starts the five services as child processes, watches them,
-//! restarts one that dies, monitors the run's beliefs and commands, and collects the result.
+//! `imsl run --mode processes` and `imsl launch`: starts the five services of a [`Launch`] as
+//! child processes (with their CPU affinity and scheduling), restarts one that fails according
+//! to its restart policy (with backoff), watches every topic's deadline and handles a service
+//! that stops producing like a failure, monitors the run's beliefs and commands, writes
+//! `status.json` for `imsl status`, and collects the result.
 //!
 //! The supervisor is not in the data path: the services run in lockstep among themselves; the
-//! supervisor only subscribes to the belief and command topics (like `ros2 topic echo`) and
-//! checks its children between messages.
+//! supervisor only subscribes to the belief and command topics (like `ros2 topic echo`), listens
+//! to the topics' notifications for their deadlines, and checks its children between messages.
 
 use crate::cli::Service;
 use crate::config::Run;
+use crate::health::{HealthEvent, HealthWatch};
 use crate::inproc::{RunResult, monitor};
+use crate::launch::{EXIT_CONFIG, Launch, Restart, ServicePlan};
 use crate::monitor::{Monitor, Progress};
 use crate::service::{RUN_FILE, aspects_checkpoint, learner_checkpoint};
+use crate::status::{self, RunStatus, ServiceStatus, TopicStatus};
 use crate::transport::{Subscriber, Transport, TransportError, cleanup_run};
 use anyhow::{Context, Result, bail};
 use imsl_common::msg::{Belief, Command};
@@ -20,10 +26,12 @@ use std::time::{Duration, Instant};
 
 /// How often the supervisor looks at its children while no message arrives.
 const CHECK_INTERVAL: Duration = Duration::from_millis(100);
+/// How often `status.json` is rewritten.
+const STATUS_INTERVAL: Duration = Duration::from_millis(250);
 /// How long children get to exit after SIGTERM before they are killed.
 const TERM_GRACE: Duration = Duration::from_secs(5);
-/// Restarts of one service before the run is abandoned.
-const MAX_RESTARTS: u32 = 20;
+/// A service that ran this long before failing starts its backoff from the initial delay again.
+const BACKOFF_RESET: Duration = Duration::from_secs(10);
 
 /// The outcome of a supervised run.
 pub struct Supervised {
@@ -31,13 +39,41 @@ pub struct Supervised {
     pub restarts: u64,
     /// Whether SIGINT/SIGTERM stopped the run before the learner finished.
     pub interrupted: bool,
+    /// Why the supervisor stopped the run early (a failed service whose policy is `never`).
+    pub stopped: Option<String>,
 }
 
 struct Slot {
-    service: Service,
+    plan: ServicePlan,
     child: Option<Child>,
+    started: Instant,
     finished: bool,
+    failed: bool,
+    stalled: bool,
     restarts: u32,
+    /// Failures since the service last ran for [`BACKOFF_RESET`].
+    consecutive: u32,
+    /// When a scheduled restart is due.
+    restart_at: Option<Instant>,
+    last_exit: Option<String>,
+}
+
+impl Slot {
+    fn state(&self) -> &'static str {
+        if self.finished {
+            "finished"
+        } else if self.failed {
+            "failed"
+        } else if self.restart_at.is_some() {
+            "restarting"
+        } else if self.stalled {
+            "stalled"
+        } else if self.child.is_some() {
+            "running"
+        } else {
+            "starting"
+        }
+    }
 }
 
 /// The children of a run; kills whatever is still running when dropped.
@@ -48,61 +84,131 @@ struct Children {
 }
 
 impl Children {
-    fn spawn(&self, service: Service) -> Result<Child> {
-        Process::new(&self.exe)
-            .arg("node")
-            .arg(service.name())
+    fn spawn(&self, plan: &ServicePlan) -> Result<Child> {
+        let mut cmd = Process::new(&self.exe);
+        cmd.arg("node")
+            .arg(plan.service.name())
             .arg("--dir")
-            .arg(&self.dir)
-            .stdin(Stdio::null())
+            .arg(&self.dir);
+        if let Some(cpus) = &plan.affinity {
+            cmd.arg("--cpus").arg(cpus.arg());
+        }
+        if let Some(s) = &plan.scheduling {
+            cmd.arg("--sched").arg(s.arg());
+        }
+        cmd.stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(Stdio::inherit())
             .spawn()
-            .with_context(|| format!("starting the {} service", service.name()))
+            .with_context(|| format!("starting the {} service", plan.service.name()))
     }
 
     fn start_all(&mut self) -> Result<()> {
         for i in 0..self.slots.len() {
-            let child = self.spawn(self.slots[i].service)?;
+            let child = self.spawn(&self.slots[i].plan)?;
             self.slots[i].child = Some(child);
+            self.slots[i].started = Instant::now();
         }
         Ok(())
     }
 
-    /// Reaps exited children and restarts those that failed; returns the restarts made.
-    fn check(&mut self, log: &mut dyn FnMut(&str)) -> Result<u64> {
+    fn slot_mut(&mut self, service: Service) -> Option<&mut Slot> {
+        self.slots.iter_mut().find(|s| s.plan.service == service)
+    }
+
+    /// Reaps exited children, schedules restarts of those that failed (by their policy) and
+    /// starts those whose backoff has passed. Returns the restarts made, or why the run must
+    /// stop (a failed service whose policy is `never`).
+    fn check(&mut self, log: &mut dyn FnMut(&str)) -> Result<(u64, Option<String>)> {
         let mut restarted = 0;
+        let mut stop = None;
+        let now = Instant::now();
         for i in 0..self.slots.len() {
+            if let Some(due) = self.slots[i].restart_at
+                && now >= due
+            {
+                let child = self.spawn(&self.slots[i].plan)?;
+                let slot = &mut self.slots[i];
+                slot.child = Some(child);
+                slot.started = now;
+                slot.restart_at = None;
+                slot.stalled = false;
+                restarted += 1;
+                continue;
+            }
             let status = match self.slots[i].child.as_mut() {
                 Some(child) => child.try_wait().context("checking a service")?,
                 None => continue,
             };
             let Some(status) = status else { continue };
-            self.slots[i].child = None;
-            let name = self.slots[i].service.name();
+            let slot = &mut self.slots[i];
+            slot.child = None;
+            let name = slot.plan.service.name();
             if status.success() {
-                self.slots[i].finished = true;
+                slot.finished = true;
+                slot.stalled = false;
                 continue;
             }
-            let slot = &mut self.slots[i];
-            if slot.restarts >= MAX_RESTARTS {
+            let how = describe(status);
+            slot.last_exit = Some(how.clone());
+            if status.code() == Some(i32::from(EXIT_CONFIG)) {
                 bail!(
-                    "the {name} service failed {MAX_RESTARTS} times (last: {})",
-                    describe(status)
+                    "the {name} service cannot run with its configuration ({how}; its error is above)"
                 );
             }
-            slot.restarts += 1;
-            log(&format!(
-                "{name} service {}; restarting it (restart {})",
-                describe(status),
-                slot.restarts
-            ));
-            let service = slot.service;
-            let child = self.spawn(service)?;
-            self.slots[i].child = Some(child);
-            restarted += 1;
+            match slot.plan.restart {
+                Restart::Never => {
+                    slot.failed = true;
+                    let why = format!("the {name} service {how} and its restart policy is never");
+                    log(&format!("{why}; stopping the run"));
+                    stop = Some(why);
+                }
+                Restart::OnFailure(backoff) => {
+                    if slot.restarts >= backoff.max_restarts {
+                        bail!(
+                            "the {name} service failed {} times (last: {how})",
+                            backoff.max_restarts + 1
+                        );
+                    }
+                    slot.restarts += 1;
+                    slot.consecutive = if now.duration_since(slot.started) >= BACKOFF_RESET {
+                        1
+                    } else {
+                        slot.consecutive + 1
+                    };
+                    let delay = backoff.delay(slot.consecutive);
+                    log(&format!(
+                        "{name} service {how}; restarting it in {} ms (restart {} of {})",
+                        delay.as_millis(),
+                        slot.restarts,
+                        backoff.max_restarts
+                    ));
+                    slot.restart_at = Some(now + delay);
+                }
+            }
         }
-        Ok(restarted)
+        Ok((restarted, stop))
+    }
+
+    /// A service stopped producing: with the on-failure policy it is killed (and then restarted
+    /// like any failed service); with `never` it is left alone and reported.
+    fn stalled(&mut self, service: Service, log: &mut dyn FnMut(&str), why: &str) {
+        let Some(slot) = self.slot_mut(service) else {
+            return;
+        };
+        slot.stalled = true;
+        let name = service.name();
+        match (&slot.plan.restart, &mut slot.child) {
+            (Restart::OnFailure(_), Some(child)) => {
+                log(&format!(
+                    "health: the {name} service stopped producing ({why}); killing it (restart policy on-failure)"
+                ));
+                let _ = child.kill();
+            }
+            _ => log(&format!(
+                "health: the {name} service stopped producing ({why}); left running (restart policy never)"
+            )),
+        }
     }
 
     fn all_finished(&self) -> bool {
@@ -112,6 +218,7 @@ impl Children {
     /// Sends SIGTERM to every running child, waits for them, and kills stragglers.
     fn stop(&mut self) {
         for slot in &mut self.slots {
+            slot.restart_at = None;
             if let Some(child) = &slot.child {
                 // SAFETY: sends a signal to a child process we spawned and have not reaped.
                 unsafe {
@@ -135,6 +242,25 @@ impl Children {
                 slot.child = None;
             }
         }
+    }
+
+    fn status(&self) -> Vec<ServiceStatus> {
+        self.slots
+            .iter()
+            .map(|s| ServiceStatus {
+                service: s.plan.service.name().to_string(),
+                pid: s.child.as_ref().map(Child::id),
+                state: s.state().to_string(),
+                restarts: s.restarts,
+                last_exit: s.last_exit.clone(),
+                restart_policy: match s.plan.restart {
+                    Restart::Never => "never".into(),
+                    Restart::OnFailure(_) => "on-failure".into(),
+                },
+                affinity: s.plan.affinity.as_ref().map(|c| c.cores().to_vec()),
+                scheduling: s.plan.scheduling.as_ref().map(|s| s.arg()),
+            })
+            .collect()
     }
 }
 
@@ -195,9 +321,11 @@ fn drain(
     Ok(())
 }
 
-/// Runs the process set of `run` with its run folder `dir` until the learner is done.
+/// Runs the process set of `run` as `launch` says, with its run folder `dir`, until the learner
+/// is done.
 pub fn run_processes(
     run: &Run,
+    launch: &Launch,
     dir: &Path,
     on_progress: &mut dyn FnMut(&Progress),
     log: &mut dyn FnMut(&str),
@@ -210,7 +338,9 @@ pub fn run_processes(
     let spec = serde_json::to_string_pretty(&run.spec).context("encoding the run")?;
     crate::outputs::write_text(&dir.join(RUN_FILE), &spec)?;
     let name = run.spec.run.clone();
-    let outcome = supervise(run, dir, on_progress, log);
+    status::register(&name, dir)?;
+    let outcome = supervise(run, launch, dir, on_progress, log);
+    status::unregister(&name);
     // Every resource of the run goes, however the run ended.
     if let Err(e) = cleanup_run(&name) {
         log(&format!("cleaning up run {name}: {e}"));
@@ -218,8 +348,82 @@ pub fn run_processes(
     outcome
 }
 
+/// What the status file says about the run as a whole.
+struct RunState {
+    name: String,
+    started_unix_ms: u64,
+    last_write: Option<Instant>,
+    /// Why the run is stalled, while it is.
+    stall: Option<String>,
+}
+
+impl RunState {
+    fn write(
+        &mut self,
+        dir: &Path,
+        (state, reason): (&str, Option<String>),
+        (progress, cycle, restarts): (&Progress, u64, u64),
+        children: &Children,
+        health: &HealthWatch,
+    ) -> Result<()> {
+        self.last_write = Some(Instant::now());
+        let topics = health.topics();
+        let report = RunStatus {
+            run: self.name.clone(),
+            state: state.to_string(),
+            reason,
+            supervisor_pid: std::process::id(),
+            started_unix_ms: self.started_unix_ms,
+            updated_unix_ms: status::unix_ms(),
+            cycle,
+            aspects: progress.aspects,
+            m1: progress.m1,
+            habituated_or_done: progress.done,
+            restarts,
+            services: children.status(),
+            topics: topics
+                .iter()
+                .map(|t| TopicStatus {
+                    topic: t.topic.name().to_string(),
+                    deadline_ms: t.deadline.as_millis() as u64,
+                    last_ms_ago: t.since_last.map(|d| d.as_millis() as u64),
+                    misses: t.misses,
+                    stalled: t.stalled,
+                })
+                .collect(),
+        };
+        status::write_status(dir, &report)
+    }
+
+    fn due(&self) -> bool {
+        self.last_write
+            .is_none_or(|t| t.elapsed() >= STATUS_INTERVAL)
+    }
+}
+
+fn describe_stall(event: &HealthEvent) -> Option<(String, Option<Service>)> {
+    match event {
+        HealthEvent::Stalled {
+            topic,
+            silent,
+            deadline,
+            suspect,
+        } => Some((
+            format!(
+                "no {} for {:.1} s, deadline {} ms",
+                topic.name(),
+                silent.as_secs_f64(),
+                deadline.as_millis()
+            ),
+            *suspect,
+        )),
+        HealthEvent::Recovered { .. } => None,
+    }
+}
+
 fn supervise(
     run: &Run,
+    launch: &Launch,
     dir: &Path,
     on_progress: &mut dyn FnMut(&Progress),
     log: &mut dyn FnMut(&str),
@@ -227,6 +431,7 @@ fn supervise(
     let transport = Transport::open(&run.spec.run, "supervisor")?;
     let mut beliefs = transport.subscriber::<Belief>()?;
     let mut commands = transport.subscriber::<Command>()?;
+    let health = HealthWatch::start(&run.spec.run, &launch.health)?;
     let mut monitor = monitor(run);
     let mut pairing = Pairing {
         beliefs: BTreeMap::new(),
@@ -248,34 +453,108 @@ fn supervise(
         slots: order
             .iter()
             .map(|&service| Slot {
-                service,
+                plan: launch.plan(service).clone(),
                 child: None,
+                started: Instant::now(),
                 finished: false,
+                failed: false,
+                stalled: false,
                 restarts: 0,
+                consecutive: 0,
+                restart_at: None,
+                last_exit: None,
             })
             .collect(),
+    };
+    let mut state = RunState {
+        name: run.spec.run.clone(),
+        started_unix_ms: status::unix_ms(),
+        last_write: None,
+        stall: None,
     };
     children.start_all()?;
     let mut restarts = 0;
     let mut interrupted = false;
-    loop {
-        match transport.wait_any(&[&beliefs, &commands], Some(CHECK_INTERVAL)) {
-            Ok(_) => {}
-            Err(e) if e.is_interrupted() => {
-                interrupted = true;
-                break;
+    let mut stopped = None;
+    let outcome: Result<()> = (|| {
+        loop {
+            match transport.wait_any(&[&beliefs, &commands], Some(CHECK_INTERVAL)) {
+                Ok(_) => {}
+                Err(e) if e.is_interrupted() => {
+                    interrupted = true;
+                    return Ok(());
+                }
+                Err(e) => return Err(e.into()),
             }
-            Err(e) => return Err(e.into()),
+            drain(&mut beliefs, &mut commands, &mut pairing)?;
+            pairing.feed(&mut monitor);
+            on_progress(monitor.progress());
+            let (made, stop) = children.check(log)?;
+            restarts += made;
+            if let Some(why) = stop {
+                stopped = Some(why);
+                return Ok(());
+            }
+            let done = monitor.progress().done;
+            for event in health.take_events() {
+                // Once the learner is done the ring winds down: silence is expected.
+                if done {
+                    continue;
+                }
+                match describe_stall(&event) {
+                    Some((why, suspect)) => {
+                        if let Some(service) = suspect {
+                            state.stall = Some(format!("{}: {why}", service.name()));
+                            children.stalled(service, log, &why);
+                        } else {
+                            log(&format!("health: {why}"));
+                        }
+                    }
+                    None => {
+                        if let HealthEvent::Recovered { topic } = event {
+                            log(&format!("health: {} has messages again", topic.name()));
+                            state.stall = None;
+                        }
+                    }
+                }
+            }
+            if state.due() {
+                let stalled = health.topics().iter().any(|t| t.stalled) && !done;
+                let (label, reason) = if stalled {
+                    ("stalled", state.stall.clone())
+                } else {
+                    ("running", None)
+                };
+                state.write(
+                    dir,
+                    (label, reason),
+                    (monitor.progress(), pairing.next_k, restarts),
+                    &children,
+                    &health,
+                )?;
+            }
+            if done && children.all_finished() {
+                return Ok(());
+            }
         }
-        drain(&mut beliefs, &mut commands, &mut pairing)?;
-        pairing.feed(&mut monitor);
-        on_progress(monitor.progress());
-        restarts += children.check(log)?;
-        if monitor.progress().done && children.all_finished() {
-            break;
-        }
-    }
+    })();
     children.stop();
+    let (label, reason) = match (&outcome, interrupted, &stopped) {
+        (Err(e), _, _) => ("failed", Some(format!("{e:#}"))),
+        (Ok(()), true, _) => ("interrupted", None),
+        (Ok(()), false, Some(why)) => ("failed", Some(why.clone())),
+        (Ok(()), false, None) => ("done", None),
+    };
+    let final_write = state.write(
+        dir,
+        (label, reason),
+        (monitor.progress(), pairing.next_k, restarts),
+        &children,
+        &health,
+    );
+    outcome?;
+    final_write?;
+    drop(health);
     drop((beliefs, commands, transport));
     let learner = learner_checkpoint(dir)?
         .context("the learner left no checkpoint: the run ended before its first cycle")?
@@ -292,5 +571,6 @@ fn supervise(
         },
         restarts,
         interrupted,
+        stopped,
     })
 }

@@ -1,0 +1,355 @@
+//! Topic deadlines of a run: a thread that listens, read-only, on the data event service of every
+//! topic (publishers notify it after each send) and lets an iceoryx2 `WaitSet` deadline per topic
+//! report a topic that stops. A listener only receives notifications: it has no queue a
+//! publisher could block on, so watching cannot slow the lockstep pipeline.
+//!
+//! A stall is attributed to the service that received input but did not produce: in the ring,
+//! the producer of a silent topic whose own input topic was active more recently.
+
+use crate::cli::Service;
+use crate::launch::{Health, topic_index};
+use crate::transport::Transport;
+use anyhow::{Context, Result, anyhow};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::prelude::*;
+use imsl_common::msg::Topic;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// How often the watch thread looks at its stop flag.
+const POLL: Duration = Duration::from_millis(100);
+
+/// The service that publishes `topic`.
+pub fn producer(topic: Topic) -> Service {
+    match topic {
+        Topic::ActuatorState => Service::Actuator,
+        Topic::Frame => Service::Camera,
+        Topic::Features => Service::FeatureExtraction,
+        Topic::Belief => Service::AspectInference,
+        Topic::Command => Service::Learner,
+    }
+}
+
+/// The topic the producer of `topic` consumes (the ring's previous topic).
+pub fn input_of(topic: Topic) -> Topic {
+    Topic::ALL[(topic_index(topic) + Topic::ALL.len() - 1) % Topic::ALL.len()]
+}
+
+/// A change of a topic's health.
+#[derive(Clone, Debug, PartialEq)]
+pub enum HealthEvent {
+    /// `topic` had no message for `silent` (past its `deadline`); `suspect` is the service that
+    /// got input but did not produce, if it is this topic's producer.
+    Stalled {
+        topic: Topic,
+        silent: Duration,
+        deadline: Duration,
+        suspect: Option<Service>,
+    },
+    /// `topic` has messages again.
+    Recovered { topic: Topic },
+}
+
+/// The health of one topic right now.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TopicHealth {
+    pub topic: Topic,
+    pub deadline: Duration,
+    pub since_last: Option<Duration>,
+    pub misses: u64,
+    pub stalled: bool,
+}
+
+/// The bookkeeping of the watch, independent of iceoryx2 (so it is testable on its own).
+#[derive(Debug)]
+pub struct Tracker {
+    deadlines: [Duration; 5],
+    started: Instant,
+    last: [Option<Instant>; 5],
+    misses: [u64; 5],
+    stalled: [bool; 5],
+    events: Vec<HealthEvent>,
+}
+
+impl Tracker {
+    pub fn new(health: &Health, now: Instant) -> Tracker {
+        Tracker {
+            deadlines: Topic::ALL.map(|t| health.deadline(t)),
+            started: now,
+            last: [None; 5],
+            misses: [0; 5],
+            stalled: [false; 5],
+            events: Vec::new(),
+        }
+    }
+
+    /// `topic` got a message (a notification) at `now`.
+    pub fn message(&mut self, topic: Topic, now: Instant) {
+        let i = topic_index(topic);
+        self.last[i] = Some(now);
+        if self.stalled[i] {
+            self.stalled[i] = false;
+            self.events.push(HealthEvent::Recovered { topic });
+        }
+    }
+
+    /// `topic` missed its deadline at `now`.
+    pub fn missed(&mut self, topic: Topic, now: Instant) {
+        let i = topic_index(topic);
+        self.misses[i] += 1;
+        if self.stalled[i] {
+            return;
+        }
+        self.stalled[i] = true;
+        let input = self.last[topic_index(input_of(topic))];
+        let own = self.last[i];
+        let nothing_yet = self.last.iter().all(Option::is_none);
+        let suspect = match (input, own) {
+            (Some(input), Some(own)) => input > own,
+            (Some(_), None) => true,
+            // Before the first message the ring starts at the actuator.
+            (None, _) => nothing_yet && topic == Topic::ActuatorState,
+        };
+        self.events.push(HealthEvent::Stalled {
+            topic,
+            silent: now.saturating_duration_since(own.unwrap_or(self.started)),
+            deadline: self.deadlines[i],
+            suspect: suspect.then(|| producer(topic)),
+        });
+    }
+
+    /// The events since the last call.
+    pub fn take_events(&mut self) -> Vec<HealthEvent> {
+        std::mem::take(&mut self.events)
+    }
+
+    /// Every topic's health at `now`.
+    pub fn topics(&self, now: Instant) -> Vec<TopicHealth> {
+        Topic::ALL
+            .iter()
+            .enumerate()
+            .map(|(i, &topic)| TopicHealth {
+                topic,
+                deadline: self.deadlines[i],
+                since_last: self.last[i].map(|t| now.saturating_duration_since(t)),
+                misses: self.misses[i],
+                stalled: self.stalled[i],
+            })
+            .collect()
+    }
+}
+
+/// The watch thread of a run.
+pub struct HealthWatch {
+    tracker: Arc<Mutex<Tracker>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<Result<()>>>,
+}
+
+impl HealthWatch {
+    /// Starts watching the topics of run `run` with the deadlines of `health`; returns once the
+    /// listeners are attached.
+    pub fn start(run: &str, health: &Health) -> Result<HealthWatch> {
+        let tracker = Arc::new(Mutex::new(Tracker::new(health, Instant::now())));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let thread = {
+            let (run, health, tracker, stop) =
+                (run.to_string(), *health, tracker.clone(), stop.clone());
+            std::thread::Builder::new()
+                .name("health".into())
+                .spawn(move || watch(&run, &health, &tracker, &stop, ready_tx))
+                .context("starting the health thread")?
+        };
+        let mut watch = HealthWatch {
+            tracker,
+            stop,
+            thread: Some(thread),
+        };
+        if ready_rx.recv().is_err() {
+            // The thread ended before attaching: its error says why.
+            return Err(watch.join().err().unwrap_or_else(|| anyhow!("health watch ended")));
+        }
+        Ok(watch)
+    }
+
+    /// The health events since the last call.
+    pub fn take_events(&self) -> Vec<HealthEvent> {
+        self.lock().take_events()
+    }
+
+    /// Every topic's health now.
+    pub fn topics(&self) -> Vec<TopicHealth> {
+        self.lock().topics(Instant::now())
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Tracker> {
+        self.tracker
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    fn join(&mut self) -> Result<()> {
+        self.stop.store(true, Ordering::SeqCst);
+        match self.thread.take().map(JoinHandle::join) {
+            Some(Ok(result)) => result,
+            Some(Err(_)) => Err(anyhow!("the health thread panicked")),
+            None => Ok(()),
+        }
+    }
+}
+
+impl Drop for HealthWatch {
+    fn drop(&mut self) {
+        let _ = self.join();
+    }
+}
+
+fn watch(
+    run: &str,
+    health: &Health,
+    tracker: &Mutex<Tracker>,
+    stop: &AtomicBool,
+    ready: std::sync::mpsc::Sender<()>,
+) -> Result<()> {
+    let transport = Transport::open(run, "health")?;
+    let mut services = Vec::with_capacity(5);
+    let mut listeners: Vec<Listener<ipc::Service>> = Vec::with_capacity(5);
+    for topic in Topic::ALL {
+        let name = topic.service_name(run);
+        let events = transport.event(&name)?;
+        listeners.push(
+            events
+                .listener_builder()
+                .create()
+                .map_err(|e| anyhow!("health listener on {name}: {e:?}"))?,
+        );
+        services.push(events);
+    }
+    let waitset = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| anyhow!("health waitset: {e:?}"))?;
+    let mut guards = Vec::with_capacity(5);
+    for (topic, listener) in Topic::ALL.iter().zip(&listeners) {
+        guards.push(
+            waitset
+                .attach_deadline(listener, health.deadline(*topic))
+                .map_err(|e| anyhow!("health deadline on {}: {e:?}", topic.name()))?,
+        );
+    }
+    let _ = ready.send(());
+    while !stop.load(Ordering::SeqCst) {
+        let outcome = waitset.wait_and_process_once_with_timeout(
+            |id| {
+                let now = Instant::now();
+                let mut t = tracker
+                    .lock()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner);
+                for (i, guard) in guards.iter().enumerate() {
+                    if id.has_event_from(guard) {
+                        let _ = listeners[i].try_wait(|_| {});
+                        t.message(Topic::ALL[i], now);
+                    } else if id.has_missed_deadline(guard) {
+                        t.missed(Topic::ALL[i], now);
+                    }
+                }
+                CallbackProgression::Continue
+            },
+            POLL,
+        );
+        if let Err(e) = outcome {
+            return Err(anyhow!("health wait: {e:?}"));
+        }
+    }
+    drop(guards);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ms(n: u64) -> Duration {
+        Duration::from_millis(n)
+    }
+
+    #[test]
+    fn the_ring_is_closed() {
+        for topic in Topic::ALL {
+            assert_eq!(producer(input_of(topic)), producer_of_input(topic));
+        }
+        assert_eq!(input_of(Topic::ActuatorState), Topic::Command);
+        assert_eq!(input_of(Topic::Frame), Topic::ActuatorState);
+    }
+
+    fn producer_of_input(topic: Topic) -> Service {
+        match topic {
+            Topic::ActuatorState => Service::Learner,
+            Topic::Frame => Service::Actuator,
+            Topic::Features => Service::Camera,
+            Topic::Belief => Service::FeatureExtraction,
+            Topic::Command => Service::AspectInference,
+        }
+    }
+
+    #[test]
+    fn a_stopped_learner_is_the_suspect_and_only_it() {
+        let t0 = Instant::now();
+        let mut t = Tracker::new(&Health::uniform(ms(100)), t0);
+        // One full cycle, then the learner receives a belief and stops.
+        for (i, topic) in Topic::ALL.into_iter().enumerate() {
+            t.message(topic, t0 + ms(i as u64));
+        }
+        t.message(Topic::ActuatorState, t0 + ms(10));
+        t.message(Topic::Frame, t0 + ms(11));
+        t.message(Topic::Features, t0 + ms(12));
+        t.message(Topic::Belief, t0 + ms(13));
+        for topic in Topic::ALL {
+            t.missed(topic, t0 + ms(200));
+        }
+        let suspects: Vec<_> = t
+            .take_events()
+            .into_iter()
+            .filter_map(|e| match e {
+                HealthEvent::Stalled { suspect, .. } => suspect,
+                HealthEvent::Recovered { .. } => None,
+            })
+            .collect();
+        assert_eq!(suspects, vec![Service::Learner]);
+        // A second miss of a stalled topic is counted, not reported again.
+        t.missed(Topic::Command, t0 + ms(300));
+        assert!(t.take_events().is_empty());
+        let command = t.topics(t0 + ms(300))[topic_index(Topic::Command)];
+        assert_eq!((command.misses, command.stalled), (2, true));
+        t.message(Topic::Command, t0 + ms(310));
+        assert_eq!(
+            t.take_events(),
+            vec![HealthEvent::Recovered {
+                topic: Topic::Command
+            }]
+        );
+    }
+
+    #[test]
+    fn a_run_that_never_started_blames_the_actuator() {
+        let t0 = Instant::now();
+        let mut t = Tracker::new(&Health::uniform(ms(100)), t0);
+        t.missed(Topic::Frame, t0 + ms(100));
+        t.missed(Topic::ActuatorState, t0 + ms(100));
+        let events = t.take_events();
+        assert!(matches!(
+            events[0],
+            HealthEvent::Stalled { suspect: None, .. }
+        ));
+        assert!(matches!(
+            events[1],
+            HealthEvent::Stalled {
+                suspect: Some(Service::Actuator),
+                ..
+            }
+        ));
+    }
+}

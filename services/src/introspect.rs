@@ -1,0 +1,821 @@
+//! Introspection of live runs (what `ros2 topic` and `iox2` give their users): `imsl topics`,
+//! `imsl echo`, `imsl hz` and `imsl status`.
+//!
+//! `echo` and `hz` are read-only observers: a subscriber whose receiving thread does nothing but
+//! take each sample, summarise it in a line and hand the line over a bounded channel, dropping
+//! lines when the printing side (a terminal, a pipe) falls behind. The subscriber's queue is
+//! therefore emptied as fast as the pipeline fills it, so lockstep (whose publishers wait for
+//! every subscriber) is not slowed by a slow terminal.
+
+use crate::cli::{EchoArgs, HzArgs, StatusArgs, TopicsArgs};
+use crate::status::{self, RunStatus};
+use crate::transport::{Message, Transport, TransportError, Wire, run_config};
+use anyhow::{Context, Result, anyhow, bail};
+use iceoryx2::node::NodeView;
+use iceoryx2::prelude::*;
+use imsl_common::msg::{
+    ActuatorState, Belief, Command, FeatureSet, Fault, FrameHeader, NO_ACTION, Stamp, Topic, flags,
+};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use std::io::Write;
+use std::process::ExitCode;
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
+use std::time::{Duration, Instant};
+
+/// Lines buffered between the receiving thread and the printer before lines are dropped.
+const LINE_BUFFER: usize = 4096;
+/// How often the receiving thread checks whether it should stop.
+const RECV_POLL: Duration = Duration::from_millis(100);
+
+/// The topic named `name`, or an error listing the topics.
+pub fn parse_topic(name: &str) -> Result<Topic> {
+    Topic::from_name(name).ok_or_else(|| {
+        let names: Vec<&str> = Topic::ALL.iter().map(|t| t.name()).collect();
+        anyhow!("unknown topic '{name}': expected one of {}", names.join(", "))
+    })
+}
+
+// ---------------------------------------------------------------------------------------------
+// One-line summaries.
+
+fn stamp_text(stamp: &Stamp) -> String {
+    let mut s = format!("k={}", stamp.k);
+    if stamp.t_ns != 0 {
+        let _ = std::fmt::Write::write_fmt(&mut s, format_args!(" t={:.6}s", stamp.t_ns as f64 * 1e-9));
+    }
+    s
+}
+
+fn flag_text(stamp: &Stamp) -> String {
+    let mut s = String::new();
+    for (bit, name) in [
+        (flags::FAULT, " FAULT"),
+        (flags::DONE, " DONE"),
+        (flags::NEW_ASPECT, " NEW_ASPECT"),
+    ] {
+        if stamp.has(bit) {
+            s.push_str(name);
+        }
+    }
+    s
+}
+
+fn action_text(action: u32) -> String {
+    if action == NO_ACTION {
+        "-".into()
+    } else {
+        action.to_string()
+    }
+}
+
+/// `k=3 actuator_state theta=0.5236 commanded=0.5236 action=2 fault=none`.
+pub fn summarize_actuator_state(m: &ActuatorState) -> String {
+    let fault = match Fault::from_code(m.fault) {
+        Fault::None => "none",
+        Fault::Timeout => "timeout",
+        Fault::Limit => "limit",
+        Fault::Disconnected => "disconnected",
+        Fault::Device => "device",
+    };
+    format!(
+        "{} actuator_state theta={:.4} commanded={:.4} action={} fault={fault}{}",
+        stamp_text(&m.stamp),
+        m.theta,
+        m.commanded_theta,
+        action_text(m.action),
+        flag_text(&m.stamp)
+    )
+}
+
+/// `k=3 frame 640x480 1536000 B theta=0.5236 action=2 depth_scale=0.001`.
+pub fn summarize_frame(h: &FrameHeader, payload: usize) -> String {
+    format!(
+        "{} frame {}x{} {payload} B theta={:.4} action={} depth_scale={}{}",
+        stamp_text(&h.stamp),
+        h.width,
+        h.height,
+        h.theta,
+        action_text(h.action),
+        h.depth_scale,
+        flag_text(&h.stamp)
+    )
+}
+
+/// `k=3 features n=12 theta=0.5236 action=2 strongest=(320.1,240.7,s=4.00)`.
+pub fn summarize_features(m: &FeatureSet) -> String {
+    let n = (m.count as usize).min(m.features.len());
+    let strongest = m.features[..n]
+        .iter()
+        .max_by(|a, b| a.response.total_cmp(&b.response))
+        .map(|f| format!(" strongest=({:.1},{:.1},s={:.2})", f.x, f.y, f.sigma))
+        .unwrap_or_default();
+    format!(
+        "{} features n={n} theta={:.4} action={}{strongest}{}",
+        stamp_text(&m.stamp),
+        m.theta,
+        action_text(m.action),
+        flag_text(&m.stamp)
+    )
+}
+
+/// `k=3 belief aspects=4 argmax=2 p=0.9731 theta=0.5236 action=2`.
+pub fn summarize_belief(m: &Belief) -> String {
+    let n = (m.count as usize).min(m.probs.len());
+    let best = m.probs[..n]
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.total_cmp(b.1))
+        .map(|(i, p)| format!(" argmax={i} p={p:.4}"))
+        .unwrap_or_default();
+    format!(
+        "{} belief aspects={n}{best} theta={:.4} action={}{}",
+        stamp_text(&m.stamp),
+        m.theta,
+        action_text(m.action),
+        flag_text(&m.stamp)
+    )
+}
+
+/// `k=3 command action=5 theta=1.0472 aspects=4 m1=0.012345 m2=[0.0010,0.0040,0.0100]`.
+pub fn summarize_command(m: &Command) -> String {
+    format!(
+        "{} command action={} theta={:.4} aspects={} m1={:.6} m2=[{:.4},{:.4},{:.4}]{}",
+        stamp_text(&m.stamp),
+        action_text(m.action),
+        m.theta,
+        m.aspects,
+        m.m1,
+        m2_or(m.m2_min),
+        m2_or(m.m2_median),
+        m2_or(m.m2_max),
+        flag_text(&m.stamp)
+    )
+}
+
+fn m2_or(x: f64) -> f64 {
+    if x.is_finite() { x } else { f64::NAN }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Observing a topic.
+
+/// One received message.
+pub struct Observation {
+    pub k: u64,
+    pub done: bool,
+    pub line: String,
+    pub at: Instant,
+}
+
+/// Why observing ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ObserveEnd {
+    /// The callback asked to stop.
+    Stopped,
+    /// SIGINT/SIGTERM.
+    Interrupted,
+    /// No message for the idle timeout.
+    Idle,
+}
+
+fn small<T: Message>(
+    transport: &Transport,
+    idle: Option<Duration>,
+    summarize: fn(&T) -> String,
+    stamp: fn(&T) -> Stamp,
+    on: &mut dyn FnMut(Observation) -> bool,
+) -> Result<ObserveEnd, TransportError> {
+    let mut sub = transport.subscriber::<T>()?;
+    let mut last = Instant::now();
+    loop {
+        match sub.recv(Some(RECV_POLL)) {
+            Ok(Some(sample)) => {
+                last = Instant::now();
+                let s = stamp(&sample);
+                let obs = Observation {
+                    k: s.k,
+                    done: s.has(flags::DONE),
+                    line: summarize(&sample),
+                    at: last,
+                };
+                drop(sample);
+                if !on(obs) {
+                    return Ok(ObserveEnd::Stopped);
+                }
+            }
+            Ok(None) => {
+                if idle.is_some_and(|t| last.elapsed() >= t) {
+                    return Ok(ObserveEnd::Idle);
+                }
+                if !on_tick(on) {
+                    return Ok(ObserveEnd::Stopped);
+                }
+            }
+            Err(e) if e.is_interrupted() => return Ok(ObserveEnd::Interrupted),
+            Err(e) => return Err(e),
+        }
+    }
+}
+
+/// Lets the callback see time pass without a message (an empty line); whether to go on.
+fn on_tick(on: &mut dyn FnMut(Observation) -> bool) -> bool {
+    on(Observation {
+        k: u64::MAX,
+        done: false,
+        line: String::new(),
+        at: Instant::now(),
+    })
+}
+
+fn frames(
+    transport: &Transport,
+    idle: Option<Duration>,
+    on: &mut dyn FnMut(Observation) -> bool,
+) -> Result<ObserveEnd, TransportError> {
+    let mut sub = transport.frame_subscriber()?;
+    let mut last = Instant::now();
+    loop {
+        match sub.recv(Some(RECV_POLL)) {
+            Ok(Some(sample)) => {
+                last = Instant::now();
+                let h = *sample.header();
+                let obs = Observation {
+                    k: h.stamp.k,
+                    done: h.stamp.has(flags::DONE),
+                    line: summarize_frame(&h, sample.payload().len()),
+                    at: last,
+                };
+                drop(sample);
+                if !on(obs) {
+                    return Ok(ObserveEnd::Stopped);
+                }
+            }
+            Ok(None) => {
+                if idle.is_some_and(|t| last.elapsed() >= t) {
+                    return Ok(ObserveEnd::Idle);
+                }
+                if !on_tick(on) {
+                    return Ok(ObserveEnd::Stopped);
+                }
+            }
+            Err(e) if e.is_interrupted() => return Ok(ObserveEnd::Interrupted),
+            Err(e) => return Err(e),
+        }
+    }
+}
+
+/// Observes `topic` of run `run` as node `node` on the calling thread until `on` returns false,
+/// a signal arrives, or nothing arrives for `idle`. `on` also gets ticks (observations with an
+/// empty line) while nothing arrives.
+pub fn observe(
+    run: &str,
+    topic: Topic,
+    node: &str,
+    idle: Option<Duration>,
+    on: &mut dyn FnMut(Observation) -> bool,
+) -> Result<ObserveEnd> {
+    let transport = Transport::open(run, node)?;
+    let end = match topic {
+        Topic::ActuatorState => small::<ActuatorState>(
+            &transport,
+            idle,
+            summarize_actuator_state,
+            |m| m.stamp,
+            on,
+        ),
+        Topic::Frame => frames(&transport, idle, on),
+        Topic::Features => small::<FeatureSet>(
+            &transport,
+            idle,
+            summarize_features,
+            |m| m.stamp,
+            on,
+        ),
+        Topic::Belief => small::<Belief>(&transport, idle, summarize_belief, |m| m.stamp, on),
+        Topic::Command => small::<Command>(&transport, idle, summarize_command, |m| m.stamp, on),
+    }?;
+    Ok(end)
+}
+
+/// Runs [`observe`] on a thread of its own that hands observations to the caller over a
+/// bounded channel (dropping them, and counting the drops, when the caller falls behind).
+fn observe_in_background(
+    run: &str,
+    topic: Topic,
+    node: &'static str,
+    idle: Option<Duration>,
+) -> (Receiver<Observation>, std::thread::JoinHandle<Result<ObserveEnd>>) {
+    let (tx, rx): (SyncSender<Observation>, Receiver<Observation>) = sync_channel(LINE_BUFFER);
+    let run = run.to_string();
+    let handle = std::thread::spawn(move || {
+        observe(&run, topic, node, idle, &mut |obs| {
+            match tx.try_send(obs) {
+                Ok(()) | Err(TrySendError::Full(_)) => true,
+                // The printer is gone.
+                Err(TrySendError::Disconnected(_)) => false,
+            }
+        })
+    });
+    (rx, handle)
+}
+
+fn seconds(arg: Option<f64>, name: &str) -> Result<Option<Duration>> {
+    match arg {
+        None => Ok(None),
+        Some(s) if s.is_finite() && s > 0.0 => Ok(Some(Duration::from_secs_f64(s))),
+        Some(s) => bail!("--{name} {s}: expected a number of seconds > 0"),
+    }
+}
+
+fn finish(handle: std::thread::JoinHandle<Result<ObserveEnd>>, what: &str) -> Result<ExitCode> {
+    match handle.join() {
+        Ok(Ok(ObserveEnd::Idle)) => {
+            eprintln!("imsl: no message on {what} within the timeout");
+            Ok(ExitCode::from(1))
+        }
+        Ok(Ok(_)) => Ok(ExitCode::SUCCESS),
+        Ok(Err(e)) => Err(e),
+        Err(_) => Err(anyhow!("the receiving thread panicked")),
+    }
+}
+
+/// `imsl echo TOPIC --run NAME`.
+pub fn echo(args: &EchoArgs) -> Result<ExitCode> {
+    let topic = parse_topic(&args.topic)?;
+    let idle = seconds(args.timeout, "timeout")?;
+    let (rx, handle) = observe_in_background(&args.run, topic, "echo", idle);
+    let mut out = std::io::stdout().lock();
+    let mut printed = 0u64;
+    for obs in rx.iter() {
+        if obs.line.is_empty() {
+            continue;
+        }
+        if writeln!(out, "{}", obs.line).and_then(|()| out.flush()).is_err() {
+            // A closed pipe (`| head`): stop quietly.
+            break;
+        }
+        printed += 1;
+        if args.count.is_some_and(|n| printed >= n) || obs.done {
+            break;
+        }
+    }
+    drop(rx);
+    finish(handle, &topic.service_name(&args.run))
+}
+
+/// The rate statistics of a window of arrival times.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Rate {
+    pub hz: f64,
+    pub min: Duration,
+    pub max: Duration,
+    pub std_dev: Duration,
+    /// Messages in the window.
+    pub window: usize,
+}
+
+/// The rate of the arrivals in `times` (ascending), if there are at least two.
+pub fn rate(times: &VecDeque<Instant>) -> Option<Rate> {
+    if times.len() < 2 {
+        return None;
+    }
+    let gaps: Vec<f64> = times
+        .iter()
+        .zip(times.iter().skip(1))
+        .map(|(a, b)| b.saturating_duration_since(*a).as_secs_f64())
+        .collect();
+    let n = gaps.len() as f64;
+    let mean = gaps.iter().sum::<f64>() / n;
+    let var = gaps.iter().map(|g| (g - mean).powi(2)).sum::<f64>() / n;
+    let min = gaps.iter().copied().fold(f64::INFINITY, f64::min);
+    let max = gaps.iter().copied().fold(0.0, f64::max);
+    Some(Rate {
+        hz: if mean > 0.0 { 1.0 / mean } else { f64::INFINITY },
+        min: Duration::from_secs_f64(min),
+        max: Duration::from_secs_f64(max),
+        std_dev: Duration::from_secs_f64(var.sqrt()),
+        window: times.len(),
+    })
+}
+
+/// `imsl hz TOPIC --run NAME`: a report a second.
+pub fn hz(args: &HzArgs) -> Result<ExitCode> {
+    let topic = parse_topic(&args.topic)?;
+    if args.window < 2 {
+        bail!("--window {}: expected at least 2 messages", args.window);
+    }
+    let idle = seconds(args.timeout, "timeout")?;
+    let (rx, handle) = observe_in_background(&args.run, topic, "hz", idle);
+    let mut times: VecDeque<Instant> = VecDeque::with_capacity(args.window);
+    let mut first_k = None;
+    let mut next_report = Instant::now() + Duration::from_secs(1);
+    let mut reports = 0u64;
+    let mut out = std::io::stdout().lock();
+    for obs in rx.iter() {
+        if !obs.line.is_empty() {
+            // The first message may be the topic's history sample, delivered at once on
+            // connecting: time only what arrives after it.
+            match first_k {
+                None => first_k = Some(obs.k),
+                Some(_) => {
+                    if times.len() == args.window {
+                        times.pop_front();
+                    }
+                    times.push_back(obs.at);
+                }
+            }
+        }
+        if Instant::now() < next_report {
+            continue;
+        }
+        next_report += Duration::from_secs(1);
+        let line = match rate(&times) {
+            Some(r) => format!(
+                "{}: average rate {:.2} Hz  min {:.3} ms  max {:.3} ms  std dev {:.3} ms  window {}",
+                topic.name(),
+                r.hz,
+                r.min.as_secs_f64() * 1e3,
+                r.max.as_secs_f64() * 1e3,
+                r.std_dev.as_secs_f64() * 1e3,
+                r.window
+            ),
+            None => format!("{}: no new messages", topic.name()),
+        };
+        if writeln!(out, "{line}").and_then(|()| out.flush()).is_err() {
+            break;
+        }
+        reports += 1;
+        if args.count.is_some_and(|n| reports >= n) || obs.done {
+            break;
+        }
+    }
+    drop(rx);
+    finish(handle, &topic.service_name(&args.run))
+}
+
+// ---------------------------------------------------------------------------------------------
+// Topics.
+
+/// A live iceoryx2 node of a run.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct NodeInfo {
+    pub name: String,
+    pub pid: u32,
+}
+
+/// The live nodes of run `run`, sorted by name.
+pub fn live_nodes(run: &str) -> Result<Vec<NodeInfo>> {
+    let config = run_config(run)?;
+    let mut nodes = Vec::new();
+    Node::<ipc::Service>::list(&config, |state| {
+        if let NodeState::Alive(view) = state
+            && let Some(details) = view.details().as_ref()
+        {
+            nodes.push(NodeInfo {
+                name: details.name().as_str().to_string(),
+                pid: details.process_id().value() as u32,
+            });
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| anyhow!("listing the nodes of run {run}: {e:?}"))?;
+    nodes.sort_by(|a, b| (&a.name, a.pid).cmp(&(&b.name, b.pid)));
+    Ok(nodes)
+}
+
+/// The runs with iceoryx2 resources on this machine (from the `imsl_<run>_` file prefixes).
+pub fn find_runs() -> BTreeSet<String> {
+    let mut runs = BTreeSet::new();
+    let root = iceoryx2::config::Config::default()
+        .global
+        .root_path()
+        .to_string();
+    for dir in ["/dev/shm".to_string(), root] {
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for entry in entries.flatten() {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if let Some(rest) = name.strip_prefix("imsl_")
+                && let Some((run, _)) = rest.split_once('_')
+                && crate::transport::validate_run_name(run).is_ok()
+            {
+                runs.insert(run.to_string());
+            }
+        }
+    }
+    runs
+}
+
+/// One topic of a run as `imsl topics` shows it.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct TopicInfo {
+    pub topic: Topic,
+    pub service: String,
+    pub publishers: usize,
+    pub subscribers: usize,
+    /// Names of the live nodes using the service.
+    pub nodes: Vec<String>,
+}
+
+fn open_counts<T: Message>(node: &Node<ipc::Service>, name: &ServiceName) -> Option<(usize, usize)> {
+    let service = node
+        .service_builder(name)
+        .publish_subscribe::<Wire<T>>()
+        .open()
+        .ok()?;
+    let d = service.dynamic_config();
+    Some((d.number_of_publishers(), d.number_of_subscribers()))
+}
+
+fn frame_counts(node: &Node<ipc::Service>, name: &ServiceName) -> Option<(usize, usize)> {
+    let service = node
+        .service_builder(name)
+        .publish_subscribe::<[u8]>()
+        .user_header::<Wire<FrameHeader>>()
+        .open()
+        .ok()?;
+    let d = service.dynamic_config();
+    Some((d.number_of_publishers(), d.number_of_subscribers()))
+}
+
+/// The topics of run `run` that exist, with their port counts and nodes.
+pub fn run_topics(run: &str) -> Result<Vec<TopicInfo>> {
+    let config = run_config(run)?;
+    // Which nodes use which service.
+    let mut users: BTreeMap<String, Vec<String>> = BTreeMap::new();
+    ipc::Service::list(&config, |details| {
+        let name = details.static_details.name().to_string();
+        if let Some(dynamic) = &details.dynamic_details {
+            let entry = users.entry(name).or_default();
+            for node in &dynamic.nodes {
+                if let NodeState::Alive(view) = node
+                    && let Some(d) = view.details().as_ref()
+                {
+                    let n = d.name().as_str().to_string();
+                    if !entry.contains(&n) {
+                        entry.push(n);
+                    }
+                }
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| anyhow!("listing the services of run {run}: {e:?}"))?;
+    let node = NodeBuilder::new()
+        .name(&NodeName::new("topics").map_err(|e| anyhow!("node name: {e:?}"))?)
+        .config(&config)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| anyhow!("opening run {run}: {e:?}"))?;
+    let mut topics = Vec::new();
+    for topic in Topic::ALL {
+        let service = topic.service_name(run);
+        if !users.contains_key(&service) {
+            continue;
+        }
+        let name = ServiceName::new(&service).map_err(|e| anyhow!("{service}: {e:?}"))?;
+        let counts = match topic {
+            Topic::ActuatorState => open_counts::<ActuatorState>(&node, &name),
+            Topic::Frame => frame_counts(&node, &name),
+            Topic::Features => open_counts::<FeatureSet>(&node, &name),
+            Topic::Belief => open_counts::<Belief>(&node, &name),
+            Topic::Command => open_counts::<Command>(&node, &name),
+        };
+        let Some((publishers, subscribers)) = counts else {
+            continue;
+        };
+        let mut nodes = users.remove(&service).unwrap_or_default();
+        nodes.retain(|n| n != "topics");
+        nodes.sort();
+        topics.push(TopicInfo {
+            topic,
+            service,
+            publishers,
+            subscribers,
+            nodes,
+        });
+    }
+    Ok(topics)
+}
+
+/// The `imsl topics` table of one run.
+pub fn topics_table(run: &str, nodes: &[NodeInfo], topics: &[TopicInfo]) -> String {
+    let mut s = String::new();
+    let list: Vec<String> = nodes
+        .iter()
+        .filter(|n| n.name != "topics")
+        .map(|n| format!("{} ({})", n.name, n.pid))
+        .collect();
+    s.push_str(&format!("run {run}: nodes {}\n", list.join(", ")));
+    s.push_str(&format!(
+        "  {:<30} {:>10} {:>11}  {}\n",
+        "topic", "publishers", "subscribers", "nodes"
+    ));
+    for t in topics {
+        s.push_str(&format!(
+            "  {:<30} {:>10} {:>11}  {}\n",
+            t.service,
+            t.publishers,
+            t.subscribers,
+            t.nodes.join(", ")
+        ));
+    }
+    s
+}
+
+/// `imsl topics [--run NAME]`.
+pub fn topics(args: &TopicsArgs) -> Result<ExitCode> {
+    crate::transport::quiet_iceoryx2_logs();
+    let runs: Vec<String> = match &args.run {
+        Some(run) => vec![run.clone()],
+        None => find_runs().into_iter().collect(),
+    };
+    if runs.is_empty() {
+        println!("no imsl runs on this machine");
+        return Ok(ExitCode::SUCCESS);
+    }
+    for run in runs {
+        let nodes = live_nodes(&run)?;
+        let topics = run_topics(&run)?;
+        if topics.is_empty() && args.run.is_some() {
+            bail!("run {run} has no topics (is it running?)");
+        }
+        print!("{}", topics_table(&run, &nodes, &topics));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Status.
+
+/// The `imsl status` text of a supervised run, `age` after its last update.
+pub fn status_text(s: &RunStatus, age: Duration, supervisor_alive: bool) -> String {
+    let mut t = String::new();
+    let state = if !supervisor_alive && !matches!(s.state.as_str(), "done" | "interrupted" | "failed") {
+        "supervisor gone".to_string()
+    } else {
+        s.state.clone()
+    };
+    t.push_str(&format!(
+        "run {}: {state}, cycle {}, {} aspects, M1 {:.6}, {} restarts (supervisor {}, updated {:.1} s ago)\n",
+        s.run,
+        s.cycle,
+        s.aspects,
+        s.m1,
+        s.restarts,
+        s.supervisor_pid,
+        age.as_secs_f64()
+    ));
+    if let Some(reason) = &s.reason {
+        t.push_str(&format!("  reason: {reason}\n"));
+    }
+    t.push_str(&format!(
+        "  {:<20} {:>8} {:<11} {:>8}  {:<11} {:<9} {:<10} {}\n",
+        "service", "pid", "state", "restarts", "policy", "cpus", "sched", "last exit"
+    ));
+    for svc in &s.services {
+        let cpus = svc
+            .affinity
+            .as_ref()
+            .map(|c| c.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(","))
+            .unwrap_or_else(|| "-".into());
+        t.push_str(&format!(
+            "  {:<20} {:>8} {:<11} {:>8}  {:<11} {:<9} {:<10} {}\n",
+            svc.service,
+            svc.pid.map_or("-".into(), |p| p.to_string()),
+            svc.state,
+            svc.restarts,
+            svc.restart_policy,
+            cpus,
+            svc.scheduling.as_deref().unwrap_or("-"),
+            svc.last_exit.as_deref().unwrap_or("-")
+        ));
+    }
+    t.push_str(&format!(
+        "  {:<20} {:>11} {:>12} {:>7}  {}\n",
+        "topic", "deadline ms", "last msg ms", "misses", "health"
+    ));
+    for topic in &s.topics {
+        t.push_str(&format!(
+            "  {:<20} {:>11} {:>12} {:>7}  {}\n",
+            topic.topic,
+            topic.deadline_ms,
+            topic
+                .last_ms_ago
+                .map_or("-".into(), |ms| ms.to_string()),
+            topic.misses,
+            if topic.stalled { "STALLED" } else { "ok" }
+        ));
+    }
+    t
+}
+
+/// `imsl status --run NAME`.
+pub fn status(args: &StatusArgs) -> Result<ExitCode> {
+    crate::transport::validate_run_name(&args.run)?;
+    let dir = args.dir.clone().or_else(|| status::registered_dir(&args.run));
+    let Some(dir) = dir else {
+        // No supervisor: a process set started by hand or by systemd.
+        let nodes = live_nodes(&args.run)?;
+        if nodes.is_empty() {
+            bail!(
+                "run {}: no supervisor registered and no live process (give --dir RUN_DIR for a finished run)",
+                args.run
+            );
+        }
+        let list: Vec<String> = nodes
+            .iter()
+            .map(|n| format!("{} ({})", n.name, n.pid))
+            .collect();
+        println!(
+            "run {}: no supervisor; live processes: {}",
+            args.run,
+            list.join(", ")
+        );
+        return Ok(ExitCode::SUCCESS);
+    };
+    let s = status::read_status(&dir)
+        .with_context(|| format!("run {}: no status yet", args.run))?;
+    if s.run != args.run {
+        bail!("{} holds the status of run {}, not {}", dir.display(), s.run, args.run);
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&s).context("encoding the status")?);
+    } else {
+        let age = Duration::from_millis(status::unix_ms().saturating_sub(s.updated_unix_ms));
+        print!("{}", status_text(&s, age, status::pid_alive(s.supervisor_pid)));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frames_are_summarised_by_k_size_and_resolution() {
+        let mut h = FrameHeader {
+            width: 640,
+            height: 480,
+            theta: 0.5,
+            action: 3,
+            depth_scale: 0.001,
+            ..Default::default()
+        };
+        h.stamp.k = 12;
+        let line = summarize_frame(&h, 640 * 480 * 5);
+        assert_eq!(
+            line,
+            "k=12 frame 640x480 1536000 B theta=0.5000 action=3 depth_scale=0.001"
+        );
+    }
+
+    #[test]
+    fn messages_are_one_line_with_their_flags() {
+        let mut c = Command {
+            action: 5,
+            aspects: 4,
+            m1: 0.25,
+            ..Default::default()
+        };
+        c.stamp.k = 7;
+        c.stamp.flags = flags::DONE;
+        let line = summarize_command(&c);
+        assert!(line.starts_with("k=7 command action=5"), "{line}");
+        assert!(line.ends_with(" DONE"), "{line}");
+        let mut b = Belief {
+            count: 3,
+            ..Default::default()
+        };
+        b.probs[..3].copy_from_slice(&[0.1, 0.7, 0.2]);
+        let line = summarize_belief(&b);
+        assert!(line.contains("aspects=3 argmax=1 p=0.7000"), "{line}");
+        let state = ActuatorState {
+            action: NO_ACTION,
+            ..Default::default()
+        };
+        assert!(summarize_actuator_state(&state).contains("action=- fault=none"));
+        for line in [summarize_features(&FeatureSet::default()), line] {
+            assert!(!line.contains('\n'));
+        }
+    }
+
+    #[test]
+    fn rate_of_regular_arrivals() {
+        let t0 = Instant::now();
+        let times: VecDeque<Instant> = (0..11).map(|i| t0 + Duration::from_millis(10 * i)).collect();
+        let r = rate(&times).unwrap();
+        assert!((r.hz - 100.0).abs() < 1e-6, "{r:?}");
+        assert_eq!(r.min, Duration::from_millis(10));
+        assert_eq!(r.window, 11);
+        assert!(r.std_dev < Duration::from_micros(1));
+        assert!(rate(&VecDeque::from(vec![t0])).is_none());
+    }
+
+    #[test]
+    fn unknown_topics_list_the_known_ones() {
+        let e = parse_topic("frames").unwrap_err().to_string();
+        assert!(e.contains("actuator_state, frame, features, belief, command"), "{e}");
+    }
+}

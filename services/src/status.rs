@@ -1,0 +1,162 @@
+//! The status of a supervised run: what the supervisor writes to `status.json` in the run folder
+//! (atomically replaced several times a second) and `imsl status` reads, plus the registry that
+//! maps a run name to its run folder while the supervisor lives.
+
+use anyhow::{Context, Result};
+use imsl_common::snapshot::{Durability, write_replace};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The status file inside a run folder.
+pub const STATUS_FILE: &str = "status.json";
+
+/// One service of a supervised run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ServiceStatus {
+    pub service: String,
+    /// Process id while it runs.
+    pub pid: Option<u32>,
+    /// `starting`, `running`, `restarting`, `stalled`, `finished` or `failed`.
+    pub state: String,
+    pub restarts: u32,
+    /// How its last process ended (`exited with status 1`, `was killed by signal 9`).
+    pub last_exit: Option<String>,
+    /// `never` or `on-failure`.
+    pub restart_policy: String,
+    pub affinity: Option<Vec<usize>>,
+    /// `fifo:20` as in `--sched`.
+    pub scheduling: Option<String>,
+}
+
+/// One topic of a supervised run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TopicStatus {
+    pub topic: String,
+    pub deadline_ms: u64,
+    /// Milliseconds since its last message (`None`: none yet).
+    pub last_ms_ago: Option<u64>,
+    /// Deadlines missed so far.
+    pub misses: u64,
+    /// Whether it is past its deadline right now.
+    pub stalled: bool,
+}
+
+/// A supervised run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunStatus {
+    pub run: String,
+    /// `running`, `stalled` (some topic past its deadline), `done`, `interrupted`, `failed`.
+    pub state: String,
+    /// Why the run is stalled or failed, if it is.
+    pub reason: Option<String>,
+    pub supervisor_pid: u32,
+    pub started_unix_ms: u64,
+    pub updated_unix_ms: u64,
+    /// Cycles the monitor has seen (the next cycle's `k`).
+    pub cycle: u64,
+    pub aspects: u32,
+    pub m1: f64,
+    pub habituated_or_done: bool,
+    pub restarts: u64,
+    pub services: Vec<ServiceStatus>,
+    pub topics: Vec<TopicStatus>,
+}
+
+/// Milliseconds since the Unix epoch.
+pub fn unix_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_millis() as u64)
+        .unwrap_or(0)
+}
+
+/// Replaces `dir/status.json` with `status` (readers never see a partial file).
+pub fn write_status(dir: &Path, status: &RunStatus) -> Result<()> {
+    let text = serde_json::to_string_pretty(status).context("encoding the status")?;
+    let path = dir.join(STATUS_FILE);
+    write_replace(&path, text.as_bytes(), Durability::Process)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+/// Reads `dir/status.json`.
+pub fn read_status(dir: &Path) -> Result<RunStatus> {
+    let path = dir.join(STATUS_FILE);
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+}
+
+/// The folder of the run registry (`$TMPDIR/imsl-runs`).
+pub fn registry_dir() -> PathBuf {
+    std::env::temp_dir().join("imsl-runs")
+}
+
+/// Records that run `run` keeps its run folder at `dir` (absolute).
+pub fn register(run: &str, dir: &Path) -> Result<()> {
+    let reg = registry_dir();
+    std::fs::create_dir_all(&reg).with_context(|| format!("creating {}", reg.display()))?;
+    let dir = std::path::absolute(dir).with_context(|| format!("resolving {}", dir.display()))?;
+    let text = dir.display().to_string();
+    write_replace(&reg.join(run), text.as_bytes(), Durability::Process)
+        .with_context(|| format!("registering run {run}"))
+}
+
+/// Removes the registry entry of run `run`.
+pub fn unregister(run: &str) {
+    let _ = std::fs::remove_file(registry_dir().join(run));
+}
+
+/// The run folder registered for run `run`, if any.
+pub fn registered_dir(run: &str) -> Option<PathBuf> {
+    let text = std::fs::read_to_string(registry_dir().join(run)).ok()?;
+    Some(PathBuf::from(text.trim()))
+}
+
+/// Whether process `pid` exists.
+pub fn pid_alive(pid: u32) -> bool {
+    Path::new("/proc").join(pid.to_string()).exists()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn status_round_trips_through_its_file() {
+        let dir = std::env::temp_dir().join(format!("imsl-status-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let status = RunStatus {
+            run: "r".into(),
+            state: "running".into(),
+            reason: None,
+            supervisor_pid: 1,
+            started_unix_ms: 2,
+            updated_unix_ms: 3,
+            cycle: 4,
+            aspects: 5,
+            m1: 0.5,
+            habituated_or_done: false,
+            restarts: 6,
+            services: vec![ServiceStatus {
+                service: "camera".into(),
+                pid: Some(7),
+                state: "running".into(),
+                restarts: 0,
+                last_exit: None,
+                restart_policy: "on-failure".into(),
+                affinity: Some(vec![0]),
+                scheduling: None,
+            }],
+            topics: vec![TopicStatus {
+                topic: "frame".into(),
+                deadline_ms: 100,
+                last_ms_ago: Some(3),
+                misses: 1,
+                stalled: false,
+            }],
+        };
+        write_status(&dir, &status).unwrap();
+        assert_eq!(read_status(&dir).unwrap(), status);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
