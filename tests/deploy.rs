@@ -59,7 +59,9 @@ impl LiveRun {
         let files = leftover_files(&self.run).expect("list leftovers");
         assert!(files.is_empty(), "run {} left {files:?}", self.run);
         assert!(
-            !imsl_services::status::registry_dir().join(&self.run).exists(),
+            !imsl_services::status::registry_dir()
+                .join(&self.run)
+                .exists(),
             "the registry entry of {} remained",
             self.run
         );
@@ -91,7 +93,11 @@ fn status_json(run: &str) -> Option<serde_json::Value> {
 }
 
 /// Polls the run's status until `pred` holds; fails the test after [`PATIENCE`].
-fn wait_status(run: &str, what: &str, pred: impl Fn(&serde_json::Value) -> bool) -> serde_json::Value {
+fn wait_status(
+    run: &str,
+    what: &str,
+    pred: impl Fn(&serde_json::Value) -> bool,
+) -> serde_json::Value {
     let start = Instant::now();
     loop {
         if let Some(s) = status_json(run)
@@ -137,7 +143,13 @@ fn introspection_commands_observe_a_live_run() {
     let s = wait_status(&run, "the first cycles", |s| {
         s["state"] == "running" && s["cycle"].as_u64() > Some(2)
     });
-    for name in ["camera", "feature-extraction", "aspect-inference", "learner", "actuator"] {
+    for name in [
+        "camera",
+        "feature-extraction",
+        "aspect-inference",
+        "learner",
+        "actuator",
+    ] {
         assert!(pid(&s, name) > 0);
         assert_eq!(service(&s, name)["state"], "running", "{s}");
     }
@@ -159,12 +171,24 @@ fn introspection_commands_observe_a_live_run() {
             .unwrap_or_else(|| panic!("no {t} in\n{out}"));
         let cols: Vec<&str> = line.split_whitespace().collect();
         assert_eq!(cols[1], "1", "publishers of {t}: {line}");
-        assert!(cols[2].parse::<usize>().unwrap() >= subs, "subscribers of {t}: {line}");
+        assert!(
+            cols[2].parse::<usize>().unwrap() >= subs,
+            "subscribers of {t}: {line}"
+        );
     }
     assert!(out.contains("camera ("), "{out}");
 
     // echo: frames as summaries with k, size and resolution; k increases.
-    let (ok, out, err) = stdout_of(&["echo", "frame", "--run", &run, "--count", "3", "--timeout", "60"]);
+    let (ok, out, err) = stdout_of(&[
+        "echo",
+        "frame",
+        "--run",
+        &run,
+        "--count",
+        "3",
+        "--timeout",
+        "60",
+    ]);
     assert!(ok, "{err}");
     let lines: Vec<&str> = out.lines().collect();
     assert_eq!(lines.len(), 3, "{out}");
@@ -179,12 +203,34 @@ fn introspection_commands_observe_a_live_run() {
         assert_eq!(parts[3].parse::<usize>().unwrap(), w * h * 5, "{line}");
     }
     assert!(ks.windows(2).all(|p| p[0] < p[1]), "{ks:?}");
-    let (ok, out, err) = stdout_of(&["echo", "command", "--run", &run, "--count", "2", "--timeout", "60"]);
+    let (ok, out, err) = stdout_of(&[
+        "echo",
+        "command",
+        "--run",
+        &run,
+        "--count",
+        "2",
+        "--timeout",
+        "60",
+    ]);
     assert!(ok, "{err}");
-    assert!(out.lines().all(|l| l.contains(" command action=") && l.contains("m1=")), "{out}");
+    assert!(
+        out.lines()
+            .all(|l| l.contains(" command action=") && l.contains("m1=")),
+        "{out}"
+    );
 
     // hz: a positive rate over a window.
-    let (ok, out, err) = stdout_of(&["hz", "actuator_state", "--run", &run, "--count", "3", "--timeout", "60"]);
+    let (ok, out, err) = stdout_of(&[
+        "hz",
+        "actuator_state",
+        "--run",
+        &run,
+        "--count",
+        "3",
+        "--timeout",
+        "60",
+    ]);
     assert!(ok, "{err}");
     let rates: Vec<f64> = out
         .lines()
@@ -196,8 +242,14 @@ fn introspection_commands_observe_a_live_run() {
     // status as text: the table of services and topics.
     let (ok, out, err) = stdout_of(&["status", "--run", &run]);
     assert!(ok, "{err}");
-    assert!(out.starts_with(&format!("run {run}: running, cycle ")), "{out}");
-    assert!(out.contains("feature-extraction") && out.contains("actuator_state"), "{out}");
+    assert!(
+        out.starts_with(&format!("run {run}: running, cycle ")),
+        "{out}"
+    );
+    assert!(
+        out.contains("feature-extraction") && out.contains("actuator_state"),
+        "{out}"
+    );
 
     // The observers did not disturb the run: it is still progressing.
     let before = s["cycle"].as_u64().unwrap();
@@ -230,9 +282,19 @@ fn a_stopped_service_misses_its_deadline_and_is_handled_by_its_policy() {
     let s = wait_status(&run, "the learner stall", |s| s["state"] == "stalled");
     assert_eq!(topic(&s, "command")["stalled"], true, "{s}");
     assert!(topic(&s, "command")["misses"].as_u64() >= Some(1), "{s}");
-    assert!(s["reason"].as_str().unwrap_or("").starts_with("learner: no command"), "{s}");
+    assert!(
+        s["reason"]
+            .as_str()
+            .unwrap_or("")
+            .starts_with("learner: no command"),
+        "{s}"
+    );
     assert_eq!(service(&s, "learner")["state"], "stalled", "{s}");
-    assert_eq!(pid(&s, "learner"), learner, "a never-restart service is left alone");
+    assert_eq!(
+        pid(&s, "learner"),
+        learner,
+        "a never-restart service is left alone"
+    );
     let (_, text, _) = stdout_of(&["status", "--run", &run]);
     assert!(text.contains("STALLED"), "{text}");
 
@@ -246,9 +308,15 @@ fn a_stopped_service_misses_its_deadline_and_is_handled_by_its_policy() {
     signal(camera, "STOP");
     let s = wait_status(&run, "the camera restart", |s| {
         service(s, "camera")["restarts"].as_u64() >= Some(1)
-            && service(s, "camera")["pid"].as_u64().is_some_and(|p| p as u32 != camera)
+            && service(s, "camera")["pid"]
+                .as_u64()
+                .is_some_and(|p| p as u32 != camera)
     });
-    assert_eq!(service(&s, "camera")["last_exit"], "was killed by signal 9", "{s}");
+    assert_eq!(
+        service(&s, "camera")["last_exit"],
+        "was killed by signal 9",
+        "{s}"
+    );
     wait_status(&run, "progress after the restart", |s| {
         s["state"] == "running" && s["cycle"].as_u64() > Some(cycle + 5)
     });
@@ -315,7 +383,10 @@ fn deploy_systemd_writes_a_unit_per_service_and_a_target() {
         out.to_str().unwrap(),
     ]);
     assert!(ok, "{err}");
-    assert!(stdout.contains("systemctl enable --now imsl-room.target"), "{stdout}");
+    assert!(
+        stdout.contains("systemctl enable --now imsl-room.target"),
+        "{stdout}"
+    );
     let mut names: Vec<String> = std::fs::read_dir(&out)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
@@ -342,7 +413,10 @@ fn invalid_launch_files_fail_with_the_key_and_the_file() {
     assert!(!ok);
     let line = err.trim();
     assert!(!line.contains('\n') && !line.contains("panicked"), "{err}");
-    assert!(line.contains("services.camera.affinity") && line.contains("bad.toml"), "{err}");
+    assert!(
+        line.contains("services.camera.affinity") && line.contains("bad.toml"),
+        "{err}"
+    );
     // A service refuses a file whose run has no name.
     std::fs::write(&file, "[run]\nworld = \"room\"\n").unwrap();
     let (ok, _, err) = stdout_of(&["node", "camera", "--launch", file.to_str().unwrap()]);

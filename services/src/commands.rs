@@ -3,10 +3,10 @@
 use crate::cli::{
     BlobsArgs, Command, Deploy, Experiment, LaunchArgs, Mode, RenderArgs, RunArgs, SystemdArgs,
 };
-use crate::launch::Launch;
 use crate::config::RunSpec;
 use crate::finish::write_outputs;
 use crate::inproc::run_inproc;
+use crate::launch::Launch;
 use crate::monitor::Progress;
 use anyhow::{Context, Result};
 use imsl_common::perception::blobs::{BlobDetector, GrayF32, LogParams, reference_blob_log};
@@ -159,13 +159,10 @@ fn supervise(launch: &Launch, name: &str, quiet: bool) -> Result<ExitCode> {
     let run = launch.run(name)?;
     let line = ProgressLine::new(quiet);
     let dir = launch.run_dir();
-    let supervised = crate::supervisor::run_processes(
-        &run,
-        launch,
-        &dir,
-        &mut |p| line.update(p),
-        &mut |m| line.log(m),
-    )?;
+    let supervised =
+        crate::supervisor::run_processes(&run, launch, &dir, &mut |p| line.update(p), &mut |m| {
+            line.log(m)
+        })?;
     line.finish();
     if supervised.interrupted {
         eprintln!("imsl: interrupted; writing the outputs so far");
@@ -203,10 +200,13 @@ fn deploy_systemd(args: &SystemdArgs) -> Result<ExitCode> {
     let launch_path = std::fs::canonicalize(&args.file)
         .with_context(|| format!("resolving {}", args.file.display()))?;
     let exe = match &args.exe {
-        Some(exe) => std::path::absolute(exe).with_context(|| format!("resolving {}", exe.display()))?,
+        Some(exe) => {
+            std::path::absolute(exe).with_context(|| format!("resolving {}", exe.display()))?
+        }
         None => std::env::current_exe().context("locating the imsl executable")?,
     };
-    let units = crate::deploy::systemd_units(&launch, &name, &launch_path, &exe, args.user.as_deref());
+    let units =
+        crate::deploy::systemd_units(&launch, &name, &launch_path, &exe, args.user.as_deref());
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     for unit in &units {

@@ -139,13 +139,7 @@ mod tests {
             // Fixed paths, so the files do not depend on where the repository is checked out.
             let path = PathBuf::from(format!("/etc/imsl/{example}.toml"));
             let user = (example == "ptu-replay").then_some("imsl");
-            let units = systemd_units(
-                &launch,
-                &run,
-                &path,
-                Path::new("/usr/local/bin/imsl"),
-                user,
-            );
+            let units = systemd_units(&launch, &run, &path, Path::new("/usr/local/bin/imsl"), user);
             let dir = root.join("tests/golden").join(example);
             if bless {
                 std::fs::create_dir_all(&dir).unwrap();
@@ -166,9 +160,14 @@ mod tests {
                     std::fs::write(&file, &unit.text).unwrap();
                     continue;
                 }
-                let golden = std::fs::read_to_string(&file)
-                    .unwrap_or_else(|e| panic!("{}: {e} (bless with IMSL_BLESS=1)", file.display()));
-                assert_eq!(unit.text, golden, "{} differs from its golden file", unit.name);
+                let golden = std::fs::read_to_string(&file).unwrap_or_else(|e| {
+                    panic!("{}: {e} (bless with IMSL_BLESS=1)", file.display())
+                });
+                assert_eq!(
+                    unit.text, golden,
+                    "{} differs from its golden file",
+                    unit.name
+                );
             }
             if !bless {
                 assert_eq!(names, expected, "unit files of {example}");
@@ -192,7 +191,13 @@ mod tests {
         )
         .unwrap();
         let units = systemd_units(&launch, "x", Path::new("/l.toml"), Path::new("/imsl"), None);
-        let find = |s: Service| &units.iter().find(|u| u.name == unit_name("x", s)).unwrap().text;
+        let find = |s: Service| {
+            &units
+                .iter()
+                .find(|u| u.name == unit_name("x", s))
+                .unwrap()
+                .text
+        };
         let camera = find(Service::Camera);
         assert!(camera.contains("\nRestart=no\n"), "{camera}");
         assert!(!camera.contains("StartLimitBurst"), "{camera}");
@@ -209,7 +214,10 @@ mod tests {
             "CPUSchedulingPriority=7",
             "RestartPreventExitStatus=78",
         ] {
-            assert!(learner.lines().any(|l| l == line), "{line} missing:\n{learner}");
+            assert!(
+                learner.lines().any(|l| l == line),
+                "{line} missing:\n{learner}"
+            );
         }
         let target = &units.last().unwrap();
         assert_eq!(target.name, "imsl-x.target");

@@ -170,7 +170,10 @@ impl HealthWatch {
         };
         if ready_rx.recv().is_err() {
             // The thread ended before attaching: its error says why.
-            return Err(watch.join().err().unwrap_or_else(|| anyhow!("health watch ended")));
+            return Err(watch
+                .join()
+                .err()
+                .unwrap_or_else(|| anyhow!("health watch ended")));
         }
         Ok(watch)
     }

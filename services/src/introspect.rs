@@ -14,7 +14,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use imsl_common::msg::{
-    ActuatorState, Belief, Command, FeatureSet, Fault, FrameHeader, NO_ACTION, Stamp, Topic, flags,
+    ActuatorState, Belief, Command, Fault, FeatureSet, FrameHeader, NO_ACTION, Stamp, Topic, flags,
 };
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::io::Write;
@@ -31,7 +31,10 @@ const RECV_POLL: Duration = Duration::from_millis(100);
 pub fn parse_topic(name: &str) -> Result<Topic> {
     Topic::from_name(name).ok_or_else(|| {
         let names: Vec<&str> = Topic::ALL.iter().map(|t| t.name()).collect();
-        anyhow!("unknown topic '{name}': expected one of {}", names.join(", "))
+        anyhow!(
+            "unknown topic '{name}': expected one of {}",
+            names.join(", ")
+        )
     })
 }
 
@@ -41,7 +44,8 @@ pub fn parse_topic(name: &str) -> Result<Topic> {
 fn stamp_text(stamp: &Stamp) -> String {
     let mut s = format!("k={}", stamp.k);
     if stamp.t_ns != 0 {
-        let _ = std::fmt::Write::write_fmt(&mut s, format_args!(" t={:.6}s", stamp.t_ns as f64 * 1e-9));
+        let _ =
+            std::fmt::Write::write_fmt(&mut s, format_args!(" t={:.6}s", stamp.t_ns as f64 * 1e-9));
     }
     s
 }
@@ -276,21 +280,13 @@ pub fn observe(
 ) -> Result<ObserveEnd> {
     let transport = Transport::open(run, node)?;
     let end = match topic {
-        Topic::ActuatorState => small::<ActuatorState>(
-            &transport,
-            idle,
-            summarize_actuator_state,
-            |m| m.stamp,
-            on,
-        ),
+        Topic::ActuatorState => {
+            small::<ActuatorState>(&transport, idle, summarize_actuator_state, |m| m.stamp, on)
+        }
         Topic::Frame => frames(&transport, idle, on),
-        Topic::Features => small::<FeatureSet>(
-            &transport,
-            idle,
-            summarize_features,
-            |m| m.stamp,
-            on,
-        ),
+        Topic::Features => {
+            small::<FeatureSet>(&transport, idle, summarize_features, |m| m.stamp, on)
+        }
         Topic::Belief => small::<Belief>(&transport, idle, summarize_belief, |m| m.stamp, on),
         Topic::Command => small::<Command>(&transport, idle, summarize_command, |m| m.stamp, on),
     }?;
@@ -304,7 +300,10 @@ fn observe_in_background(
     topic: Topic,
     node: &'static str,
     idle: Option<Duration>,
-) -> (Receiver<Observation>, std::thread::JoinHandle<Result<ObserveEnd>>) {
+) -> (
+    Receiver<Observation>,
+    std::thread::JoinHandle<Result<ObserveEnd>>,
+) {
     let (tx, rx): (SyncSender<Observation>, Receiver<Observation>) = sync_channel(LINE_BUFFER);
     let run = run.to_string();
     let handle = std::thread::spawn(move || {
@@ -350,7 +349,10 @@ pub fn echo(args: &EchoArgs) -> Result<ExitCode> {
         if obs.line.is_empty() {
             continue;
         }
-        if writeln!(out, "{}", obs.line).and_then(|()| out.flush()).is_err() {
+        if writeln!(out, "{}", obs.line)
+            .and_then(|()| out.flush())
+            .is_err()
+        {
             // A closed pipe (`| head`): stop quietly.
             break;
         }
@@ -390,7 +392,11 @@ pub fn rate(times: &VecDeque<Instant>) -> Option<Rate> {
     let min = gaps.iter().copied().fold(f64::INFINITY, f64::min);
     let max = gaps.iter().copied().fold(0.0, f64::max);
     Some(Rate {
-        hz: if mean > 0.0 { 1.0 / mean } else { f64::INFINITY },
+        hz: if mean > 0.0 {
+            1.0 / mean
+        } else {
+            f64::INFINITY
+        },
         min: Duration::from_secs_f64(min),
         max: Duration::from_secs_f64(max),
         std_dev: Duration::from_secs_f64(var.sqrt()),
@@ -518,7 +524,10 @@ pub struct TopicInfo {
     pub nodes: Vec<String>,
 }
 
-fn open_counts<T: Message>(node: &Node<ipc::Service>, name: &ServiceName) -> Option<(usize, usize)> {
+fn open_counts<T: Message>(
+    node: &Node<ipc::Service>,
+    name: &ServiceName,
+) -> Option<(usize, usize)> {
     let service = node
         .service_builder(name)
         .publish_subscribe::<Wire<T>>()
@@ -652,11 +661,12 @@ pub fn topics(args: &TopicsArgs) -> Result<ExitCode> {
 /// The `imsl status` text of a supervised run, `age` after its last update.
 pub fn status_text(s: &RunStatus, age: Duration, supervisor_alive: bool) -> String {
     let mut t = String::new();
-    let state = if !supervisor_alive && !matches!(s.state.as_str(), "done" | "interrupted" | "failed") {
-        "supervisor gone".to_string()
-    } else {
-        s.state.clone()
-    };
+    let state =
+        if !supervisor_alive && !matches!(s.state.as_str(), "done" | "interrupted" | "failed") {
+            "supervisor gone".to_string()
+        } else {
+            s.state.clone()
+        };
     t.push_str(&format!(
         "run {}: {state}, cycle {}, {} aspects, M1 {:.6}, {} restarts (supervisor {}, updated {:.1} s ago)\n",
         s.run,
@@ -678,7 +688,12 @@ pub fn status_text(s: &RunStatus, age: Duration, supervisor_alive: bool) -> Stri
         let cpus = svc
             .affinity
             .as_ref()
-            .map(|c| c.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(","))
+            .map(|c| {
+                c.iter()
+                    .map(|x| x.to_string())
+                    .collect::<Vec<_>>()
+                    .join(",")
+            })
             .unwrap_or_else(|| "-".into());
         t.push_str(&format!(
             "  {:<20} {:>8} {:<11} {:>8}  {:<11} {:<9} {:<10} {}\n",
@@ -701,9 +716,7 @@ pub fn status_text(s: &RunStatus, age: Duration, supervisor_alive: bool) -> Stri
             "  {:<20} {:>11} {:>12} {:>7}  {}\n",
             topic.topic,
             topic.deadline_ms,
-            topic
-                .last_ms_ago
-                .map_or("-".into(), |ms| ms.to_string()),
+            topic.last_ms_ago.map_or("-".into(), |ms| ms.to_string()),
             topic.misses,
             if topic.stalled { "STALLED" } else { "ok" }
         ));
@@ -714,7 +727,10 @@ pub fn status_text(s: &RunStatus, age: Duration, supervisor_alive: bool) -> Stri
 /// `imsl status --run NAME`.
 pub fn status(args: &StatusArgs) -> Result<ExitCode> {
     crate::transport::validate_run_name(&args.run)?;
-    let dir = args.dir.clone().or_else(|| status::registered_dir(&args.run));
+    let dir = args
+        .dir
+        .clone()
+        .or_else(|| status::registered_dir(&args.run));
     let Some(dir) = dir else {
         // No supervisor: a process set started by hand or by systemd.
         let nodes = live_nodes(&args.run)?;
@@ -735,16 +751,27 @@ pub fn status(args: &StatusArgs) -> Result<ExitCode> {
         );
         return Ok(ExitCode::SUCCESS);
     };
-    let s = status::read_status(&dir)
-        .with_context(|| format!("run {}: no status yet", args.run))?;
+    let s =
+        status::read_status(&dir).with_context(|| format!("run {}: no status yet", args.run))?;
     if s.run != args.run {
-        bail!("{} holds the status of run {}, not {}", dir.display(), s.run, args.run);
+        bail!(
+            "{} holds the status of run {}, not {}",
+            dir.display(),
+            s.run,
+            args.run
+        );
     }
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&s).context("encoding the status")?);
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&s).context("encoding the status")?
+        );
     } else {
         let age = Duration::from_millis(status::unix_ms().saturating_sub(s.updated_unix_ms));
-        print!("{}", status_text(&s, age, status::pid_alive(s.supervisor_pid)));
+        print!(
+            "{}",
+            status_text(&s, age, status::pid_alive(s.supervisor_pid))
+        );
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -804,7 +831,9 @@ mod tests {
     #[test]
     fn rate_of_regular_arrivals() {
         let t0 = Instant::now();
-        let times: VecDeque<Instant> = (0..11).map(|i| t0 + Duration::from_millis(10 * i)).collect();
+        let times: VecDeque<Instant> = (0..11)
+            .map(|i| t0 + Duration::from_millis(10 * i))
+            .collect();
         let r = rate(&times).unwrap();
         assert!((r.hz - 100.0).abs() < 1e-6, "{r:?}");
         assert_eq!(r.min, Duration::from_millis(10));
@@ -816,6 +845,9 @@ mod tests {
     #[test]
     fn unknown_topics_list_the_known_ones() {
         let e = parse_topic("frames").unwrap_err().to_string();
-        assert!(e.contains("actuator_state, frame, features, belief, command"), "{e}");
+        assert!(
+            e.contains("actuator_state, frame, features, belief, command"),
+            "{e}"
+        );
     }
 }

@@ -654,8 +654,7 @@ impl Validator<'_> {
             window: self.positive("run.window", run.window.unwrap_or(defaults.common.window))?,
             initial_reward: self.positive(
                 "run.initial_reward",
-                run.initial_reward
-                    .unwrap_or(defaults.common.initial_reward),
+                run.initial_reward.unwrap_or(defaults.common.initial_reward),
             )?,
             reading,
             threshold: self.positive(
@@ -801,7 +800,11 @@ impl Validator<'_> {
         let affinity = match affinity {
             None => fallback.affinity.clone(),
             Some(values) => Some(CpuSet::from_values(&values).map_err(|expected| {
-                self.invalid(&format!("{prefix}.affinity"), format!("{values:?}"), &expected)
+                self.invalid(
+                    &format!("{prefix}.affinity"),
+                    format!("{values:?}"),
+                    &expected,
+                )
             })?),
         };
         let scheduling = match scheduling {
@@ -855,7 +858,11 @@ impl Validator<'_> {
                 )),
             }
         };
-        let initial = ms("initial_backoff_ms", r.initial_backoff_ms, DEFAULT_BACKOFF.initial)?;
+        let initial = ms(
+            "initial_backoff_ms",
+            r.initial_backoff_ms,
+            DEFAULT_BACKOFF.initial,
+        )?;
         let max = ms(
             "max_backoff_ms",
             r.max_backoff_ms,
@@ -1010,13 +1017,31 @@ mod tests {
             ("[run]\nmax_actions = 0", "run.max_actions"),
             ("[run]\nname = \"no spaces\"", "run.name"),
             ("[run]\nworld = \"missing.toml\"", "run.world"),
-            ("[services.camera]\ndriver = \"ptu:/dev/ttyUSB0\"", "services.camera.driver"),
-            ("[services.actuator]\ndriver = \"warp:9\"", "services.actuator.driver"),
-            ("[services.learner]\ndriver = \"sim\"", "services.learner.driver"),
+            (
+                "[services.camera]\ndriver = \"ptu:/dev/ttyUSB0\"",
+                "services.camera.driver",
+            ),
+            (
+                "[services.actuator]\ndriver = \"warp:9\"",
+                "services.actuator.driver",
+            ),
+            (
+                "[services.learner]\ndriver = \"sim\"",
+                "services.learner.driver",
+            ),
             ("[services.camrea]\n", "services.camrea"),
-            ("[services.camera]\naffinity = [0, 0]", "services.camera.affinity"),
-            ("[services.camera]\naffinity = [-1]", "services.camera.affinity"),
-            ("[services.camera]\naffinity = []", "services.camera.affinity"),
+            (
+                "[services.camera]\naffinity = [0, 0]",
+                "services.camera.affinity",
+            ),
+            (
+                "[services.camera]\naffinity = [-1]",
+                "services.camera.affinity",
+            ),
+            (
+                "[services.camera]\naffinity = []",
+                "services.camera.affinity",
+            ),
             (
                 "[services.camera]\nscheduling = { policy = \"fifo\", priority = 100 }",
                 "services.camera.scheduling.priority",
@@ -1046,7 +1071,10 @@ mod tests {
                 "services.learner.restart.backoff",
             ),
             ("[health]\ndeadline_ms = 1", "health.deadline_ms"),
-            ("[health.deadlines]\nframes = 100", "health.deadlines.frames"),
+            (
+                "[health.deadlines]\nframes = 100",
+                "health.deadlines.frames",
+            ),
             ("[health.deadlines]\nframe = 0", "health.deadlines.frame"),
         ];
         let wrong: Vec<String> = cases
@@ -1097,7 +1125,9 @@ mod tests {
             if path.extension().is_some_and(|e| e == "toml") {
                 let launch = Launch::load(&path).unwrap_or_else(|e| panic!("{e}"));
                 let name = launch.name.clone().expect("examples name their run");
-                launch.run(&name).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
+                launch
+                    .run(&name)
+                    .unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
                 seen += 1;
             }
         }

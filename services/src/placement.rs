@@ -64,8 +64,7 @@ pub fn apply_scheduling(s: &Scheduling) -> Result<Option<String>, PlacementError
         Some(libc::EPERM) => format!(
             "not permitted ({}); it needs CAP_SYS_NICE or an RLIMIT_RTPRIO of at least {} \
              (`ulimit -r`, limits.conf `rtprio`), or a systemd unit",
-            err,
-            s.priority
+            err, s.priority
         ),
         _ => err.to_string(),
     };

@@ -10,7 +10,7 @@
 
 use crate::cli::Service;
 use crate::config::Run;
-use crate::health::{HealthEvent, HealthWatch};
+use crate::health::{HealthEvent, HealthWatch, producer};
 use crate::inproc::{RunResult, monitor};
 use crate::launch::{EXIT_CONFIG, Launch, Restart, ServicePlan};
 use crate::monitor::{Monitor, Progress};
@@ -211,6 +211,12 @@ impl Children {
         }
     }
 
+    /// The output of `service` flows again; whether it had been reported stalled.
+    fn recovered(&mut self, service: Service) -> bool {
+        self.slot_mut(service)
+            .is_some_and(|slot| std::mem::replace(&mut slot.stalled, false))
+    }
+
     fn all_finished(&self) -> bool {
         self.slots.iter().all(|s| s.finished)
     }
@@ -401,26 +407,6 @@ impl RunState {
     }
 }
 
-fn describe_stall(event: &HealthEvent) -> Option<(String, Option<Service>)> {
-    match event {
-        HealthEvent::Stalled {
-            topic,
-            silent,
-            deadline,
-            suspect,
-        } => Some((
-            format!(
-                "no {} for {:.1} s, deadline {} ms",
-                topic.name(),
-                silent.as_secs_f64(),
-                deadline.as_millis()
-            ),
-            *suspect,
-        )),
-        HealthEvent::Recovered { .. } => None,
-    }
-}
-
 fn supervise(
     run: &Run,
     launch: &Launch,
@@ -501,17 +487,26 @@ fn supervise(
                 if done {
                     continue;
                 }
-                match describe_stall(&event) {
-                    Some((why, suspect)) => {
-                        if let Some(service) = suspect {
-                            state.stall = Some(format!("{}: {why}", service.name()));
-                            children.stalled(service, log, &why);
-                        } else {
-                            log(&format!("health: {why}"));
-                        }
+                match event {
+                    HealthEvent::Stalled {
+                        topic,
+                        silent,
+                        deadline,
+                        suspect: Some(service),
+                    } => {
+                        let why = format!(
+                            "no {} for {:.1} s, deadline {} ms",
+                            topic.name(),
+                            silent.as_secs_f64(),
+                            deadline.as_millis()
+                        );
+                        state.stall = Some(format!("{}: {why}", service.name()));
+                        children.stalled(service, log, &why);
                     }
-                    None => {
-                        if let HealthEvent::Recovered { topic } = event {
+                    // Downstream of the stalled service: shown in the status, not logged.
+                    HealthEvent::Stalled { suspect: None, .. } => {}
+                    HealthEvent::Recovered { topic } => {
+                        if children.recovered(producer(topic)) {
                             log(&format!("health: {} has messages again", topic.name()));
                             state.stall = None;
                         }
