@@ -197,10 +197,17 @@ fn introspection_commands_observe_a_live_run() {
         let parts: Vec<&str> = line.split_whitespace().collect();
         assert!(parts[0].starts_with("k="), "{line}");
         ks.push(parts[0][2..].parse::<u64>().unwrap());
-        assert_eq!(parts[1], "frame", "{line}");
-        let (w, h) = parts[2].split_once('x').expect("WxH");
+        // Every published message carries its publish time (CLOCK_MONOTONIC seconds).
+        let t: f64 = parts[1]
+            .strip_prefix("t=")
+            .and_then(|t| t.strip_suffix('s'))
+            .and_then(|t| t.parse().ok())
+            .unwrap_or_else(|| panic!("no publish time in {line}"));
+        assert!(t > 0.0, "{line}");
+        assert_eq!(parts[2], "frame", "{line}");
+        let (w, h) = parts[3].split_once('x').expect("WxH");
         let (w, h): (usize, usize) = (w.parse().unwrap(), h.parse().unwrap());
-        assert_eq!(parts[3].parse::<usize>().unwrap(), w * h * 5, "{line}");
+        assert_eq!(parts[4].parse::<usize>().unwrap(), w * h * 5, "{line}");
     }
     assert!(ks.windows(2).all(|p| p[0] < p[1]), "{ks:?}");
     let (ok, out, err) = stdout_of(&[
