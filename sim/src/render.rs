@@ -252,6 +252,42 @@ impl Renderer {
         header: &mut FrameHeader,
         payload: &mut [u8],
     ) {
+        self.render_with(theta, seed, k, header, payload, Renderer::render_row);
+    }
+
+    /// [`Renderer::render_into`] through the plain per-pixel passes it was first written with
+    /// (scalar loops with bounds checks, one column at a time). The bytes are identical (tested);
+    /// kept as the oracle of that test and as the baseline of the render and chain benches.
+    ///
+    /// # Panics
+    /// As [`Renderer::render_into`].
+    pub fn render_into_reference(
+        &self,
+        theta: f64,
+        seed: u64,
+        k: u64,
+        header: &mut FrameHeader,
+        payload: &mut [u8],
+    ) {
+        self.render_with(
+            theta,
+            seed,
+            k,
+            header,
+            payload,
+            Renderer::render_row_reference,
+        );
+    }
+
+    fn render_with(
+        &self,
+        theta: f64,
+        seed: u64,
+        k: u64,
+        header: &mut FrameHeader,
+        payload: &mut [u8],
+        row: RowFn,
+    ) {
         let format = self.format();
         header.width = format.width;
         header.height = format.height;
@@ -265,13 +301,19 @@ impl Renderer {
         let (rgb, depth) = layout.split_mut(payload);
         let job = self.frame_job(theta, seed, k);
         let w = layout.width as usize;
-        rgb.par_chunks_mut(3 * w)
-            .zip(depth.par_chunks_mut(2 * w))
+        // Bands of rows per task: every row's bytes depend only on the row, so the result does
+        // not depend on how the bands are scheduled.
+        let band = ROW_BAND.min(layout.height.max(1) as usize);
+        rgb.par_chunks_mut(3 * w * band)
+            .zip(depth.par_chunks_mut(2 * w * band))
             .enumerate()
             .for_each_init(
                 || RowScratch::new(w),
-                |scratch, (j, (rgb_row, depth_row))| {
-                    self.render_row(&job, j, scratch, rgb_row, depth_row)
+                |scratch, (b, (rgb_band, depth_band))| {
+                    let rows = rgb_band.chunks_mut(3 * w).zip(depth_band.chunks_mut(2 * w));
+                    for (r, (rgb_row, depth_row)) in rows.enumerate() {
+                        row(self, &job, b * band + r, scratch, rgb_row, depth_row);
+                    }
                 },
             );
     }
@@ -386,13 +428,129 @@ impl Renderer {
         }
     }
 
+    /// Renders row `j` in passes over the row, each a loop over equal-length slices without
+    /// bounds checks that the compiler vectorizes (built for AVX-512 or AVX2 when the CPU has
+    /// them): the walls for every pixel, then each object only over the columns its bounding
+    /// box covers (`f64` geometry), then shading, then the noise hashes, then noisy values and
+    /// quantization, then the interleaved output. The arithmetic is that of
+    /// [`Renderer::render_row_reference`], operation for operation, so the bytes are identical.
+    fn render_row(
+        &self,
+        job: &FrameJob<'_>,
+        j: usize,
+        sc: &mut RowScratch,
+        rgb: &mut [u8],
+        depth: &mut [u8],
+    ) {
+        let world = &self.world;
+        let cam = world.camera_spec();
+        let light = world.light();
+        let room = world.room();
+        let pose = &job.pose;
+        let o = pose.origin;
+        let w = self.ray_x.len();
+        let row_dir = pose.down * self.ray_y[j] + pose.forward;
+        let f = |v: Vec3| [v.x as f32, v.y as f32, v.z as f32];
+        let ray = RowRay {
+            rd: f(row_dir),
+            rt: f(pose.right),
+        };
+        let walls = Walls {
+            to_max: f(room.max - o),
+            to_min: f(o - room.min),
+            wall: f32x3(room.wall_color),
+            floor: f32x3(room.floor_color),
+            ceiling: f32x3(room.ceiling_color),
+        };
+        background_pass(&self.ray_x32, ray, &walls, sc);
+        self.objects_pass(job, j as i64, row_dir, sc);
+        let lighting = Lighting {
+            to_light: f(light.position - o),
+            ambient: (light.ambient * job.brightness) as f32,
+            diffuse: (light.intensity * job.brightness) as f32,
+        };
+        shading_pass(&self.ray_x32, ray, lighting, sc);
+        let rgb_std = cam.noise.rgb_std as f32;
+        let depth_std = cam.noise.depth_std as f32;
+        let hashes = &mut sc.hash[..w];
+        if rgb_std > 0.0 || depth_std > 0.0 {
+            // SplitMix64: the finalizer of the key plus the pixel's multiple of its gamma.
+            let base = ((j * w) as u64).wrapping_mul(GAMMA);
+            for (i, h) in hashes.iter_mut().enumerate() {
+                *h = mix64(
+                    job.noise_key
+                        .wrapping_add(base.wrapping_add((i as u64).wrapping_mul(GAMMA))),
+                );
+            }
+        } else {
+            hashes.fill(0);
+        }
+        let sensor = Sensor {
+            rgb_std,
+            depth_std,
+            inv_scale: (1.0 / world.depth_scale()) as f32,
+            min_range: cam.min_range as f32,
+            max_range: cam.max_range as f32,
+        };
+        quantize_pass(gauss_table(), sensor, sc);
+        let out = rgb
+            .chunks_exact_mut(3)
+            .zip(depth.chunks_exact_mut(2))
+            .zip(sc.qrgb.chunks_exact(3).zip(&sc.qdepth));
+        for ((px, dz), (q, d)) in out {
+            px.copy_from_slice(q);
+            dz.copy_from_slice(&d.to_le_bytes());
+        }
+    }
+
+    /// Pass 2 of [`Renderer::render_row`]: each object over the columns its bounding box covers.
+    fn objects_pass(&self, job: &FrameJob<'_>, ji: i64, row_dir: Vec3, sc: &mut RowScratch) {
+        let o = job.pose.origin;
+        let right = job.pose.right;
+        let w = self.ray_x.len();
+        let columns = |b: &BBox| {
+            let lo = b.i0.max(0) as usize;
+            let hi = (b.i1 + 1).clamp(0, w as i64) as usize;
+            lo..hi.max(lo)
+        };
+        let dir = |i: usize| row_dir + right * self.ray_x[i];
+        for s in job.spheres.iter().filter(|s| s.bbox.overlaps_row(ji)) {
+            for i in columns(&s.bbox) {
+                let d = dir(i);
+                if let Some(t) = hit_sphere(s, d)
+                    && (t as f32) < sc.t[i]
+                {
+                    sc.put(i, t, (o + d * t - s.center) * s.inv_radius, s.color);
+                }
+            }
+        }
+        if let Some(c) = job.cube.as_ref().filter(|c| c.bbox.overlaps_row(ji)) {
+            for i in columns(&c.bbox) {
+                if let Some((t, surface)) = hit_cube(c, dir(i))
+                    && (t as f32) < sc.t[i]
+                {
+                    sc.put(i, t, surface.normal, surface.albedo);
+                }
+            }
+        }
+        if let Some(p) = job.platform.as_ref().filter(|p| p.bbox.overlaps_row(ji)) {
+            for i in columns(&p.bbox) {
+                if let Some((t, normal)) = hit_platform(p, o, dir(i))
+                    && (t as f32) < sc.t[i]
+                {
+                    sc.put(i, t, normal, p.color);
+                }
+            }
+        }
+    }
+
     /// Renders row `j` in passes over the row: the walls for every pixel (straight-line f32
     /// code the compiler can vectorize), then each object only over the columns its bounding
     /// box covers, then shading, then noise and output.
     // The passes index several parallel arrays by column; iterator zips of seven slices would
     // obscure them.
     #[allow(clippy::needless_range_loop)]
-    fn render_row(
+    fn render_row_reference(
         &self,
         job: &FrameJob<'_>,
         j: usize,
@@ -544,6 +702,183 @@ impl Renderer {
     }
 }
 
+/// `dispatch!(fn name / body(args))`: `name(args)` runs `body(args)` compiled with AVX-512F or
+/// AVX2 enabled when the CPU has them. The bodies apply the same IEEE operations to every pixel
+/// whatever the vector width (Rust never contracts `a * b + c` into a fused multiply-add), so
+/// frames are bit-identical on every CPU.
+macro_rules! dispatch {
+    ($(#[$meta:meta])* fn $name:ident / $body:ident ( $($arg:ident : $ty:ty),* $(,)? )) => {
+        $(#[$meta])*
+        fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f")]
+                fn avx512($($arg: $ty),*) {
+                    $body($($arg),*)
+                }
+                #[target_feature(enable = "avx2")]
+                fn avx2($($arg: $ty),*) {
+                    $body($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU supports AVX-512F, checked just above.
+                    return unsafe { avx512($($arg),*) };
+                }
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: the CPU supports AVX2, checked just above.
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            $body($($arg),*)
+        }
+    };
+}
+
+/// The signature of a row renderer.
+type RowFn = fn(&Renderer, &FrameJob<'_>, usize, &mut RowScratch, &mut [u8], &mut [u8]);
+
+/// Rows per parallel task.
+const ROW_BAND: usize = 16;
+
+/// The camera-frame ray of column `i` of a row is `rd + rt * ray_x[i]` (world axes).
+#[derive(Clone, Copy)]
+struct RowRay {
+    rd: [f32; 3],
+    rt: [f32; 3],
+}
+
+/// The room box seen from the camera: distances to its far and near planes per axis, and the
+/// albedos of walls, floor and ceiling.
+struct Walls {
+    to_max: [f32; 3],
+    to_min: [f32; 3],
+    wall: [f32; 3],
+    floor: [f32; 3],
+    ceiling: [f32; 3],
+}
+
+/// The light of one frame: direction vector from the camera, ambient and diffuse terms.
+#[derive(Clone, Copy)]
+struct Lighting {
+    to_light: [f32; 3],
+    ambient: f32,
+    diffuse: f32,
+}
+
+/// Sensor noise and depth quantization of one frame.
+#[derive(Clone, Copy)]
+struct Sensor {
+    rgb_std: f32,
+    depth_std: f32,
+    inv_scale: f32,
+    min_range: f32,
+    max_range: f32,
+}
+
+dispatch! {
+    /// Pass 1: where each ray leaves the room box (the camera is inside it).
+    fn background_pass / background_body(xs: &[f32], ray: RowRay, walls: &Walls, sc: &mut RowScratch)
+}
+
+#[inline(always)]
+fn background_body(xs: &[f32], ray: RowRay, walls: &Walls, sc: &mut RowScratch) {
+    let w = xs.len();
+    let RowRay { rd, rt } = ray;
+    let (to_max, to_min) = (walls.to_max, walls.to_min);
+    let (t, nx, ny, nz) = (
+        &mut sc.t[..w],
+        &mut sc.nx[..w],
+        &mut sc.ny[..w],
+        &mut sc.nz[..w],
+    );
+    let (r, g, b) = (&mut sc.r[..w], &mut sc.g[..w], &mut sc.b[..w]);
+    for i in 0..w {
+        let x = xs[i];
+        let d = [rd[0] + rt[0] * x, rd[1] + rt[1] * x, rd[2] + rt[2] * x];
+        let exit = |a: usize| {
+            let num = if d[a] > 0.0 { to_max[a] } else { to_min[a] };
+            num / d[a].abs()
+        };
+        let (tx, ty, tz) = (exit(0), exit(1), exit(2));
+        let z_wall = tz <= tx && tz <= ty;
+        let x_wall = !z_wall && tx <= ty;
+        let y_wall = !z_wall && !x_wall;
+        let inward = |a: usize| if d[a] > 0.0 { -1.0f32 } else { 1.0 };
+        t[i] = tx.min(ty).min(tz);
+        nx[i] = if x_wall { inward(0) } else { 0.0 };
+        ny[i] = if y_wall { inward(1) } else { 0.0 };
+        nz[i] = if z_wall { inward(2) } else { 0.0 };
+        let albedo = if !z_wall {
+            walls.wall
+        } else if d[2] < 0.0 {
+            walls.floor
+        } else {
+            walls.ceiling
+        };
+        r[i] = albedo[0];
+        g[i] = albedo[1];
+        b[i] = albedo[2];
+    }
+}
+
+dispatch! {
+    /// Pass 3: Lambertian + ambient shading; the albedo arrays become the pixel values.
+    fn shading_pass / shading_body(xs: &[f32], ray: RowRay, light: Lighting, sc: &mut RowScratch)
+}
+
+#[inline(always)]
+fn shading_body(xs: &[f32], ray: RowRay, light: Lighting, sc: &mut RowScratch) {
+    let w = xs.len();
+    let RowRay { rd, rt } = ray;
+    let to_light = light.to_light;
+    let (t, nx, ny, nz) = (&sc.t[..w], &sc.nx[..w], &sc.ny[..w], &sc.nz[..w]);
+    let (r, g, b) = (&mut sc.r[..w], &mut sc.g[..w], &mut sc.b[..w]);
+    for i in 0..w {
+        let x = xs[i];
+        let t = t[i];
+        let l = [
+            to_light[0] - t * (rd[0] + rt[0] * x),
+            to_light[1] - t * (rd[1] + rt[1] * x),
+            to_light[2] - t * (rd[2] + rt[2] * x),
+        ];
+        let ndl = nx[i] * l[0] + ny[i] * l[1] + nz[i] * l[2];
+        let len = (l[0] * l[0] + l[1] * l[1] + l[2] * l[2]).sqrt();
+        let shade = light.ambient + light.diffuse * (ndl / len).max(0.0);
+        r[i] *= shade;
+        g[i] *= shade;
+        b[i] *= shade;
+    }
+}
+
+dispatch! {
+    /// Pass 5: noisy values (four 12-bit table indices per pixel hash), quantized.
+    fn quantize_pass / quantize_body(gauss: &[f32; 4096], s: Sensor, sc: &mut RowScratch)
+}
+
+#[inline(always)]
+fn quantize_body(gauss: &[f32; 4096], s: Sensor, sc: &mut RowScratch) {
+    let w = sc.t.len();
+    let (t, r, g, b) = (&sc.t[..w], &sc.r[..w], &sc.g[..w], &sc.b[..w]);
+    let hash = &sc.hash[..w];
+    let (qrgb, qdepth) = (&mut sc.qrgb[..3 * w], &mut sc.qdepth[..w]);
+    let byte = |v: f32| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
+    for i in 0..w {
+        let h = hash[i];
+        let n = |c: u32| gauss[((h >> (12 * c)) & 0xfff) as usize];
+        qrgb[3 * i] = byte(r[i] + s.rgb_std * n(0));
+        qrgb[3 * i + 1] = byte(g[i] + s.rgb_std * n(1));
+        qrgb[3 * i + 2] = byte(b[i] + s.rgb_std * n(2));
+        let t = t[i];
+        let z = t + s.depth_std * t * t * n(3);
+        let raw = (z * s.inv_scale + 0.5).clamp(1.0, f32::from(u16::MAX)) as u16;
+        qdepth[i] = if t < s.min_range || t > s.max_range {
+            0
+        } else {
+            raw
+        };
+    }
+}
+
 /// A colour as `f32`.
 fn f32x3(c: [f64; 3]) -> [f32; 3] {
     [c[0] as f32, c[1] as f32, c[2] as f32]
@@ -558,6 +893,11 @@ struct RowScratch {
     r: Vec<f32>,
     g: Vec<f32>,
     b: Vec<f32>,
+    /// The sensor-noise hash of each pixel.
+    hash: Vec<u64>,
+    /// Quantized output: interleaved RGB and raw depth.
+    qrgb: Vec<u8>,
+    qdepth: Vec<u16>,
 }
 
 impl RowScratch {
@@ -571,6 +911,9 @@ impl RowScratch {
             r: z.clone(),
             g: z.clone(),
             b: z,
+            hash: vec![0; w],
+            qrgb: vec![0; 3 * w],
+            qdepth: vec![0; w],
         }
     }
 
@@ -920,6 +1263,31 @@ mod tests {
                 "ball width {width} px vs {}",
                 2.0 * r_px
             );
+        }
+    }
+
+    #[test]
+    fn vectorized_rows_give_the_bytes_of_the_reference_rows() {
+        let quiet_turntable =
+            quiet(&crate::world::TURNTABLE_TOML.replacen("enabled = true", "enabled = false", 1));
+        let worlds = [
+            World::from_arg("room").unwrap(),
+            World::from_arg("turntable").unwrap(),
+            quiet(crate::world::ROOM_TOML),
+            quiet_turntable,
+        ];
+        for world in &worlds {
+            let r = Renderer::new(world);
+            let mut fast = vec![0u8; r.layout().len()];
+            let mut reference = fast.clone();
+            let mut h = r.format();
+            for (n, &theta) in world.actions().iter().enumerate() {
+                let (theta, k) = (theta + 0.013 * n as f64, 3 * n as u64 + 1);
+                r.render_into(theta, 11, k, &mut h, &mut fast);
+                r.render_into_reference(theta, 11, k, &mut h, &mut reference);
+                let differ = fast.iter().zip(&reference).filter(|(a, b)| a != b).count();
+                assert_eq!(differ, 0, "{} at theta {theta}", world.name());
+            }
         }
     }
 

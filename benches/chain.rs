@@ -1,0 +1,213 @@
+//! Bench of the whole chain per action, as `--mode inproc` runs it (render, features, aspects,
+//! learner, actuator, monitor), on one thread: prints actions per second and the per-stage
+//! split, for the vectorized renderer and, in the same run, for the per-pixel reference renderer
+//! it replaced (`Renderer::render_into_reference`, byte-identical frames), so the ratio is
+//! measured under the same machine load.
+//!
+//! Times are thread CPU time (`CLOCK_THREAD_CPUTIME_ID`), which other processes on a shared
+//! machine disturb far less than wall time; wall time is printed too.
+//!
+//! `cargo bench -p imsl --bench chain [-- ACTIONS]` (default 600 actions per world and renderer).
+
+use anyhow::{Context, Result, bail};
+use imsl_common::driver::{CameraDriver, DriverFault};
+use imsl_common::msg::{Belief, FeatureSet, FrameHeader, flags};
+use imsl_common::perception::aspects::AspectBank;
+use imsl_common::perception::features::FeatureExtractor;
+use imsl_common::pipeline::{ActuatorStage, AspectStage, CameraStage, FeatureStage};
+use imsl_services::cli::{LoopArgs, Mode};
+use imsl_services::config::{Run, RunSpec};
+use imsl_services::inproc::{actuator_driver, learner_stage, monitor};
+use imsl_sim::Renderer;
+use std::time::Instant;
+
+/// Which renderer the camera uses.
+#[derive(Clone, Copy, PartialEq)]
+enum Render {
+    Fast,
+    Reference,
+}
+
+/// The simulated camera with a choice of renderer (the real `SimCamera` uses the fast one).
+struct BenchCamera {
+    renderer: Renderer,
+    seed: u64,
+    render: Render,
+}
+
+impl CameraDriver for BenchCamera {
+    fn describe(&self) -> String {
+        "bench camera".into()
+    }
+
+    fn format(&self) -> FrameHeader {
+        self.renderer.format()
+    }
+
+    fn capture(
+        &mut self,
+        k: u64,
+        theta: f64,
+        header: &mut FrameHeader,
+        payload: &mut [u8],
+    ) -> Result<(), DriverFault> {
+        match self.render {
+            Render::Fast => self
+                .renderer
+                .render_into(theta, self.seed, k, header, payload),
+            Render::Reference => {
+                self.renderer
+                    .render_into_reference(theta, self.seed, k, header, payload)
+            }
+        }
+        header.stamp.k = k;
+        Ok(())
+    }
+}
+
+/// CPU time of the calling thread, in seconds.
+fn thread_cpu() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; the clock id is a constant Linux defines.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    assert_eq!(rc, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID) failed");
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+}
+
+const STAGES: [&str; 5] = ["render", "features", "aspects", "learner", "rest"];
+
+/// Per-stage CPU seconds, wall seconds and actions of one run.
+struct Measured {
+    cpu: [f64; 5],
+    wall: f64,
+    actions: u64,
+    aspects: usize,
+}
+
+fn run_spec(world: &str, actions: u64, seed: u64) -> Result<Run> {
+    let args = LoopArgs {
+        world: world.to_string(),
+        threshold: 0.001,
+        max_actions: actions,
+        window: 10.0,
+        initial_reward: 1.0,
+        reading: "belief-weighted".to_string(),
+    };
+    RunSpec::from_args(
+        &args,
+        format!("bench-{seed}"),
+        "random",
+        seed,
+        Mode::Inproc,
+        "sim",
+        "sim",
+    )?
+    .validate()
+}
+
+/// The loop of `imsl_services::inproc::run_inproc`, with a clock around every stage.
+fn measure(run: &Run, render: Render) -> Result<Measured> {
+    let mut camera = CameraStage::new(Box::new(BenchCamera {
+        renderer: Renderer::new(&run.world),
+        seed: run.spec.seed,
+        render,
+    }));
+    let mut features = FeatureStage::new(FeatureExtractor::new(run.features.clone()));
+    let mut aspects = AspectStage::new(AspectBank::new(run.aspects.clone()));
+    let mut learner = learner_stage(run)?;
+    let mut actuator = ActuatorStage::new(actuator_driver(run)?);
+    let mut monitor = monitor(run);
+    let mut header: FrameHeader = camera.format();
+    let mut payload = vec![0u8; header.layout().len()];
+    let mut feature_set = Box::<FeatureSet>::default();
+    let mut belief = Box::<Belief>::default();
+    let mut state = actuator.current();
+    let mut cpu = [0.0; 5];
+    let mut actions = 0;
+    let wall = Instant::now();
+    loop {
+        let t0 = thread_cpu();
+        camera.step(&state, &mut header, &mut payload)?;
+        let t1 = thread_cpu();
+        features.step(&header, &payload, &mut feature_set)?;
+        let t2 = thread_cpu();
+        aspects.step(&feature_set, &mut belief)?;
+        let t3 = thread_cpu();
+        let Some((command, _)) = learner.step(&belief)? else {
+            bail!("learner dropped cycle {}", belief.stamp.k);
+        };
+        let t4 = thread_cpu();
+        monitor.observe(&belief, &command);
+        actions += 1;
+        if command.stamp.has(flags::DONE) {
+            break;
+        }
+        match actuator.step(&command)? {
+            Some(next) => state = next,
+            None => bail!("actuator dropped command {}", command.stamp.k),
+        }
+        let t5 = thread_cpu();
+        for (c, d) in cpu.iter_mut().zip([t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4]) {
+            *c += d;
+        }
+    }
+    Ok(Measured {
+        cpu,
+        wall: wall.elapsed().as_secs_f64(),
+        actions,
+        aspects: aspects.bank().len(),
+    })
+}
+
+fn report(label: &str, m: &Measured) -> f64 {
+    let total: f64 = m.cpu.iter().sum();
+    let per = |s: f64| s / m.actions as f64 * 1e3;
+    let split: Vec<String> = STAGES
+        .iter()
+        .zip(m.cpu)
+        .map(|(name, s)| format!("{name} {:.2}", per(s)))
+        .collect();
+    let rate = m.actions as f64 / total;
+    println!(
+        "{label:<28} {:>6} actions, {:>2} aspects: {rate:>6.0} actions/s per core (CPU; wall {:.0}/s); ms per action: {}",
+        m.actions,
+        m.aspects,
+        m.actions as f64 / m.wall,
+        split.join(", ")
+    );
+    rate
+}
+
+fn main() -> Result<()> {
+    // `cargo bench` passes `--bench`; a plain number is the action budget.
+    let actions = std::env::args()
+        .skip(1)
+        .find_map(|a| a.parse::<u64>().ok())
+        .unwrap_or(600);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .context("a one-thread pool")?;
+    println!(
+        "chain per action, random strategy, seed 0, {actions} actions, one thread (640x480 frames)"
+    );
+    for world in ["room", "turntable"] {
+        let run = run_spec(world, actions, 0)?;
+        let fast = pool.install(|| measure(&run, Render::Fast))?;
+        let reference = pool.install(|| measure(&run, Render::Reference))?;
+        if fast.aspects != reference.aspects || fast.actions != reference.actions {
+            bail!("{world}: the two renderers led to different runs");
+        }
+        let a = report(&format!("{world}, vectorized render"), &fast);
+        let b = report(&format!("{world}, reference render"), &reference);
+        println!(
+            "{world}: render {:.1}x faster, chain {:.2}x faster than with the reference render",
+            reference.cpu[0] / fast.cpu[0],
+            a / b
+        );
+    }
+    Ok(())
+}
