@@ -55,10 +55,9 @@ impl CameraDriver for BenchCamera {
             Render::Fast => self
                 .renderer
                 .render_into(theta, self.seed, k, header, payload),
-            Render::Reference => {
-                self.renderer
-                    .render_into_reference(theta, self.seed, k, header, payload)
-            }
+            Render::Reference => self
+                .renderer
+                .render_into_reference(theta, self.seed, k, header, payload),
         }
         header.stamp.k = k;
         Ok(())
@@ -150,7 +149,10 @@ fn measure(run: &Run, render: Render) -> Result<Measured> {
             None => bail!("actuator dropped command {}", command.stamp.k),
         }
         let t5 = thread_cpu();
-        for (c, d) in cpu.iter_mut().zip([t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4]) {
+        for (c, d) in cpu
+            .iter_mut()
+            .zip([t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4])
+        {
             *c += d;
         }
     }

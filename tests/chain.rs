@@ -69,7 +69,7 @@ fn random_exploration_of_the_room_finds_exactly_its_six_aspects() {
 }
 
 #[test]
-fn the_turntable_finds_its_faces_without_noise_and_more_aspects_with_noise() {
+fn the_turntable_without_noise_finds_exactly_its_faces_and_face_pairs() {
     let quiet = imsl_sim::world::TURNTABLE_TOML.replace("enabled = true", "enabled = false");
     assert_ne!(
         quiet,
@@ -83,11 +83,39 @@ fn the_turntable_finds_its_faces_without_noise_and_more_aspects_with_noise() {
     let clean = run(&args(path.to_str().unwrap(), 200), "random", 3);
     assert_eq!(clean.bank.len(), 8, "faces and face pairs of the cube");
     assert_one_to_one(&clean, 8, "turntable without noise");
-    let noisy = run(&args("turntable", 200), "random", 3);
-    assert!(
-        noisy.bank.len() > 8,
-        "noise created no extra aspects: {}",
-        noisy.bank.len()
-    );
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// With distractors flickering in the background and lighting changes, views that are a known
+/// aspect up to a stray or a missed feature are attributed to it (a novel constellation must be
+/// seen `confirm_views` times to become an aspect): a few hundred random actions learn every
+/// face and face pair and only a few spurious aspects (the paper's real turntable found 18-31).
+#[test]
+fn the_noisy_turntable_learns_its_faces_and_few_spurious_aspects() {
+    let a = args("turntable", 300);
+    let results: Vec<(u64, usize, Vec<bool>)> = (0..4u64)
+        .into_par_iter()
+        .map(|seed| {
+            let r = run(&a, "random", seed);
+            let map = r.monitor.aspect_map();
+            let mut seen = vec![false; 8];
+            for learned in 0..r.bank.len() {
+                if let Some(t) = map.map(learned) {
+                    seen[t] = true;
+                }
+            }
+            (seed, r.bank.len(), seen)
+        })
+        .collect();
+    let counts: Vec<usize> = results.iter().map(|r| r.1).collect();
+    for (seed, n, seen) in &results {
+        assert!(
+            (8..=30).contains(n),
+            "seed {seed}: {n} aspects (all seeds: {counts:?})"
+        );
+        assert!(
+            seen.iter().all(|s| *s),
+            "seed {seed}: a true aspect was not learned: {seen:?}"
+        );
+    }
 }

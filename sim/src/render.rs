@@ -472,18 +472,10 @@ impl Renderer {
         shading_pass(&self.ray_x32, ray, lighting, sc);
         let rgb_std = cam.noise.rgb_std as f32;
         let depth_std = cam.noise.depth_std as f32;
-        let hashes = &mut sc.hash[..w];
         if rgb_std > 0.0 || depth_std > 0.0 {
-            // SplitMix64: the finalizer of the key plus the pixel's multiple of its gamma.
-            let base = ((j * w) as u64).wrapping_mul(GAMMA);
-            for (i, h) in hashes.iter_mut().enumerate() {
-                *h = mix64(
-                    job.noise_key
-                        .wrapping_add(base.wrapping_add((i as u64).wrapping_mul(GAMMA))),
-                );
-            }
+            hash_pass(job.noise_key, ((j * w) as u64).wrapping_mul(GAMMA), sc);
         } else {
-            hashes.fill(0);
+            sc.hash.fill(0);
         }
         let sensor = Sensor {
             rgb_std,
@@ -493,12 +485,10 @@ impl Renderer {
             max_range: cam.max_range as f32,
         };
         quantize_pass(gauss_table(), sensor, sc);
-        let out = rgb
-            .chunks_exact_mut(3)
-            .zip(depth.chunks_exact_mut(2))
-            .zip(sc.qrgb.chunks_exact(3).zip(&sc.qdepth));
-        for ((px, dz), (q, d)) in out {
-            px.copy_from_slice(q);
+        let planes = sc.qr.iter().zip(&sc.qg).zip(sc.qb.iter().zip(&sc.qdepth));
+        let out = rgb.chunks_exact_mut(3).zip(depth.chunks_exact_mut(2));
+        for ((px, dz), ((&r, &g), (&b, d))) in out.zip(planes) {
+            px.copy_from_slice(&[r, g, b]);
             dz.copy_from_slice(&d.to_le_bytes());
         }
     }
@@ -858,24 +848,49 @@ dispatch! {
 #[inline(always)]
 fn quantize_body(gauss: &[f32; 4096], s: Sensor, sc: &mut RowScratch) {
     let w = sc.t.len();
+    // The table look-ups first (scalar loads from a 16 KiB table), so the arithmetic below has
+    // no gathers and vectorizes.
+    {
+        let hash = &sc.hash[..w];
+        let noise = &mut sc.noise[..4 * w];
+        for (h, n) in hash.iter().zip(noise.chunks_exact_mut(4)) {
+            for (c, v) in n.iter_mut().enumerate() {
+                *v = gauss[((h >> (12 * c)) & 0xfff) as usize];
+            }
+        }
+    }
     let (t, r, g, b) = (&sc.t[..w], &sc.r[..w], &sc.g[..w], &sc.b[..w]);
-    let hash = &sc.hash[..w];
-    let (qrgb, qdepth) = (&mut sc.qrgb[..3 * w], &mut sc.qdepth[..w]);
+    let noise = &sc.noise[..4 * w];
+    let (qr, qg, qb) = (&mut sc.qr[..w], &mut sc.qg[..w], &mut sc.qb[..w]);
+    let qdepth = &mut sc.qdepth[..w];
     let byte = |v: f32| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
     for i in 0..w {
-        let h = hash[i];
-        let n = |c: u32| gauss[((h >> (12 * c)) & 0xfff) as usize];
-        qrgb[3 * i] = byte(r[i] + s.rgb_std * n(0));
-        qrgb[3 * i + 1] = byte(g[i] + s.rgb_std * n(1));
-        qrgb[3 * i + 2] = byte(b[i] + s.rgb_std * n(2));
+        let n = &noise[4 * i..4 * i + 4];
+        qr[i] = byte(r[i] + s.rgb_std * n[0]);
+        qg[i] = byte(g[i] + s.rgb_std * n[1]);
+        qb[i] = byte(b[i] + s.rgb_std * n[2]);
         let t = t[i];
-        let z = t + s.depth_std * t * t * n(3);
+        let z = t + s.depth_std * t * t * n[3];
         let raw = (z * s.inv_scale + 0.5).clamp(1.0, f32::from(u16::MAX)) as u16;
         qdepth[i] = if t < s.min_range || t > s.max_range {
             0
         } else {
             raw
         };
+    }
+}
+
+dispatch! {
+    /// Pass 4: the sensor-noise hash of every pixel of a row, SplitMix64 of the frame's key
+    /// plus the pixel index times its gamma (`base` is the row's first pixel times gamma).
+    fn hash_pass / hash_body(key: u64, base: u64, sc: &mut RowScratch)
+}
+
+#[inline(always)]
+fn hash_body(key: u64, base: u64, sc: &mut RowScratch) {
+    let start = key.wrapping_add(base);
+    for (i, h) in sc.hash.iter_mut().enumerate() {
+        *h = mix64(start.wrapping_add((i as u64).wrapping_mul(GAMMA)));
     }
 }
 
@@ -895,8 +910,12 @@ struct RowScratch {
     b: Vec<f32>,
     /// The sensor-noise hash of each pixel.
     hash: Vec<u64>,
-    /// Quantized output: interleaved RGB and raw depth.
-    qrgb: Vec<u8>,
+    /// The four standard normal draws (R, G, B, depth) of each pixel.
+    noise: Vec<f32>,
+    /// Quantized output planes: R, G, B and raw depth.
+    qr: Vec<u8>,
+    qg: Vec<u8>,
+    qb: Vec<u8>,
     qdepth: Vec<u16>,
 }
 
@@ -912,7 +931,10 @@ impl RowScratch {
             g: z.clone(),
             b: z,
             hash: vec![0; w],
-            qrgb: vec![0; 3 * w],
+            noise: vec![0.0; 4 * w],
+            qr: vec![0; w],
+            qg: vec![0; w],
+            qb: vec![0; w],
             qdepth: vec![0; w],
         }
     }
@@ -1058,6 +1080,7 @@ fn hit_platform(p: &PlatformJob, o: Vec3, d: Vec3) -> Option<(f64, Vec3)> {
 const GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
 
 /// SplitMix64 finalizer.
+#[inline(always)]
 fn mix64(mut z: u64) -> u64 {
     z = z.wrapping_add(GAMMA);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);

@@ -156,13 +156,30 @@ pub struct Inference {
 pub struct AspectBank {
     config: AspectConfig,
     aspects: Vec<Aspect>,
+    /// Novel constellations seen fewer than `confirm_views` times, oldest first.
+    #[serde(default)]
+    candidates: Vec<Candidate>,
 }
+
+/// A novel constellation not yet confirmed as an aspect.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Candidate {
+    /// Its geometry, refined with every sighting.
+    pub aspect: Aspect,
+    /// Sightings so far.
+    pub views: u32,
+}
+
+/// Most pending candidates kept; beyond, the oldest is forgotten.
+pub const MAX_CANDIDATES: usize = 64;
 
 /// The unchecked form an [`AspectBank`] is deserialized from.
 #[derive(Deserialize)]
 struct BankRaw {
     config: AspectConfig,
     aspects: Vec<Aspect>,
+    #[serde(default)]
+    candidates: Vec<Candidate>,
 }
 
 impl TryFrom<BankRaw> for AspectBank {
@@ -176,9 +193,16 @@ impl TryFrom<BankRaw> for AspectBank {
                 r.config.params.max_aspects
             )));
         }
+        if r.candidates.len() > MAX_CANDIDATES {
+            return Err(AspectError::Corrupt(format!(
+                "{} pending candidates exceed {MAX_CANDIDATES}",
+                r.candidates.len()
+            )));
+        }
         Ok(AspectBank {
             config: r.config,
             aspects: r.aspects,
+            candidates: r.candidates,
         })
     }
 }
@@ -200,6 +224,7 @@ impl AspectBank {
         AspectBank {
             config,
             aspects: Vec::new(),
+            candidates: Vec::new(),
         }
     }
 
@@ -221,6 +246,11 @@ impl AspectBank {
     /// The known aspects, in creation order (the index is the aspect's id).
     pub fn aspects(&self) -> &[Aspect] {
         &self.aspects
+    }
+
+    /// The novel constellations not yet confirmed, oldest first.
+    pub fn candidates(&self) -> &[Candidate] {
+        &self.candidates
     }
 
     /// Aspect `i`'s geometry for export (features with colours, pair means and variances), or
@@ -264,6 +294,47 @@ impl AspectBank {
         self.scores_of(&scored, obs.len())
     }
 
+    /// Records a sighting of a novel observation: the aspect to create now, if any. Without
+    /// confirmation (or for the first aspect of an empty bank) that is the observation itself;
+    /// otherwise the observation is one more sighting of the pending candidate it fits best (by
+    /// the novelty rule applied to that candidate alone), or a new candidate, and a candidate
+    /// becomes the aspect at its `confirm_views`-th sighting.
+    fn sighting(&mut self, obs: &Observation) -> Option<Aspect> {
+        let confirm = self.config.params.confirm_views;
+        if confirm <= 1 || self.aspects.is_empty() {
+            return Some(Aspect::from_observation(obs));
+        }
+        let beta = self.config.params.beta;
+        let ln_novel = self.config.ln_novelty;
+        let mut scratch = Scratch::default();
+        let mut best: Option<(usize, Scored)> = None;
+        for (i, c) in self.candidates.iter().enumerate() {
+            let s = hough::score(&c.aspect, obs, &self.config, &mut scratch);
+            let fits = normalize(&[s.support.log_likelihood, ln_novel])[0] >= beta;
+            if fits
+                && best
+                    .as_ref()
+                    .is_none_or(|(_, b)| s.support.log_likelihood > b.support.log_likelihood)
+            {
+                best = Some((i, s));
+            }
+        }
+        let Some((i, s)) = best else {
+            if self.candidates.len() >= MAX_CANDIDATES {
+                self.candidates.remove(0);
+            }
+            self.candidates.push(Candidate {
+                aspect: Aspect::from_observation(obs),
+                views: 1,
+            });
+            return None;
+        };
+        let c = &mut self.candidates[i];
+        c.aspect.refine(obs, &s.local);
+        c.views += 1;
+        (c.views >= confirm).then(|| self.candidates.remove(i).aspect)
+    }
+
     /// Infers the belief over aspects for one frame's features, creating an aspect when the
     /// novelty rule fires and refining a clear winner otherwise (see the module documentation).
     pub fn infer(&mut self, features: &[Feature]) -> Inference {
@@ -275,15 +346,16 @@ impl AspectBank {
         let mut created = None;
         let mut refined = None;
         if novel && !bank_full {
-            let aspect = Aspect::from_observation(&obs);
-            scored.push(hough::score(
-                &aspect,
-                &obs,
-                &self.config,
-                &mut Scratch::default(),
-            ));
-            self.aspects.push(aspect);
-            created = Some(self.aspects.len() - 1);
+            if let Some(aspect) = self.sighting(&obs) {
+                scored.push(hough::score(
+                    &aspect,
+                    &obs,
+                    &self.config,
+                    &mut Scratch::default(),
+                ));
+                self.aspects.push(aspect);
+                created = Some(self.aspects.len() - 1);
+            }
         }
         let logs: Vec<f64> = scored.iter().map(|s| s.support.log_likelihood).collect();
         let probs = normalize(&logs);

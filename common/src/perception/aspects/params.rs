@@ -64,6 +64,11 @@ pub struct AspectParams {
     pub max_features: usize,
     /// Most aspects the bank holds; once full, no aspect is created. In 1..=`MAX_ASPECTS`.
     pub max_aspects: usize,
+    /// A novel constellation becomes an aspect at its `confirm_views`-th sighting; until then it
+    /// is a pending candidate and each sighting is attributed to the known aspects. 1 creates an
+    /// aspect at the first sighting (the paper's rule). In 1..=1000. The first aspect of an
+    /// empty bank is always created at once.
+    pub confirm_views: u32,
 }
 
 impl Default for AspectParams {
@@ -82,6 +87,7 @@ impl Default for AspectParams {
             max_seeds: 8,
             max_features: 32,
             max_aspects: MAX_ASPECTS,
+            confirm_views: 3,
         }
     }
 }
@@ -236,6 +242,13 @@ impl AspectParams {
                 "max_aspects",
                 self.max_aspects,
                 "an integer in 1..=MAX_ASPECTS (512)",
+            ));
+        }
+        if !(1..=1000).contains(&self.confirm_views) {
+            return Err(invalid(
+                "confirm_views",
+                self.confirm_views,
+                "an integer in 1..=1000",
             ));
         }
         Ok(AspectConfig {

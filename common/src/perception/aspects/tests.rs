@@ -42,12 +42,16 @@ fn feature(xyz: [f64; 3], rgb: [f32; 3]) -> Feature {
     }
 }
 
+/// The paper's rule: an aspect at the first sighting of a novel constellation.
+fn paper() -> AspectParams {
+    AspectParams {
+        confirm_views: 1,
+        ..Default::default()
+    }
+}
+
 fn bank() -> AspectBank {
-    AspectBank::new(
-        AspectParams::default()
-            .validate()
-            .expect("defaults are valid"),
-    )
+    AspectBank::new(paper().validate().expect("defaults are valid"))
 }
 
 fn rng(seed: u64) -> ChaCha8Rng {
@@ -629,7 +633,7 @@ fn refinement_touches_only_matched_pairs() {
     // Without a missing-feature penalty a partial view still wins clearly and refines.
     let params = AspectParams {
         miss_penalty: 1.0,
-        ..Default::default()
+        ..paper()
     };
     let mut b = AspectBank::new(params.validate().expect("valid"));
     let full = [
@@ -652,7 +656,7 @@ fn refinement_touches_only_matched_pairs() {
 fn a_full_bank_reports_instead_of_creating() {
     let params = AspectParams {
         max_aspects: 1,
-        ..Default::default()
+        ..paper()
     };
     let mut b = AspectBank::new(params.validate().expect("valid"));
     b.infer(&[feature([0.0, 0.0, 1.0], [0.8, 0.1, 0.1])]);
@@ -667,7 +671,7 @@ fn a_full_bank_reports_instead_of_creating() {
 fn max_features_keeps_the_strongest() {
     let params = AspectParams {
         max_features: 2,
-        ..Default::default()
+        ..paper()
     };
     let b = AspectBank::new(params.validate().expect("valid"));
     let mut feats: Vec<Feature> = (0..4)
@@ -740,7 +744,7 @@ fn corrupt_checkpoints_are_rejected() {
 #[test]
 fn invalid_params_name_the_field() {
     type Edit = fn(&mut AspectParams);
-    let cases: [(&str, Edit); 16] = [
+    let cases: [(&str, Edit); 17] = [
         ("beta", |p| p.beta = 1.0),
         ("beta", |p| p.beta = f64::NAN),
         ("novelty_likelihood", |p| p.novelty_likelihood = 0.0),
@@ -757,6 +761,7 @@ fn invalid_params_name_the_field() {
         ("max_seeds", |p| p.max_seeds = 0),
         ("max_features", |p| p.max_features = 257),
         ("max_aspects", |p| p.max_aspects = 0),
+        ("confirm_views", |p| p.confirm_views = 0),
     ];
     for (field, edit) in cases {
         let mut p = AspectParams::default();
@@ -894,7 +899,7 @@ proptest! {
         junk in prop::collection::vec(arb_features(), 1..6),
         beta in 0.05f64..0.9,
     ) {
-        let params = AspectParams { beta, ..Default::default() };
+        let params = AspectParams { beta, ..paper() };
         let mut b = AspectBank::new(params.validate().expect("valid"));
         let mut r = rng(seed);
         let balls = scene(&mut r, 6, 3, 0.0);
@@ -974,4 +979,49 @@ proptest! {
             prop_assert!((sx.log_likelihood - sy.log_likelihood).abs() < 1e-9);
         }
     }
+}
+
+/// With the default confirmation, a one-off variant of a known constellation (one feature
+/// more) is attributed to the known aspect and never created, while a constellation seen
+/// `confirm_views` times becomes an aspect at that sighting; checkpoints keep the candidates.
+#[test]
+fn novel_constellations_become_aspects_once_confirmed() {
+    let params = AspectParams::default();
+    assert_eq!(params.confirm_views, 3);
+    let mut b = AspectBank::new(params.validate().expect("valid"));
+    let mut r = rng(41);
+    let balls = scene(&mut r, 7, 7, 0.0);
+    let first = b.infer(&view(&balls, &[0, 1, 2], &mut r, NOISY));
+    assert_eq!(
+        first.created,
+        Some(0),
+        "the first aspect of an empty bank is immediate"
+    );
+    // One sighting of the known constellation plus a stray feature: still aspect 0.
+    let variant = b.infer(&view(&balls, &[0, 1, 2, 6], &mut r, NOISY));
+    assert_eq!((variant.created, b.len()), (None, 1));
+    assert_eq!(variant.probs, vec![1.0]);
+    assert_eq!(b.candidates().len(), 1);
+    // A different constellation: pending twice, an aspect at the third sighting.
+    for views in 1..=3u32 {
+        let inf = b.infer(&view(&balls, &[3, 4, 5], &mut r, NOISY));
+        if views < 3 {
+            assert_eq!(inf.created, None, "sighting {views}");
+            assert!(b.candidates().iter().any(|c| c.views == views));
+            let json = serde_json::to_string(&b).expect("serializes");
+            let back: AspectBank = serde_json::from_str(&json).expect("round trip");
+            let views = |b: &AspectBank| b.candidates().iter().map(|c| c.views).collect::<Vec<_>>();
+            assert_eq!(views(&back), views(&b));
+        } else {
+            assert_eq!(inf.created, Some(1));
+            assert!((inf.probs[1] - 1.0).abs() < 1e-6, "{:?}", inf.probs);
+        }
+    }
+    assert_eq!(b.len(), 2);
+    // The known constellations are recognized at once.
+    assert_eq!(
+        b.infer(&view(&balls, &[3, 4, 5], &mut r, NOISY)).created,
+        None
+    );
+    assert!(b.infer(&view(&balls, &[0, 1, 2], &mut r, NOISY)).probs[0] > 0.99);
 }

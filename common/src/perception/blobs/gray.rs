@@ -116,8 +116,10 @@ impl GrayF32 {
     ) -> Result<(), BlobError> {
         let pixels = check_dims(width, height, rgb.len(), 3, "RGB image")?;
         self.reshape(width, height, pixels);
+        // A table of `v as f32 / 255.0` for every byte: the same values without a division.
+        let table: [f32; 256] = std::array::from_fn(|v| v as f32 / 255.0);
         for (o, p) in self.data.iter_mut().zip(rgb.chunks_exact(3)) {
-            *o = p[0].max(p[1]).max(p[2]) as f32 / 255.0;
+            *o = table[usize::from(p[0].max(p[1]).max(p[2]))];
         }
         Ok(())
     }
