@@ -68,14 +68,31 @@
 //! aspect exceeds `refine_threshold` (> 0.5, so the winner is unique), that aspect's matched
 //! colours and matched pair distances are refined with the observation.
 //!
+//! # Confirmation (beyond the paper)
+//! A novel observation is a *sighting*. With `confirm_views = 1` (the paper's rule) it creates
+//! the aspect at once. With `confirm_views = c > 1` (default 3) it is matched against the
+//! pending [`Candidate`]s by the novelty rule applied to each candidate alone; the best fitting
+//! one is refined and counts one more sighting, or a new candidate is recorded (at most
+//! [`MAX_CANDIDATES`], the oldest forgotten). A candidate becomes an aspect at its `c`-th
+//! sighting; until then the sighting is published as the belief over the known aspects (so a
+//! known aspect plus a stray or minus a missed feature is that aspect) and refines nothing. The
+//! first aspect of an empty bank is created at once. Why: no rule on a single view can tell a
+//! flickering background blob on the turntable (face 1 plus a distractor) from a ball entering
+//! the room's view (aspect {1, 2} plus ball 3), which have the same structure; only persistence
+//! does. Real aspects are seen again and again, one-off combinations of noise are not: on the
+//! noisy turntable 300 random actions give 26-38 aspects (seeds 0-3) instead of 141, and the
+//! room keeps exactly its 6.
+//!
 //! # Calibration of the defaults
 //! A perfect match has `L = 1`, a noisy but correct one `L = exp(-(mean z^2 + mean d_c^2) / 2)`.
 //! With one aspect competing against novelty, an aspect is kept (not novel) when
 //! `L >= L_novel * beta / (1 - beta)`: with `beta = 0.25` and `novelty_likelihood = 0.05`, when
 //! `mean z^2 + mean d_c^2 <= 8.2`. A constellation with one feature more or less than a known
 //! aspect scores at most `L = 0.005` (`extra_penalty`, `miss_penalty`), a posterior of at most
-//! `0.005 / 0.055 < beta`: a feature entering or leaving the view is a new aspect. Penalties at
-//! or above `L_novel * beta / (1 - beta)` instead let such views count as the known aspect.
+//! `0.005 / 0.055 < beta`: a feature entering or leaving the view is a new aspect (once
+//! confirmed). Penalties at or above `L_novel * beta / (1 - beta)` would instead let such views
+//! count as the known aspect, and merge the room's neighbouring aspects, which differ by one
+//! ball.
 //! Refinement only uses observations inside the gates, so the sample variance is slightly
 //! truncated; `distance_var_floor` bounds it from below.
 //!
@@ -345,17 +362,18 @@ impl AspectBank {
         let bank_full = novel && self.aspects.len() >= self.config.params.max_aspects;
         let mut created = None;
         let mut refined = None;
-        if novel && !bank_full {
-            if let Some(aspect) = self.sighting(&obs) {
-                scored.push(hough::score(
-                    &aspect,
-                    &obs,
-                    &self.config,
-                    &mut Scratch::default(),
-                ));
-                self.aspects.push(aspect);
-                created = Some(self.aspects.len() - 1);
-            }
+        if novel
+            && !bank_full
+            && let Some(aspect) = self.sighting(&obs)
+        {
+            scored.push(hough::score(
+                &aspect,
+                &obs,
+                &self.config,
+                &mut Scratch::default(),
+            ));
+            self.aspects.push(aspect);
+            created = Some(self.aspects.len() - 1);
         }
         let logs: Vec<f64> = scored.iter().map(|s| s.support.log_likelihood).collect();
         let probs = normalize(&logs);
