@@ -68,14 +68,31 @@
 //! aspect exceeds `refine_threshold` (> 0.5, so the winner is unique), that aspect's matched
 //! colours and matched pair distances are refined with the observation.
 //!
+//! # Confirmation (beyond the paper)
+//! A novel observation is a *sighting*. With `confirm_views = 1` (the paper's rule) it creates
+//! the aspect at once. With `confirm_views = c > 1` (default 3) it is matched against the
+//! pending [`Candidate`]s by the novelty rule applied to each candidate alone; the best fitting
+//! one is refined and counts one more sighting, or a new candidate is recorded (at most
+//! [`MAX_CANDIDATES`], the oldest forgotten). A candidate becomes an aspect at its `c`-th
+//! sighting; until then the sighting is published as the belief over the known aspects (so a
+//! known aspect plus a stray or minus a missed feature is that aspect) and refines nothing. The
+//! first aspect of an empty bank is created at once. Why: no rule on a single view can tell a
+//! flickering background blob on the turntable (face 1 plus a distractor) from a ball entering
+//! the room's view (aspect {1, 2} plus ball 3), which have the same structure; only persistence
+//! does. Real aspects are seen again and again, one-off combinations of noise are not: on the
+//! noisy turntable 300 random actions give 26-38 aspects (seeds 0-3) instead of 141, and the
+//! room keeps exactly its 6.
+//!
 //! # Calibration of the defaults
 //! A perfect match has `L = 1`, a noisy but correct one `L = exp(-(mean z^2 + mean d_c^2) / 2)`.
 //! With one aspect competing against novelty, an aspect is kept (not novel) when
 //! `L >= L_novel * beta / (1 - beta)`: with `beta = 0.25` and `novelty_likelihood = 0.05`, when
 //! `mean z^2 + mean d_c^2 <= 8.2`. A constellation with one feature more or less than a known
 //! aspect scores at most `L = 0.005` (`extra_penalty`, `miss_penalty`), a posterior of at most
-//! `0.005 / 0.055 < beta`: a feature entering or leaving the view is a new aspect. Penalties at
-//! or above `L_novel * beta / (1 - beta)` instead let such views count as the known aspect.
+//! `0.005 / 0.055 < beta`: a feature entering or leaving the view is a new aspect (once
+//! confirmed). Penalties at or above `L_novel * beta / (1 - beta)` would instead let such views
+//! count as the known aspect, and merge the room's neighbouring aspects, which differ by one
+//! ball.
 //! Refinement only uses observations inside the gates, so the sample variance is slightly
 //! truncated; `distance_var_floor` bounds it from below.
 //!
@@ -156,13 +173,30 @@ pub struct Inference {
 pub struct AspectBank {
     config: AspectConfig,
     aspects: Vec<Aspect>,
+    /// Novel constellations seen fewer than `confirm_views` times, oldest first.
+    #[serde(default)]
+    candidates: Vec<Candidate>,
 }
+
+/// A novel constellation not yet confirmed as an aspect.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Candidate {
+    /// Its geometry, refined with every sighting.
+    pub aspect: Aspect,
+    /// Sightings so far.
+    pub views: u32,
+}
+
+/// Most pending candidates kept; beyond, the oldest is forgotten.
+pub const MAX_CANDIDATES: usize = 64;
 
 /// The unchecked form an [`AspectBank`] is deserialized from.
 #[derive(Deserialize)]
 struct BankRaw {
     config: AspectConfig,
     aspects: Vec<Aspect>,
+    #[serde(default)]
+    candidates: Vec<Candidate>,
 }
 
 impl TryFrom<BankRaw> for AspectBank {
@@ -176,9 +210,16 @@ impl TryFrom<BankRaw> for AspectBank {
                 r.config.params.max_aspects
             )));
         }
+        if r.candidates.len() > MAX_CANDIDATES {
+            return Err(AspectError::Corrupt(format!(
+                "{} pending candidates exceed {MAX_CANDIDATES}",
+                r.candidates.len()
+            )));
+        }
         Ok(AspectBank {
             config: r.config,
             aspects: r.aspects,
+            candidates: r.candidates,
         })
     }
 }
@@ -200,6 +241,7 @@ impl AspectBank {
         AspectBank {
             config,
             aspects: Vec::new(),
+            candidates: Vec::new(),
         }
     }
 
@@ -221,6 +263,11 @@ impl AspectBank {
     /// The known aspects, in creation order (the index is the aspect's id).
     pub fn aspects(&self) -> &[Aspect] {
         &self.aspects
+    }
+
+    /// The novel constellations not yet confirmed, oldest first.
+    pub fn candidates(&self) -> &[Candidate] {
+        &self.candidates
     }
 
     /// Aspect `i`'s geometry for export (features with colours, pair means and variances), or
@@ -264,6 +311,47 @@ impl AspectBank {
         self.scores_of(&scored, obs.len())
     }
 
+    /// Records a sighting of a novel observation: the aspect to create now, if any. Without
+    /// confirmation (or for the first aspect of an empty bank) that is the observation itself;
+    /// otherwise the observation is one more sighting of the pending candidate it fits best (by
+    /// the novelty rule applied to that candidate alone), or a new candidate, and a candidate
+    /// becomes the aspect at its `confirm_views`-th sighting.
+    fn sighting(&mut self, obs: &Observation) -> Option<Aspect> {
+        let confirm = self.config.params.confirm_views;
+        if confirm <= 1 || self.aspects.is_empty() {
+            return Some(Aspect::from_observation(obs));
+        }
+        let beta = self.config.params.beta;
+        let ln_novel = self.config.ln_novelty;
+        let mut scratch = Scratch::default();
+        let mut best: Option<(usize, Scored)> = None;
+        for (i, c) in self.candidates.iter().enumerate() {
+            let s = hough::score(&c.aspect, obs, &self.config, &mut scratch);
+            let fits = normalize(&[s.support.log_likelihood, ln_novel])[0] >= beta;
+            if fits
+                && best
+                    .as_ref()
+                    .is_none_or(|(_, b)| s.support.log_likelihood > b.support.log_likelihood)
+            {
+                best = Some((i, s));
+            }
+        }
+        let Some((i, s)) = best else {
+            if self.candidates.len() >= MAX_CANDIDATES {
+                self.candidates.remove(0);
+            }
+            self.candidates.push(Candidate {
+                aspect: Aspect::from_observation(obs),
+                views: 1,
+            });
+            return None;
+        };
+        let c = &mut self.candidates[i];
+        c.aspect.refine(obs, &s.local);
+        c.views += 1;
+        (c.views >= confirm).then(|| self.candidates.remove(i).aspect)
+    }
+
     /// Infers the belief over aspects for one frame's features, creating an aspect when the
     /// novelty rule fires and refining a clear winner otherwise (see the module documentation).
     pub fn infer(&mut self, features: &[Feature]) -> Inference {
@@ -274,8 +362,10 @@ impl AspectBank {
         let bank_full = novel && self.aspects.len() >= self.config.params.max_aspects;
         let mut created = None;
         let mut refined = None;
-        if novel && !bank_full {
-            let aspect = Aspect::from_observation(&obs);
+        if novel
+            && !bank_full
+            && let Some(aspect) = self.sighting(&obs)
+        {
             scored.push(hough::score(
                 &aspect,
                 &obs,
