@@ -132,10 +132,24 @@ pub struct FrameHeader {
     pub theta: f64,
     /// Action index that led to this frame, or [`NO_ACTION`].
     pub action: u32,
+    /// The frame's place among the frames of cycle `k` ([`FrameHeader::seq`]): 0 for the first
+    /// frame taken after the actuator reported the pose (the cycle's frame; every lockstep frame),
+    /// 1, 2, ... for the later ones a free-running camera takes at the same pose. Writers that
+    /// know nothing of it write 0, so the layout and [`PROTOCOL_VERSION`] are unchanged.
     pub _reserved: u32,
 }
 
 impl FrameHeader {
+    /// Sequence number of this frame within its cycle: 0 is the cycle's frame.
+    pub fn seq(&self) -> u32 {
+        self._reserved
+    }
+
+    /// Sets the sequence number within the cycle.
+    pub fn set_seq(&mut self, seq: u32) {
+        self._reserved = seq;
+    }
+
     /// The payload layout this header describes.
     pub fn layout(&self) -> FrameLayout {
         FrameLayout {

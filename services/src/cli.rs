@@ -90,6 +90,15 @@ pub struct RunArgs {
     /// Actuator driver: sim, replay:FILE.mcap, ptu:DEV[@BAUD], grbl:DEV[@BAUD], dynamixel:DEV[@BAUD].
     #[arg(long, default_value = "sim")]
     pub actuator: String,
+    /// Camera pacing: lockstep (one frame per actuator state; bit-reproducible), free (the
+    /// camera captures --fps frames per second and each cycle uses the first frame taken after
+    /// the actuator reported its pose; not bit-reproducible, frames depend on timing), or auto
+    /// (free with a hardware camera, lockstep otherwise).
+    #[arg(long, value_enum, default_value_t = crate::freerun::ClockArg::Auto)]
+    pub clock: crate::freerun::ClockArg,
+    /// Frames per second of a free-running camera.
+    #[arg(long, default_value_t = 30.0)]
+    pub fps: f64,
     /// Output folder for summary.json, trace.csv, atg.json, atg.dot and metrics.png.
     #[arg(long, default_value = "imsl-out")]
     pub out: PathBuf,

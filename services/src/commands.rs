@@ -88,7 +88,7 @@ impl ProgressLine {
 
 fn run(args: &RunArgs) -> Result<ExitCode> {
     let name = args.run.clone().unwrap_or_else(unique_run_name);
-    let spec = RunSpec::from_args(
+    let mut spec = RunSpec::from_args(
         &args.common,
         name,
         &args.strategy,
@@ -97,6 +97,9 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
         &args.camera,
         &args.actuator,
     )?;
+    if let Ok(camera) = imsl_common::driver::DriverSpec::parse(&args.camera) {
+        spec.clock = crate::freerun::ClockSpec::from_args(args.clock, args.fps, &camera, args.mode);
+    }
     let run = spec.validate()?;
     let line = ProgressLine::new(args.quiet);
     let summary = match args.mode {

@@ -2,6 +2,7 @@
 //! `Run` is the validated form every mode and service builds its stages from.
 
 use crate::cli::{LoopArgs, Mode};
+use crate::freerun::{ClockError, ClockSpec, Pacing};
 use anyhow::{Context, Result, bail};
 use imsl_common::driver::DriverSpec;
 use imsl_common::learner::{LearnerConfig, LearnerParams};
@@ -30,6 +31,9 @@ pub struct RunSpec {
     pub aspects: AspectParams,
     pub camera: String,
     pub actuator: String,
+    /// Lockstep or free-running camera (absent in older run files: lockstep).
+    #[serde(default)]
+    pub clock: ClockSpec,
 }
 
 /// A validated run.
@@ -41,6 +45,7 @@ pub struct Run {
     pub aspects: AspectConfig,
     pub camera: DriverSpec,
     pub actuator: DriverSpec,
+    pub pacing: Pacing,
 }
 
 /// Reads a world argument: a built-in name or a file; returns its TOML text.
@@ -93,6 +98,7 @@ impl RunSpec {
             aspects: AspectParams::default(),
             camera: camera.to_string(),
             actuator: actuator.to_string(),
+            clock: ClockSpec::Lockstep,
         })
     }
 
@@ -117,7 +123,12 @@ impl RunSpec {
         if !actuator.is_actuator() {
             bail!("--actuator: driver '{}' is not an actuator", self.actuator);
         }
+        let pacing = self.clock.validate()?;
+        if pacing.is_free() && self.mode == Mode::Inproc {
+            return Err(ClockError::Inproc.into());
+        }
         Ok(Run {
+            pacing,
             spec: self,
             world,
             learner,

@@ -1,12 +1,14 @@
 //! The imsl process set: the five services as thin shells over `imsl-common`, their iceoryx2
 //! transport, and the `imsl` command line.
 
+pub mod affinity;
 pub mod cli;
 pub mod clock;
 pub mod commands;
 pub mod config;
 pub mod experiment;
 pub mod finish;
+pub mod freerun;
 pub mod inproc;
 pub mod introspect_latency;
 pub mod monitor;

@@ -4,6 +4,7 @@
 use crate::cli::{NodeArgs, Service};
 use crate::clock::MonotonicClock;
 use crate::config::{Run, RunSpec};
+use crate::freerun::{Pacing, PollInbox, run_camera_free, run_features_free};
 use crate::inproc::{actuator_driver_at, camera_driver, learner_stage};
 use crate::node::{
     Exit, NodeError, run_actuator, run_aspects, run_camera, run_features, run_learner,
@@ -11,7 +12,8 @@ use crate::node::{
 use crate::ports::{FrameInbox, FrameOutbox, Inbox, Outbox, PortError};
 use crate::timing::{Timing, TimingLog};
 use crate::transport::{
-    FramePublisher, FrameSubscriber, Message, Publisher, Subscriber, Transport, TransportError,
+    FrameDelivery, FramePublisher, FrameSubscriber, Message, Publisher, Subscriber, Transport,
+    TransportError,
 };
 use anyhow::{Context, Result};
 use imsl_common::msg::{ActuatorState, Belief, Command, FeatureSet, FrameHeader};
@@ -27,6 +29,7 @@ use serde::de::DeserializeOwned;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::rc::Rc;
+use std::time::Duration;
 
 /// The run description inside a run folder.
 pub const RUN_FILE: &str = "run.json";
@@ -48,7 +51,8 @@ fn port_error(e: TransportError) -> PortError {
 }
 
 /// A transport port of a service with the service's [`Timing`]: receiving ports record when
-/// each input arrived, publishing ports stamp `t_ns` on each output just before the send.
+/// each input arrived, publishing ports stamp `t_ns` on each output just before the send (a
+/// frame keeps the capture time a free-running camera set instead).
 pub struct Timed<P> {
     port: P,
     timing: Rc<Timing>,
@@ -77,6 +81,25 @@ impl<T: Message> Inbox<T> for Timed<Subscriber<T>> {
                 return Ok(f(&sample));
             }
         }
+    }
+}
+
+impl<T: Message> PollInbox<T> for Timed<Subscriber<T>> {
+    fn recv_timeout_with<R>(
+        &mut self,
+        timeout: Duration,
+        f: impl FnOnce(&T) -> R,
+    ) -> Result<Option<R>, PortError> {
+        let sample = if timeout.is_zero() {
+            self.port.try_recv()
+        } else {
+            self.port.recv(Some(timeout))
+        }
+        .map_err(port_error)?;
+        Ok(sample.map(|sample| {
+            self.timing.received(sample.stamp());
+            f(&sample)
+        }))
     }
 }
 
@@ -113,7 +136,12 @@ impl FrameOutbox for Timed<FramePublisher> {
         let (header, payload) = loan.parts_mut();
         let r = f(header, payload);
         let header = loan.header_mut();
+        // A free-running camera stamps the capture time itself; it is kept.
+        let capture_ns = header.stamp.t_ns;
         let at = self.timing.stamp(&mut header.stamp);
+        if capture_ns != 0 {
+            header.stamp.t_ns = capture_ns;
+        }
         let k = header.stamp.k;
         loan.send().map_err(port_error)?;
         self.timing.published(k, at);
@@ -175,6 +203,14 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
             ),
         }
     }
+    if let Some(cores) = crate::affinity::pin_from_env(args.service.name())? {
+        eprintln!("imsl {}: pinned to cores {cores:?}", args.service.name());
+    }
+    // Free runs never block the camera on frames; every other topic stays lossless.
+    let frames = match run.pacing {
+        Pacing::Lockstep => FrameDelivery::Lossless,
+        Pacing::Free { .. } => FrameDelivery::Newest,
+    };
     let transport = Transport::open(&run.spec.run, args.service.name())
         .with_context(|| format!("opening the transport of run {}", run.spec.run))?;
     let dir = &args.dir;
@@ -185,14 +221,30 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
         Service::Camera => {
             let mut stage = CameraStage::new(camera_driver(&run)?);
             let mut inbox = Timed::new(transport.subscriber::<ActuatorState>()?, &timing);
-            let mut out = Timed::new(transport.frame_publisher(stage.format().layout())?, &timing);
-            run_camera(&mut stage, &mut inbox, &mut out, &mut log)
+            let layout = stage.format().layout();
+            let mut out = Timed::new(transport.frame_publisher_with(layout, frames)?, &timing);
+            match run.pacing {
+                Pacing::Lockstep => run_camera(&mut stage, &mut inbox, &mut out, &mut log),
+                Pacing::Free { period_ns } => run_camera_free(
+                    &mut stage,
+                    &mut inbox,
+                    &mut out,
+                    &MonotonicClock,
+                    period_ns,
+                    &mut log,
+                ),
+            }
         }
         Service::FeatureExtraction => {
             let mut stage = FeatureStage::new(FeatureExtractor::new(run.features.clone()));
-            let mut inbox = Timed::new(transport.frame_subscriber()?, &timing);
+            let mut inbox = Timed::new(transport.frame_subscriber_with(frames)?, &timing);
             let mut out = Timed::new(transport.publisher::<FeatureSet>()?, &timing);
-            run_features(&mut stage, &mut inbox, &mut out)
+            match run.pacing {
+                Pacing::Lockstep => run_features(&mut stage, &mut inbox, &mut out),
+                Pacing::Free { .. } => {
+                    run_features_free(&mut stage, &mut inbox, &mut out, &mut log)
+                }
+            }
         }
         Service::AspectInference => {
             let path = dir.join(ASPECTS_CHECKPOINT);

@@ -8,7 +8,7 @@ use super::pubsub::{
     subscriber_link,
 };
 use super::wait::{self, Hub, Waitable};
-use super::{FRAME_QOS, Transport, TransportError, Wire, retry_in_flux};
+use super::{FRAME_QOS, FrameDelivery, Transport, TransportError, Wire, retry_in_flux};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
@@ -42,7 +42,11 @@ fn check_frame(service: &str, header: &FrameHeader, got: usize) -> Result<(), Tr
     })
 }
 
-fn open_service(transport: &Transport, name: &str) -> Result<FrameFactory, TransportError> {
+fn open_service(
+    transport: &Transport,
+    name: &str,
+    delivery: FrameDelivery,
+) -> Result<FrameFactory, TransportError> {
     let service = transport.service(name)?;
     let q = FRAME_QOS;
     retry_in_flux(
@@ -52,9 +56,9 @@ fn open_service(transport: &Transport, name: &str) -> Result<FrameFactory, Trans
                 .service_builder(&service)
                 .publish_subscribe::<[u8]>()
                 .user_header::<Wire<FrameHeader>>()
-                .enable_safe_overflow(false)
+                .enable_safe_overflow(delivery == FrameDelivery::Newest)
                 .history_size(q.history)
-                .subscriber_max_buffer_size(q.buffer)
+                .subscriber_max_buffer_size(delivery.buffer())
                 .subscriber_max_borrowed_samples(q.borrowed)
                 .max_publishers(q.max_publishers)
                 .max_subscribers(q.max_subscribers)
@@ -63,6 +67,29 @@ fn open_service(transport: &Transport, name: &str) -> Result<FrameFactory, Trans
         |e| matches!(e, PublishSubscribeOpenOrCreateError::SystemInFlux),
     )
     .map_err(|e| TransportError::ice("frame service open", name, e))
+}
+
+/// A subscriber's side: joins the frame service with whatever delivery its creator chose (an
+/// observer of a free-running run reads its frames too), and creates it with `delivery` only if
+/// it does not exist yet.
+fn open_service_as_subscriber(
+    transport: &Transport,
+    name: &str,
+    delivery: FrameDelivery,
+) -> Result<FrameFactory, TransportError> {
+    let service = transport.service(name)?;
+    let existing = transport
+        .node
+        .service_builder(&service)
+        .publish_subscribe::<[u8]>()
+        .user_header::<Wire<FrameHeader>>()
+        .open();
+    match existing {
+        Ok(factory) => Ok(factory),
+        // Missing, or being created right now: open or create it, which also reports any
+        // other failure.
+        Err(_) => open_service(transport, name, delivery),
+    }
 }
 
 struct FramePublisherInner {
@@ -94,10 +121,11 @@ impl FramePublisher {
     pub(crate) fn create(
         transport: &Transport,
         layout: FrameLayout,
+        delivery: FrameDelivery,
     ) -> Result<Self, TransportError> {
         let name = transport.service_name(Topic::Frame);
         let max_payload = layout.len();
-        let service = open_service(transport, &name)?;
+        let service = open_service(transport, &name, delivery)?;
         let events = open_events(transport, &name)?;
         let event_ports = publisher_events(&events, &name)?;
         let port = service
@@ -114,7 +142,7 @@ impl FramePublisher {
             transport,
             event_ports,
             &name,
-            FRAME_QOS.buffer,
+            delivery.buffer(),
             subscribers,
             || {
                 port.update_connections()
@@ -280,9 +308,12 @@ pub struct FrameSubscriber {
 }
 
 impl FrameSubscriber {
-    pub(crate) fn create(transport: &Transport) -> Result<Self, TransportError> {
+    pub(crate) fn create(
+        transport: &Transport,
+        delivery: FrameDelivery,
+    ) -> Result<Self, TransportError> {
         let name = transport.service_name(Topic::Frame);
-        let service = open_service(transport, &name)?;
+        let service = open_service_as_subscriber(transport, &name, delivery)?;
         let events = open_events(transport, &name)?;
         let listener = events
             .0
@@ -291,7 +322,7 @@ impl FrameSubscriber {
             .map_err(|e| TransportError::ice("listener creation", &name, e))?;
         let port = service
             .subscriber_builder()
-            .buffer_size(FRAME_QOS.buffer)
+            .buffer_size(delivery.buffer())
             .history_request(FRAME_QOS.history)
             .create()
             .map_err(|e| TransportError::ice("frame subscriber creation", &name, e))?;

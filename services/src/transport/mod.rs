@@ -25,6 +25,10 @@
 //! a service fixes its QoS; every imsl process asks for the same values ([`SMALL_QOS`],
 //! [`FRAME_QOS`]).
 //!
+//! Free-running runs ([`FrameDelivery::Newest`]) turn safe overflow on for the frame topic only:
+//! the camera never waits for feature extraction, whose queue keeps the newest frames. Every
+//! other topic stays lossless.
+//!
 //! Samples a publisher sent stay readable after it exits (iceoryx2 keeps expired connections),
 //! provided the subscriber attached before; a subscriber attaches on creation and on every
 //! receive.
@@ -107,6 +111,31 @@ pub const FRAME_QOS: Qos = Qos {
     history: 1,
     loaned: 1,
 };
+
+/// How the frame topic delivers frames to a subscriber that falls behind.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum FrameDelivery {
+    /// Lockstep: no frame is lost; a full queue blocks the camera ([`FRAME_QOS`]).
+    #[default]
+    Lossless,
+    /// Free-running: the camera never blocks; a subscriber's queue keeps the newest
+    /// [`NEWEST_FRAME_BUFFER`] frames and the oldest is overwritten (iceoryx2 safe overflow).
+    Newest,
+}
+
+/// Queue of a frame subscriber in free-running runs: the cycle's frame survives one more frame
+/// arriving before the subscriber wakes up.
+pub const NEWEST_FRAME_BUFFER: usize = 2;
+
+impl FrameDelivery {
+    /// Frames a subscriber's queue holds.
+    pub fn buffer(self) -> usize {
+        match self {
+            FrameDelivery::Lossless => FRAME_QOS.buffer,
+            FrameDelivery::Newest => NEWEST_FRAME_BUFFER,
+        }
+    }
+}
 
 /// Listeners and notifiers per event service: every port of a topic has one.
 const MAX_EVENT_PORTS: usize = 16;
@@ -226,12 +255,31 @@ impl Transport {
         &self,
         max_layout: FrameLayout,
     ) -> Result<FramePublisher, TransportError> {
-        FramePublisher::create(self, max_layout)
+        FramePublisher::create(self, max_layout, FrameDelivery::Lossless)
     }
 
-    /// A frame subscriber.
+    /// A frame publisher with the given delivery (the first port of the topic fixes it).
+    pub fn frame_publisher_with(
+        &self,
+        max_layout: FrameLayout,
+        delivery: FrameDelivery,
+    ) -> Result<FramePublisher, TransportError> {
+        FramePublisher::create(self, max_layout, delivery)
+    }
+
+    /// A frame subscriber. It joins the topic with the delivery its creator chose, or creates
+    /// it lossless.
     pub fn frame_subscriber(&self) -> Result<FrameSubscriber, TransportError> {
-        FrameSubscriber::create(self)
+        FrameSubscriber::create(self, FrameDelivery::Lossless)
+    }
+
+    /// A frame subscriber whose queue holds `delivery.buffer()` frames; creates the topic with
+    /// `delivery` if it does not exist yet.
+    pub fn frame_subscriber_with(
+        &self,
+        delivery: FrameDelivery,
+    ) -> Result<FrameSubscriber, TransportError> {
+        FrameSubscriber::create(self, delivery)
     }
 
     /// Blocks until one of `sources` has data: `Ok(Some(i))` for the first (in order) that has,
