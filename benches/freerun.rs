@@ -1,0 +1,220 @@
+//! Frame-to-command latency of the real five-process pipeline running free (`imsl run --clock
+//! free`): from the capture start of the frame a cycle used to the publish of that cycle's
+//! command, median and p99, without load and under a concurrent CPU load (busy threads in this
+//! bench process), unpinned and with the services pinned to cores (`IMSL_CPU_<SERVICE>`).
+//!
+//! Each case is one run on the room world with the simulated drivers and `IMSL_TIMING=1`; the
+//! capture time is feature extraction's input stamp of cycle k (the free camera stamps frames
+//! with their capture start) and the command time is the learner's publish stamp of cycle k,
+//! both on `CLOCK_MONOTONIC`. The goal checked and printed: p99 within 2x the median.
+
+use imsl_services::affinity::pin_to_cores;
+use imsl_services::timing::{Spread, TIMING_ENV, TimingLog, read_timing};
+use imsl_services::transport::leftover_files;
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::{Command as Process, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+type Res<T> = Result<T, Box<dyn std::error::Error>>;
+
+/// Cycles per run; the first `WARMUP` and the last two are dropped.
+const CYCLES: u64 = 300;
+const WARMUP: u64 = 20;
+const FPS: &str = "30";
+/// Busy threads of the concurrent load.
+const LOAD_THREADS: usize = 2;
+
+/// How the services are placed.
+#[derive(Clone, Copy)]
+enum Placement {
+    Unpinned,
+    /// Camera and actuator on core 0, feature extraction, aspect inference and learner (the
+    /// frame-to-command chain) on core 1.
+    Pinned,
+}
+
+#[derive(Clone, Copy)]
+enum Load {
+    None,
+    /// Busy threads free to run on any core.
+    Anywhere,
+    /// Busy threads confined to core 0 (a deployment that keeps other work off the chain's core).
+    Core0,
+}
+
+struct Case {
+    label: &'static str,
+    placement: Placement,
+    load: Load,
+}
+
+const CASES: [Case; 4] = [
+    Case {
+        label: "no load, unpinned (baseline)",
+        placement: Placement::Unpinned,
+        load: Load::None,
+    },
+    Case {
+        label: "load, unpinned",
+        placement: Placement::Unpinned,
+        load: Load::Anywhere,
+    },
+    Case {
+        label: "load, services pinned",
+        placement: Placement::Pinned,
+        load: Load::Anywhere,
+    },
+    Case {
+        label: "load on core 0, services pinned",
+        placement: Placement::Pinned,
+        load: Load::Core0,
+    },
+];
+
+/// Busy threads that spin until dropped.
+struct Busy {
+    stop: Arc<AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl Busy {
+    fn start(load: Load) -> Busy {
+        let stop = Arc::new(AtomicBool::new(false));
+        let n = match load {
+            Load::None => 0,
+            Load::Anywhere | Load::Core0 => LOAD_THREADS,
+        };
+        let threads = (0..n)
+            .map(|_| {
+                let stop = stop.clone();
+                std::thread::spawn(move || {
+                    if matches!(load, Load::Core0) {
+                        pin_to_cores(&[0]).expect("pin a load thread");
+                    }
+                    let mut x = 0u64;
+                    while !stop.load(Ordering::Relaxed) {
+                        for _ in 0..10_000 {
+                            x = std::hint::black_box(x.wrapping_mul(6364136223846793005) + 1);
+                        }
+                    }
+                })
+            })
+            .collect();
+        Busy { stop, threads }
+    }
+}
+
+impl Drop for Busy {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Frame-to-command latency of every steady cycle of one free run.
+fn run_case(root: &Path, i: usize, case: &Case, cores: usize) -> Res<(Vec<u64>, u64)> {
+    let out = root.join(format!("case-{i}"));
+    let run = format!("bench-free-{}-{i}", std::process::id());
+    let mut cmd = Process::new(env!("CARGO_BIN_EXE_imsl"));
+    cmd.args(["run", "--quiet", "--world", "room", "--clock", "free"])
+        .args(["--fps", FPS, "--max-actions", &CYCLES.to_string()])
+        .args(["--run", &run, "--out"])
+        .arg(&out)
+        .env(TIMING_ENV, "1")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null());
+    if matches!(case.placement, Placement::Pinned) {
+        let chain = if cores > 1 { "1" } else { "0" };
+        for (service, core) in [
+            ("CAMERA", "0"),
+            ("ACTUATOR", "0"),
+            ("FEATURE_EXTRACTION", chain),
+            ("ASPECT_INFERENCE", chain),
+            ("LEARNER", chain),
+        ] {
+            cmd.env(format!("IMSL_CPU_{service}"), core);
+        }
+    }
+    let busy = Busy::start(case.load);
+    let status = cmd.status()?;
+    drop(busy);
+    if !status.success() {
+        return Err(format!("imsl run --clock free failed: {status}").into());
+    }
+    let left = leftover_files(&run)?;
+    if !left.is_empty() {
+        return Err(format!("run {run} left files: {left:?}").into());
+    }
+    let dir = out.join(".imsl");
+    let captures: BTreeMap<u64, u64> = read_timing(&TimingLog::path(&dir, "feature-extraction"))?
+        .iter()
+        .map(|r| (r.k_in, r.sent_ns))
+        .collect();
+    let commands = read_timing(&TimingLog::path(&dir, "learner"))?;
+    let steady = |k: u64| k >= WARMUP && k + 2 < CYCLES;
+    let latencies: Vec<u64> = commands
+        .iter()
+        .filter(|r| steady(r.k_out))
+        .filter_map(|r| Some(r.publish_ns.saturating_sub(*captures.get(&r.k_out)?)))
+        .collect();
+    let actuator = read_timing(&TimingLog::path(&dir, "actuator"))?;
+    let cycle_ns = match (actuator.first(), actuator.last()) {
+        (Some(a), Some(b)) if b.k_out > a.k_out => {
+            (b.publish_ns - a.publish_ns) / (b.k_out - a.k_out)
+        }
+        _ => 0,
+    };
+    Ok((latencies, cycle_ns))
+}
+
+fn ms(ns: u64) -> f64 {
+    ns as f64 / 1e6
+}
+
+fn main() -> Res<()> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let root = std::env::temp_dir().join(format!("imsl-bench-freerun-{}", std::process::id()));
+    std::fs::create_dir_all(&root)?;
+    let mut results = Vec::new();
+    for (i, case) in CASES.iter().enumerate() {
+        let (latencies, cycle_ns) = run_case(&root, i, case, cores)?;
+        let s = Spread::of(&latencies).ok_or("no steady cycles")?;
+        eprintln!(
+            "{:<34} median {:>7.2} ms  p99 {:>7.2} ms",
+            case.label,
+            ms(s.median_ns),
+            ms(s.p99_ns)
+        );
+        results.push((case.label, s, cycle_ns));
+    }
+    std::fs::remove_dir_all(&root)?;
+    let base = results[0].1.median_ns.max(1) as f64;
+    println!();
+    println!(
+        "Frame-to-command latency, free-running room world at {FPS} fps, sim drivers, {CYCLES} \
+         cycles per case (first {WARMUP} and last 2 dropped), {cores} cores, load = \
+         {LOAD_THREADS} busy threads"
+    );
+    println!(
+        "{:<34} {:>10} {:>10} {:>9} {:>12} {:>10} {:>6}",
+        "case", "median ms", "p99 ms", "p99/med", "vs baseline", "cycle ms", "goal"
+    );
+    for (label, s, cycle_ns) in &results {
+        let ratio = s.p99_ns as f64 / s.median_ns.max(1) as f64;
+        println!(
+            "{:<34} {:>10.2} {:>10.2} {:>8.1}x {:>11.2}x {:>10.1} {:>6}",
+            label,
+            ms(s.median_ns),
+            ms(s.p99_ns),
+            ratio,
+            s.median_ns as f64 / base,
+            ms(*cycle_ns),
+            if ratio <= 2.0 { "met" } else { "missed" }
+        );
+    }
+    Ok(())
+}
