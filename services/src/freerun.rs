@@ -301,11 +301,14 @@ mod tests {
     use std::rc::Rc;
 
     fn state(k: u64, t_ns: u64) -> ActuatorState {
-        let mut s = ActuatorState::default();
-        s.stamp = Stamp::new(k);
-        s.stamp.t_ns = t_ns;
-        s.theta = k as f64 * 0.1;
-        s
+        ActuatorState {
+            stamp: Stamp {
+                t_ns,
+                ..Stamp::new(k)
+            },
+            theta: k as f64 * 0.1,
+            ..Default::default()
+        }
     }
 
     #[test]
