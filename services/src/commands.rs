@@ -101,7 +101,7 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
         let launch = Launch::from_run_args(args)?;
         return supervise(&launch, &name, args.quiet);
     }
-    let spec = RunSpec::from_args(
+    let mut spec = RunSpec::from_args(
         &args.common,
         name,
         &args.strategy,
@@ -110,6 +110,9 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
         &args.camera,
         &args.actuator,
     )?;
+    if let Ok(camera) = imsl_common::driver::DriverSpec::parse(&args.camera) {
+        spec.clock = crate::freerun::ClockSpec::from_args(args.clock, args.fps, &camera, args.mode);
+    }
     let run = spec.validate()?;
     let line = ProgressLine::new(args.quiet);
     let result = run_inproc(&run, &mut |p| line.update(p))?;

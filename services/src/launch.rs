@@ -8,6 +8,7 @@
 
 use crate::cli::{Command, RunArgs, Service};
 use crate::config::{Run, RunSpec};
+use crate::freerun::{ClockArg, ClockSpec};
 use crate::transport::validate_run_name;
 use imsl_common::driver::DriverSpec;
 use imsl_common::learner::{LearnerParams, Reading};
@@ -371,6 +372,20 @@ pub struct Launch {
     /// Indexed like [`Service::ALL`].
     pub services: [ServicePlan; 5],
     pub health: Health,
+    /// Lockstep, or free-running for a hardware camera (`imsl run --clock`; a launch file
+    /// always uses `auto` at [`FILE_FPS`]).
+    pub clock: ClockSpec,
+}
+
+/// The frame rate of a free-running camera started from a launch file.
+pub const FILE_FPS: f64 = 30.0;
+
+/// The clock `auto` picks for camera driver `camera` in the process set.
+fn auto_clock(camera: &str, fps: f64, arg: ClockArg) -> ClockSpec {
+    match imsl_common::driver::DriverSpec::parse(camera) {
+        Ok(spec) => ClockSpec::from_args(arg, fps, &spec, crate::cli::Mode::Processes),
+        Err(_) => ClockSpec::Lockstep,
+    }
 }
 
 /// The position of `service` in [`Service::ALL`].
@@ -468,6 +483,7 @@ impl Launch {
                 scheduling: None,
             }),
             health: Health::uniform(DEFAULT_DEADLINE),
+            clock: auto_clock(&args.camera, args.fps, args.clock),
         })
     }
 
@@ -501,6 +517,7 @@ impl Launch {
             aspects: AspectParams::default(),
             camera: self.camera.clone(),
             actuator: self.actuator.clone(),
+            clock: self.clock,
         }
         .validate()
     }
@@ -714,6 +731,7 @@ impl Validator<'_> {
             Err(_) => unreachable!("one plan per service"),
         };
         let health = self.health(file.health)?;
+        let clock = auto_clock(&camera, FILE_FPS, ClockArg::Auto);
         Ok(Launch {
             origin: self.origin.to_string(),
             name,
@@ -727,6 +745,7 @@ impl Validator<'_> {
             out,
             services,
             health,
+            clock,
         })
     }
 

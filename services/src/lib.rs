@@ -1,6 +1,7 @@
 //! The imsl process set: the five services as thin shells over `imsl-common`, their iceoryx2
 //! transport, and the `imsl` command line.
 
+pub mod affinity;
 pub mod cli;
 pub mod clock;
 pub mod commands;
@@ -8,6 +9,7 @@ pub mod config;
 pub mod deploy;
 pub mod experiment;
 pub mod finish;
+pub mod freerun;
 pub mod health;
 pub mod inproc;
 pub mod introspect;
