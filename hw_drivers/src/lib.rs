@@ -4,12 +4,17 @@
 //! turntable) and [`dynamixel`] (Dynamixel Protocol 2.0 servo), opened from a driver name by
 //! [`actuator::open_actuator`]. [`devsim`] holds faithful device simulators on
 //! pseudo-terminals that the drivers are tested against.
+//!
+//! Recordings: [`mcap_io`] writes and reads a run's topics as MCAP (ROS 2 CDR); [`replay`]
+//! plays one back as a camera or an actuator (`replay:FILE.mcap`).
 
 pub mod actuator;
 pub mod devsim;
 pub mod dynamixel;
 pub mod grbl;
+pub mod mcap_io;
 pub mod ptu;
+pub mod replay;
 mod serial;
 
 pub use actuator::open_actuator;

@@ -24,6 +24,34 @@ pub enum Command {
     Blobs(BlobsArgs),
     /// Run one service of a run's process set (started by `imsl run`, by hand or a supervisor).
     Node(NodeArgs),
+    /// Convert a dataset into a replayable recording (MCAP).
+    #[command(subcommand)]
+    Import(Import),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Import {
+    /// A TUM RGB-D dataset folder (rgb.txt, depth.txt, rgb/, depth/) into a camera recording.
+    Tum(TumArgs),
+}
+
+#[derive(Clone, Debug, Args)]
+pub struct TumArgs {
+    /// The dataset folder.
+    pub dir: PathBuf,
+    /// The recording to write.
+    #[arg(long, value_name = "FILE.mcap")]
+    pub out: PathBuf,
+    /// Intrinsics: `auto` (by the folder name, freiburg1/2/3, else `default`), `default` (the
+    /// TUM ROS default 525, 525, 319.5, 239.5), `fr1`, `fr2`, `fr3`, or `FX,FY,CX,CY`.
+    #[arg(long, default_value = "auto")]
+    pub intrinsics: String,
+    /// Largest colour/depth time difference of an associated pair, in seconds.
+    #[arg(long, default_value_t = 0.02)]
+    pub max_difference: f64,
+    /// Import at most this many frames.
+    #[arg(long)]
+    pub max_frames: Option<usize>,
 }
 
 /// How the five stages are executed.
@@ -97,6 +125,9 @@ pub struct RunArgs {
     /// Print no progress line.
     #[arg(long)]
     pub quiet: bool,
+    /// Record every topic, the camera intrinsics and the run description to this MCAP file.
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
 }
 
 #[derive(Debug, Subcommand)]

@@ -23,6 +23,7 @@ pub fn dispatch(command: Command) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Node(args) => crate::service::run_node(&args),
+        Command::Import(crate::cli::Import::Tum(args)) => crate::import::tum_command(&args),
     }
 }
 
@@ -96,7 +97,8 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
         &args.camera,
         &args.actuator,
     )?;
-    let run = spec.validate()?;
+    let mut run = spec.validate()?;
+    run.record = args.record.clone();
     let line = ProgressLine::new(args.quiet);
     let summary = match args.mode {
         Mode::Inproc => {

@@ -41,6 +41,8 @@ pub struct Run {
     pub aspects: AspectConfig,
     pub camera: DriverSpec,
     pub actuator: DriverSpec,
+    /// `--record FILE.mcap`: where to record every topic, if anywhere.
+    pub record: Option<std::path::PathBuf>,
 }
 
 /// Reads a world argument: a built-in name or a file; returns its TOML text.
@@ -125,6 +127,7 @@ impl RunSpec {
             aspects,
             camera,
             actuator,
+            record: None,
         })
     }
 }

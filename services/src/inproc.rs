@@ -24,6 +24,7 @@ pub struct RunResult {
 pub fn camera_driver(run: &Run) -> Result<Box<dyn CameraDriver>> {
     match &run.camera {
         DriverSpec::Sim => Ok(Box::new(SimCamera::new(&run.world, run.spec.seed))),
+        DriverSpec::Replay(path) => Ok(Box::new(crate::replay::open_camera(path)?)),
         other => bail!("--camera {other}: this driver is not available in this build"),
     }
 }
@@ -45,11 +46,11 @@ pub fn actuator_driver_at(run: &Run, pose: Option<f64>) -> Result<Box<dyn Actuat
             }
             Ok(Box::new(sim))
         }
-        DriverSpec::Replay(_) => {
-            bail!(
-                "--actuator {}: replay is not available in this build yet",
-                run.actuator
-            )
+        DriverSpec::Replay(path) => {
+            let source = imsl_hw::replay::ReplaySource::parse(path)?;
+            let driver = imsl_hw::replay::ReplayActuator::open(&source)
+                .with_context(|| format!("--actuator {}", run.actuator))?;
+            Ok(Box::new(driver))
         }
         hw => imsl_hw::open_actuator(hw).with_context(|| format!("--actuator {hw}")),
     }
@@ -73,12 +74,17 @@ pub fn monitor(run: &Run) -> Monitor {
 ///
 /// `on_cycle` sees the progress after every cycle (for progress lines).
 pub fn run_inproc(run: &Run, on_cycle: &mut dyn FnMut(&Progress)) -> Result<RunResult> {
+    let guard = crate::replay::ReplayGuard::for_run(run)?;
     let mut camera = CameraStage::new(camera_driver(run)?);
     let mut features = FeatureStage::new(FeatureExtractor::new(run.features.clone()));
     let mut aspects = AspectStage::new(AspectBank::new(run.aspects.clone()));
     let mut learner = learner_stage(run)?;
-    let mut actuator = ActuatorStage::new(actuator_driver(run)?);
+    let mut actuator = ActuatorStage::new(guard.actuator_driver(run, None)?);
     let mut monitor = monitor(run);
+    let mut recorder = match &run.record {
+        Some(path) => Some(crate::record::Recorder::for_run(path, run)?),
+        None => None,
+    };
 
     let mut header: FrameHeader = camera.format();
     let mut payload = vec![0u8; header.layout().len()];
@@ -86,17 +92,22 @@ pub fn run_inproc(run: &Run, on_cycle: &mut dyn FnMut(&Progress)) -> Result<RunR
     let mut belief = Box::<Belief>::default();
     let mut state = actuator.current();
     loop {
+        guard.check_state(&state)?;
         camera.step(&state, &mut header, &mut payload)?;
         features.step(&header, &payload, &mut feature_set)?;
         aspects.step(&feature_set, &mut belief)?;
         let Some((command, _)) = learner.step(&belief)? else {
             bail!("learner dropped cycle {} as a duplicate", belief.stamp.k);
         };
+        if let Some(r) = &mut recorder {
+            r.cycle(&state, &header, &payload, &feature_set, &belief, &command)?;
+        }
         monitor.observe(&belief, &command);
         on_cycle(monitor.progress());
         if command.stamp.has(flags::DONE) {
             break;
         }
+        guard.check_command(&command)?;
         match actuator.step(&command)? {
             Some(next) => state = next,
             None => bail!(
@@ -104,6 +115,9 @@ pub fn run_inproc(run: &Run, on_cycle: &mut dyn FnMut(&Progress)) -> Result<RunR
                 command.stamp.k
             ),
         }
+    }
+    if let Some(r) = recorder {
+        r.finish()?;
     }
     Ok(RunResult {
         monitor,

@@ -3,7 +3,7 @@
 
 use crate::cli::{NodeArgs, Service};
 use crate::config::{Run, RunSpec};
-use crate::inproc::{actuator_driver_at, camera_driver, learner_stage};
+use crate::inproc::{camera_driver, learner_stage};
 use crate::node::{
     Exit, NodeError, run_actuator, run_aspects, run_camera, run_features, run_learner,
 };
@@ -144,11 +144,15 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
     let transport = Transport::open(&run.spec.run, args.service.name())
         .with_context(|| format!("opening the transport of run {}", run.spec.run))?;
     let dir = &args.dir;
+    let guard = crate::replay::ReplayGuard::for_run(&run)?;
     let mut log = |m: &str| eprintln!("imsl {}: {m}", args.service.name());
     let result = match args.service {
         Service::Camera => {
             let mut stage = CameraStage::new(camera_driver(&run)?);
-            let mut inbox = transport.subscriber::<ActuatorState>()?;
+            let mut inbox = guard.guard_inbox(
+                transport.subscriber::<ActuatorState>()?,
+                crate::replay::ReplayGuard::check_state,
+            );
             let mut out = transport.frame_publisher(stage.format().layout())?;
             run_camera(&mut stage, &mut inbox, &mut out, &mut log)
         }
@@ -192,10 +196,13 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
             let path = dir.join(ACTUATOR_CHECKPOINT);
             let record: Option<ActuatorRecord> = load_checkpoint(&path, ACTUATOR_KIND)?;
             let mut stage = match record {
-                Some(r) => ActuatorStage::resume(actuator_driver_at(&run, Some(r.theta))?, r),
-                None => ActuatorStage::new(actuator_driver_at(&run, None)?),
+                Some(r) => ActuatorStage::resume(guard.actuator_driver(&run, Some(r.theta))?, r),
+                None => ActuatorStage::new(guard.actuator_driver(&run, None)?),
             };
-            let mut inbox = transport.subscriber::<Command>()?;
+            let mut inbox = guard.guard_inbox(
+                transport.subscriber::<Command>()?,
+                crate::replay::ReplayGuard::check_command,
+            );
             let mut out = transport.publisher::<ActuatorState>()?;
             run_actuator(
                 &mut stage,

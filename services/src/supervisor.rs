@@ -255,6 +255,11 @@ fn supervise(
             })
             .collect(),
     };
+    // A recorder subscribes before any service starts, so it sees every message.
+    let mut recorder = match &run.record {
+        Some(path) => Some(crate::record::ProcessRecorder::start(run, path)?),
+        None => None,
+    };
     children.start_all()?;
     let mut restarts = 0;
     let mut interrupted = false;
@@ -276,6 +281,9 @@ fn supervise(
         }
     }
     children.stop();
+    if let Some(r) = &mut recorder {
+        r.finish()?;
+    }
     drop((beliefs, commands, transport));
     let learner = learner_checkpoint(dir)?
         .context("the learner left no checkpoint: the run ended before its first cycle")?

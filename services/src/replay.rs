@@ -1,0 +1,120 @@
+//! Replay drivers in a run (`--camera replay:FILE`, `--actuator replay:FILE`): opening them, and
+//! the guard that ends a run when the recording can no longer answer it.
+//!
+//! A replay driver reports a divergence or the end of its recording as a driver fault, which
+//! alone would only make the learner skip a cycle. Both conditions are permanent, so the
+//! [`ReplayGuard`] checks each command and actuator state before the stage acts on it: the
+//! in-process loop stops with the error, and a service returns it from its receive (so it
+//! neither executes nor publishes anything for that cycle).
+
+use crate::config::Run;
+use crate::ports::{Inbox, PortError};
+use anyhow::{Context, Result};
+use imsl_common::driver::{ActuatorDriver, DriverSpec};
+use imsl_common::msg::{ActuatorState, Command, PlainMessage, flags};
+use imsl_hw::mcap_io::{read_info, topics};
+use imsl_hw::replay::{
+    Pace, ReplayActuator, ReplayCamera, ReplayError, ReplayScript, ReplaySource,
+};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// Opens `--camera replay:FILE[?pace=...]`.
+pub fn open_camera(path: &Path) -> Result<ReplayCamera> {
+    let source = ReplaySource::parse(path)?;
+    ReplayCamera::open(&source).with_context(|| format!("--camera replay:{}", path.display()))
+}
+
+/// What a run's replay drivers can still answer.
+#[derive(Default)]
+pub struct ReplayGuard {
+    /// A lockstep replay camera: its file and frame count.
+    frames: Option<(PathBuf, u64)>,
+    /// A replay actuator's recorded commands.
+    script: Option<Arc<ReplayScript>>,
+}
+
+impl ReplayGuard {
+    /// The guard of `run` (empty unless it replays); loads the actuator's recording once.
+    pub fn for_run(run: &Run) -> Result<ReplayGuard> {
+        let mut guard = ReplayGuard::default();
+        if let DriverSpec::Replay(path) = &run.camera {
+            let source = ReplaySource::parse(path)?;
+            if source.pace == Pace::Lockstep {
+                let info = read_info(&source.path)
+                    .with_context(|| format!("--camera replay:{}", path.display()))?;
+                guard.frames = Some((source.path, info.count(topics::FRAME)));
+            }
+        }
+        if let DriverSpec::Replay(path) = &run.actuator {
+            let source = ReplaySource::parse(path)?;
+            let script = ReplayScript::load(&source.path)
+                .with_context(|| format!("--actuator replay:{}", path.display()))?;
+            guard.script = Some(Arc::new(script));
+        }
+        Ok(guard)
+    }
+
+    /// The run's actuator driver, the replay one built from the script already loaded.
+    pub fn actuator_driver(&self, run: &Run, pose: Option<f64>) -> Result<Box<dyn ActuatorDriver>> {
+        match &self.script {
+            Some(script) => Ok(Box::new(ReplayActuator::from_script(script.clone()))),
+            None => crate::inproc::actuator_driver_at(run, pose),
+        }
+    }
+
+    /// Whether the replay camera has a frame for the cycle of `state`.
+    pub fn check_state(&self, state: &ActuatorState) -> Result<(), ReplayError> {
+        let k = state.stamp.k;
+        match &self.frames {
+            Some((path, n)) if !state.stamp.has(flags::DONE) && k >= *n => {
+                Err(ReplayError::Ended {
+                    path: path.clone(),
+                    what: "frame",
+                    k,
+                    last: n.saturating_sub(1),
+                })
+            }
+            _ => Ok(()),
+        }
+    }
+
+    /// Whether the replay actuator's recording has this command.
+    pub fn check_command(&self, command: &Command) -> Result<(), ReplayError> {
+        match &self.script {
+            Some(script) if !command.stamp.has(flags::DONE) => script
+                .check(command.stamp.k, command.action, command.theta)
+                .map(|_| ()),
+            _ => Ok(()),
+        }
+    }
+
+    /// Wraps a service's inbox so that a message the replay cannot answer ends the service.
+    pub fn guard_inbox<'g, T: PlainMessage, I: Inbox<T>>(
+        &'g self,
+        inner: I,
+        check: fn(&ReplayGuard, &T) -> Result<(), ReplayError>,
+    ) -> GuardedInbox<'g, T, I> {
+        GuardedInbox {
+            inner,
+            guard: self,
+            check,
+        }
+    }
+}
+
+/// An inbox whose messages pass a [`ReplayGuard`] check first.
+pub struct GuardedInbox<'g, T: PlainMessage, I: Inbox<T>> {
+    inner: I,
+    guard: &'g ReplayGuard,
+    check: fn(&ReplayGuard, &T) -> Result<(), ReplayError>,
+}
+
+impl<T: PlainMessage, I: Inbox<T>> Inbox<T> for GuardedInbox<'_, T, I> {
+    fn recv_with<R>(&mut self, f: impl FnOnce(&T) -> R) -> Result<R, PortError> {
+        let (guard, check) = (self.guard, self.check);
+        self.inner
+            .recv_with(|m| check(guard, m).map(|()| f(m)))?
+            .map_err(|e| PortError::Transport(e.to_string()))
+    }
+}

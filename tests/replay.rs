@@ -1,0 +1,155 @@
+//! End-to-end tests of recording and replay through the `imsl` binary: a recorded run replayed
+//! with the replay camera and actuator reproduces trace.csv and atg.json exactly (in-process and
+//! across modes), and a learner that asks for other actions gets a divergence error.
+
+mod support;
+
+use imsl_hw::mcap_io::{read_info, topics};
+use imsl_services::transport::leftover_files;
+use std::path::Path;
+use std::time::Duration;
+use support::*;
+
+const WATCHDOG: Duration = Duration::from_secs(900);
+const ACTIONS: &str = "50";
+
+fn imsl_run(args: &[&str], out: &Path, extra: &[String]) -> std::process::Output {
+    let mut cmd = imsl();
+    cmd.args(["run", "--quiet", "--max-actions", ACTIONS])
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .args(extra);
+    run_to_end(&mut cmd, WATCHDOG)
+}
+
+fn ok(output: &std::process::Output, what: &str) {
+    assert!(
+        output.status.success(),
+        "{what} failed: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+}
+
+fn assert_same_run(a: &Path, b: &Path) {
+    for f in ["trace.csv", "atg.json"] {
+        assert_eq!(read(&a.join(f)), read(&b.join(f)), "{f} differs");
+    }
+}
+
+fn replay_args(file: &Path) -> Vec<String> {
+    let spec = format!("replay:{}", file.display());
+    vec!["--camera".into(), spec.clone(), "--actuator".into(), spec]
+}
+
+#[test]
+fn inproc_recording_replays_identically_and_divergence_is_reported() {
+    let tmp = TempDir::new("replay-inproc");
+    let file = tmp.path().join("run.mcap");
+    let (rec, rep) = (tmp.path().join("rec"), tmp.path().join("rep"));
+    let record = vec!["--record".to_string(), file.display().to_string()];
+    ok(
+        &imsl_run(&["--mode", "inproc", "--seed", "3"], &rec, &record),
+        "recording",
+    );
+    let info = read_info(&file).expect("the recording has a summary");
+    // One trace row per action, plus the final cycle whose command ends the run.
+    let cycles = read(&rec.join("trace.csv")).lines().count() as u64;
+    assert_eq!(info.count(topics::FRAME), cycles);
+    assert_eq!(info.count(topics::COLOR), cycles);
+    assert_eq!(info.count(topics::DEPTH), cycles);
+    assert_eq!(info.count(topics::CAMERA_INFO), cycles);
+    assert_eq!(info.count(topics::FEATURES), cycles);
+    assert_eq!(info.count(topics::BELIEF), cycles);
+    assert_eq!(info.count(topics::ACTUATOR_STATE), cycles);
+    assert_eq!(info.count(topics::COMMAND), cycles);
+    assert_eq!(info.metadata["seed"], "3");
+    assert_eq!(info.metadata["strategy"], "im");
+    assert_eq!(info.metadata["world"], "room");
+    assert!(info.metadata["run_spec"].contains("\"world_toml\""));
+
+    ok(
+        &imsl_run(&["--mode", "inproc", "--seed", "3"], &rep, &replay_args(&file)),
+        "replay",
+    );
+    assert_same_run(&rec, &rep);
+
+    // Each replay driver alone, with the simulator for the other one, also reproduces the run.
+    let cam_only = tmp.path().join("cam");
+    let spec = format!("replay:{}", file.display());
+    ok(
+        &imsl_run(
+            &["--mode", "inproc", "--seed", "3", "--camera", &spec],
+            &cam_only,
+            &[],
+        ),
+        "camera replay",
+    );
+    assert_same_run(&rec, &cam_only);
+
+    // Another seed makes the learner choose differently: the actuator replay stops the run.
+    let div = imsl_run(
+        &["--mode", "inproc", "--seed", "4"],
+        &tmp.path().join("div"),
+        &replay_args(&file),
+    );
+    assert!(!div.status.success(), "a diverging replay must fail");
+    let err = String::from_utf8_lossy(&div.stderr);
+    assert!(
+        err.contains("diverged at cycle")
+            && err.contains("the learner asked for action")
+            && err.contains("the recording has action"),
+        "{err}"
+    );
+    let div = imsl_run(
+        &["--mode", "inproc", "--seed", "3", "--strategy", "random"],
+        &tmp.path().join("div2"),
+        &replay_args(&file),
+    );
+    assert!(!div.status.success());
+    assert!(
+        String::from_utf8_lossy(&div.stderr).contains("diverged at cycle"),
+        "{}",
+        String::from_utf8_lossy(&div.stderr)
+    );
+}
+
+#[test]
+fn processes_recording_replays_identically_in_both_modes() {
+    let tmp = TempDir::new("replay-proc");
+    let file = tmp.path().join("run.mcap");
+    let (rec, rep_in, rep_proc) = (
+        tmp.path().join("rec"),
+        tmp.path().join("rep-in"),
+        tmp.path().join("rep-proc"),
+    );
+    let (r1, r2) = (run_name("rec1"), run_name("rec2"));
+    let record = vec!["--record".to_string(), file.display().to_string()];
+    ok(
+        &imsl_run(&["--mode", "processes", "--seed", "2", "--run", &r1], &rec, &record),
+        "processes recording",
+    );
+    let info = read_info(&file).expect("the recording has a summary");
+    let cycles = read(&rec.join("trace.csv")).lines().count() as u64;
+    for topic in [topics::FRAME, topics::FEATURES, topics::BELIEF, topics::COMMAND] {
+        assert_eq!(info.count(topic), cycles, "{topic}");
+    }
+    ok(
+        &imsl_run(&["--mode", "inproc", "--seed", "2"], &rep_in, &replay_args(&file)),
+        "inproc replay of a processes recording",
+    );
+    assert_same_run(&rec, &rep_in);
+    ok(
+        &imsl_run(
+            &["--mode", "processes", "--seed", "2", "--run", &r2],
+            &rep_proc,
+            &replay_args(&file),
+        ),
+        "processes replay",
+    );
+    assert_same_run(&rec, &rep_proc);
+    for r in [&r1, &r2] {
+        let files = leftover_files(r).expect("list leftovers");
+        assert!(files.is_empty(), "run {r} left files behind: {files:?}");
+    }
+}
