@@ -15,11 +15,11 @@ const ACTIONS: &str = "50";
 
 fn imsl_run(args: &[&str], out: &Path, extra: &[String]) -> std::process::Output {
     let mut cmd = imsl();
-    cmd.args(["run", "--quiet", "--max-actions", ACTIONS])
-        .args(args)
-        .arg("--out")
-        .arg(out)
-        .args(extra);
+    cmd.args(["run", "--quiet"]).args(args);
+    if !args.contains(&"--max-actions") {
+        cmd.args(["--max-actions", ACTIONS]);
+    }
+    cmd.arg("--out").arg(out).args(extra);
     run_to_end(&mut cmd, WATCHDOG)
 }
 
@@ -69,7 +69,11 @@ fn inproc_recording_replays_identically_and_divergence_is_reported() {
     assert!(info.metadata["run_spec"].contains("\"world_toml\""));
 
     ok(
-        &imsl_run(&["--mode", "inproc", "--seed", "3"], &rep, &replay_args(&file)),
+        &imsl_run(
+            &["--mode", "inproc", "--seed", "3"],
+            &rep,
+            &replay_args(&file),
+        ),
         "replay",
     );
     assert_same_run(&rec, &rep);
@@ -101,16 +105,17 @@ fn inproc_recording_replays_identically_and_divergence_is_reported() {
             && err.contains("the recording has action"),
         "{err}"
     );
-    let div = imsl_run(
-        &["--mode", "inproc", "--seed", "3", "--strategy", "random"],
-        &tmp.path().join("div2"),
+    // A longer run than the recording: the replay says where the recording ends.
+    let long = imsl_run(
+        &["--mode", "inproc", "--seed", "3", "--max-actions", "60"],
+        &tmp.path().join("long"),
         &replay_args(&file),
     );
-    assert!(!div.status.success());
+    assert!(!long.status.success(), "a replay past its end must fail");
+    let err = String::from_utf8_lossy(&long.stderr);
     assert!(
-        String::from_utf8_lossy(&div.stderr).contains("diverged at cycle"),
-        "{}",
-        String::from_utf8_lossy(&div.stderr)
+        err.contains(&format!("no command for cycle {}", cycles - 1)),
+        "{err}"
     );
 }
 
@@ -126,16 +131,29 @@ fn processes_recording_replays_identically_in_both_modes() {
     let (r1, r2) = (run_name("rec1"), run_name("rec2"));
     let record = vec!["--record".to_string(), file.display().to_string()];
     ok(
-        &imsl_run(&["--mode", "processes", "--seed", "2", "--run", &r1], &rec, &record),
+        &imsl_run(
+            &["--mode", "processes", "--seed", "2", "--run", &r1],
+            &rec,
+            &record,
+        ),
         "processes recording",
     );
     let info = read_info(&file).expect("the recording has a summary");
     let cycles = read(&rec.join("trace.csv")).lines().count() as u64;
-    for topic in [topics::FRAME, topics::FEATURES, topics::BELIEF, topics::COMMAND] {
+    for topic in [
+        topics::FRAME,
+        topics::FEATURES,
+        topics::BELIEF,
+        topics::COMMAND,
+    ] {
         assert_eq!(info.count(topic), cycles, "{topic}");
     }
     ok(
-        &imsl_run(&["--mode", "inproc", "--seed", "2"], &rep_in, &replay_args(&file)),
+        &imsl_run(
+            &["--mode", "inproc", "--seed", "2"],
+            &rep_in,
+            &replay_args(&file),
+        ),
         "inproc replay of a processes recording",
     );
     assert_same_run(&rec, &rep_in);

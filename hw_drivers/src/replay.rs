@@ -9,7 +9,7 @@
 //! `k + 1` and reports a divergence if the command differs from the recorded one.
 
 use crate::mcap_io::{
-    RecordedFrame, Recorded, RecordingError, RecordingReader, Select, read_info, topics,
+    Recorded, RecordedFrame, RecordingError, RecordingReader, Select, read_info, topics,
 };
 use imsl_common::driver::{ActuatorDriver, CameraDriver, DriverFault};
 use imsl_common::msg::{ActuatorState, Command, Fault, FrameHeader, NO_ACTION, Stamp, flags};
@@ -154,7 +154,10 @@ impl ReplayCamera {
             None => {
                 return Err(ReplayError::Content {
                     path: path.clone(),
-                    reason: format!("the recording has no frames (no {} messages)", topics::FRAME),
+                    reason: format!(
+                        "the recording has no frames (no {} messages)",
+                        topics::FRAME
+                    ),
                 });
             }
         };
@@ -444,7 +447,9 @@ impl ReplayActuator {
 
     /// An actuator replaying `script`, at the recorded pose of cycle 0.
     pub fn from_script(script: Arc<ReplayScript>) -> ReplayActuator {
-        let initial = *script.state(0).expect("a loaded script has the state of cycle 0");
+        let initial = *script
+            .state(0)
+            .expect("a loaded script has the state of cycle 0");
         ReplayActuator {
             script,
             pose: initial.theta,
@@ -478,9 +483,7 @@ impl ActuatorDriver for ReplayActuator {
     /// a command other than the recorded one is a divergence ([`Fault::Device`]).
     fn execute(&mut self, k: u64, action: u32, theta: f64) -> Result<f64, DriverFault> {
         self.initial_fault = None;
-        self.script
-            .check(k, action, theta)
-            .map_err(device_fault)?;
+        self.script.check(k, action, theta).map_err(device_fault)?;
         let state = *self.script.state(k + 1).map_err(device_fault)?;
         self.pose = state.theta;
         if state.fault != 0 {

@@ -114,8 +114,9 @@ impl Intrinsics {
             .collect::<Result<_, _>>()
             .map_err(|_| err("expected auto, default, fr1, fr2, fr3 or FX,FY,CX,CY"))?;
         match nums[..] {
-            [fx, fy, cx, cy] if [fx, fy].iter().all(|v| v.is_finite() && *v > 0.0)
-                && [cx, cy].iter().all(|v| v.is_finite()) =>
+            [fx, fy, cx, cy]
+                if [fx, fy].iter().all(|v| v.is_finite() && *v > 0.0)
+                    && [cx, cy].iter().all(|v| v.is_finite()) =>
             {
                 Ok(Intrinsics { fx, fy, cx, cy })
             }
@@ -137,11 +138,18 @@ pub struct TumEntry {
 /// Seconds with an optional fraction (`1305031102.175304`) as exact nanoseconds.
 fn parse_timestamp(s: &str) -> Option<u64> {
     let (whole, frac) = s.split_once('.').unwrap_or((s, ""));
-    if whole.is_empty() || frac.len() > 9 || !(whole.bytes().chain(frac.bytes())).all(|b| b.is_ascii_digit()) {
+    if whole.is_empty()
+        || frac.len() > 9
+        || !(whole.bytes().chain(frac.bytes())).all(|b| b.is_ascii_digit())
+    {
         return None;
     }
     let secs: u64 = whole.parse().ok()?;
-    let mut ns: u64 = if frac.is_empty() { 0 } else { frac.parse().ok()? };
+    let mut ns: u64 = if frac.is_empty() {
+        0
+    } else {
+        frac.parse().ok()?
+    };
     for _ in frac.len()..9 {
         ns *= 10;
     }
@@ -269,7 +277,11 @@ fn load_depth_mm(path: &Path) -> Result<(u32, u32, Vec<u16>), ImportError> {
 }
 
 /// Imports the TUM dataset in `dir` into the recording `out`.
-pub fn import_tum(dir: &Path, out: &Path, options: &TumOptions) -> Result<ImportSummary, ImportError> {
+pub fn import_tum(
+    dir: &Path,
+    out: &Path,
+    options: &TumOptions,
+) -> Result<ImportSummary, ImportError> {
     if !(options.max_difference_s.is_finite() && options.max_difference_s > 0.0) {
         return Err(ImportError::MaxDifference(options.max_difference_s));
     }
@@ -293,8 +305,14 @@ pub fn import_tum(dir: &Path, out: &Path, options: &TumOptions) -> Result<Import
     let mut md = BTreeMap::new();
     md.insert("source".to_string(), "tum-rgbd".to_string());
     md.insert("dataset".to_string(), dir.display().to_string());
-    md.insert("intrinsics".to_string(), format!("{},{},{},{}", i.fx, i.fy, i.cx, i.cy));
-    md.insert("depth".to_string(), format!("converted from 1/{TUM_DEPTH_FACTOR} m to mm"));
+    md.insert(
+        "intrinsics".to_string(),
+        format!("{},{},{},{}", i.fx, i.fy, i.cx, i.cy),
+    );
+    md.insert(
+        "depth".to_string(),
+        format!("converted from 1/{TUM_DEPTH_FACTOR} m to mm"),
+    );
     let mut writer = RecordingWriter::create(out, &md)?;
     let mut size: Option<(u32, u32, PathBuf)> = None;
     let mut payload = Vec::new();
@@ -307,7 +325,10 @@ pub fn import_tum(dir: &Path, out: &Path, options: &TumOptions) -> Result<Import
         if (dw, dh) != (w, h) {
             return Err(ImportError::Image {
                 path: depth_path,
-                reason: format!("{dw}x{dh}, its colour image {} is {w}x{h}", rgb_path.display()),
+                reason: format!(
+                    "{dw}x{dh}, its colour image {} is {w}x{h}",
+                    rgb_path.display()
+                ),
             });
         }
         match &size {
@@ -320,7 +341,10 @@ pub fn import_tum(dir: &Path, out: &Path, options: &TumOptions) -> Result<Import
             }
             Some(_) => {}
         }
-        let layout = FrameLayout { width: w, height: h };
+        let layout = FrameLayout {
+            width: w,
+            height: h,
+        };
         payload.clear();
         payload.extend_from_slice(colour.as_raw());
         payload.extend(mm.iter().flat_map(|v| v.to_le_bytes()));

@@ -80,9 +80,10 @@ impl Recorder {
         let (spare_tx, spare) = channel::<Vec<u8>>();
         let thread = std::thread::Builder::new()
             .name("imsl-recorder".into())
-            .spawn(move || write_all(&mut writer, rx, spare_tx).and_then(|()| {
-                writer.finish().map_err(anyhow::Error::from)
-            }))
+            .spawn(move || {
+                write_all(&mut writer, rx, spare_tx)
+                    .and_then(|()| writer.finish().map_err(anyhow::Error::from))
+            })
             .context("starting the recorder thread")?;
         Ok(Recorder {
             tx: Some(tx),
@@ -99,15 +100,19 @@ impl Recorder {
 
     fn send(&mut self, item: Item) -> Result<()> {
         let t = now_ns();
-        let sent = self.tx.as_ref().is_some_and(|tx| tx.send((item, t)).is_ok());
+        let sent = self
+            .tx
+            .as_ref()
+            .is_some_and(|tx| tx.send((item, t)).is_ok());
         if sent {
             return Ok(());
         }
         // The writer thread stopped: its error says why.
         self.tx = None;
-        Err(self.join().err().unwrap_or_else(|| {
-            anyhow!("recording {}: the writer stopped", self.path.display())
-        }))
+        Err(self
+            .join()
+            .err()
+            .unwrap_or_else(|| anyhow!("recording {}: the writer stopped", self.path.display())))
     }
 
     fn join(&mut self) -> Result<()> {
@@ -283,8 +288,7 @@ fn subscribe_and_record(
         let commands = transport.subscriber::<Command>()?;
         Ok((transport, states, frames, features, beliefs, commands))
     })();
-    let (transport, mut states, mut frames, mut features, mut beliefs, mut commands) = match ports
-    {
+    let (transport, mut states, mut frames, mut features, mut beliefs, mut commands) = match ports {
         Ok(p) => {
             let _ = ready.send(Ok(()));
             p

@@ -273,7 +273,10 @@ mod tests {
         assert_eq!(r.f64("b").unwrap(), 1.5);
         assert_eq!(r.string("c").unwrap(), "ab");
         assert_eq!(r.u32("d").unwrap(), 9);
-        assert!(matches!(r.u8("e"), Err(CdrError::Truncated { what: "e", .. })));
+        assert!(matches!(
+            r.u8("e"),
+            Err(CdrError::Truncated { what: "e", .. })
+        ));
     }
 
     #[test]

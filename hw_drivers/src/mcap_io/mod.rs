@@ -13,7 +13,7 @@ mod reader;
 pub mod schema;
 mod writer;
 
-pub use reader::{RecordedFrame, Recorded, RecordingInfo, RecordingReader, Select, read_info};
+pub use reader::{Recorded, RecordedFrame, RecordingInfo, RecordingReader, Select, read_info};
 pub use writer::{CAMERA_FRAME, FORMAT_VERSION, METADATA_NAME, RecordingWriter};
 
 use std::path::{Path, PathBuf};

@@ -230,9 +230,7 @@ impl RecordingReader {
             Kind::Features => Some(Recorded::Features(
                 schema::decode_feature_set(data).map_err(bad)?,
             )),
-            Kind::Belief => Some(Recorded::Belief(
-                schema::decode_belief(data).map_err(bad)?,
-            )),
+            Kind::Belief => Some(Recorded::Belief(schema::decode_belief(data).map_err(bad)?)),
             Kind::Command => Some(Recorded::Command(
                 schema::decode_command(data).map_err(bad)?,
             )),

@@ -263,7 +263,9 @@ pub fn encode_camera_info(ns: u64, frame_id: &str, h: &FrameHeader) -> Vec<u8> {
     for v in [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0] {
         w.f64(v);
     }
-    for v in [h.fx, 0.0, h.cx, 0.0, 0.0, h.fy, h.cy, 0.0, 0.0, 0.0, 1.0, 0.0] {
+    for v in [
+        h.fx, 0.0, h.cx, 0.0, 0.0, h.fy, h.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
+    ] {
         w.f64(v);
     }
     w.u32(0);
@@ -408,7 +410,10 @@ pub fn decode_belief(payload: &[u8]) -> Result<Box<Belief>, CdrError> {
     if probs.len() > MAX_ASPECTS {
         return Err(CdrError::Invalid {
             what: "probs",
-            reason: format!("{} aspects, at most {MAX_ASPECTS} fit a Belief", probs.len()),
+            reason: format!(
+                "{} aspects, at most {MAX_ASPECTS} fit a Belief",
+                probs.len()
+            ),
         });
     }
     b.probs[..probs.len()].copy_from_slice(&probs);
@@ -559,6 +564,10 @@ mod tests {
             assert!(s.name.starts_with("imsl_msgs/msg/"));
             assert!(s.text.contains("MSG: imsl_msgs/Stamp"), "{}", s.name);
         }
-        assert!(feature_set_schema().text.contains("MSG: imsl_msgs/Feature\n"));
+        assert!(
+            feature_set_schema()
+                .text
+                .contains("MSG: imsl_msgs/Feature\n")
+        );
     }
 }

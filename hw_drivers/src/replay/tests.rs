@@ -160,7 +160,8 @@ fn lockstep_camera_delivers_frame_k_rewinds_and_reports_the_end() {
     let e = cam.capture(6, 0.0, &mut header, &mut payload).unwrap_err();
     assert_eq!(e.fault, Fault::Disconnected);
     assert!(
-        e.message.contains("no frame for cycle 6 (it ends at cycle 5)"),
+        e.message
+            .contains("no frame for cycle 6 (it ends at cycle 5)"),
         "{e}"
     );
     assert!(cam.describe().contains("6 frames 4x3"));
@@ -190,7 +191,10 @@ fn paced_camera_follows_the_recorded_clock() {
 #[test]
 fn replay_options_are_parsed_and_checked() {
     let p = ReplaySource::parse(Path::new("run.mcap")).unwrap();
-    assert_eq!((p.path.to_str(), p.pace), (Some("run.mcap"), Pace::Lockstep));
+    assert_eq!(
+        (p.path.to_str(), p.pace),
+        (Some("run.mcap"), Pace::Lockstep)
+    );
     let p = ReplaySource::parse(Path::new("a/run.mcap?pace=lockstep")).unwrap();
     assert_eq!(p.path, PathBuf::from("a/run.mcap"));
     for bad in ["run.mcap?pace=fast", "run.mcap?speed=2"] {
@@ -239,7 +243,9 @@ fn camera_only_and_broken_files_are_refused_with_the_file_named() {
     w.write_frame(&h, &p, 5).unwrap();
     w.finish().unwrap();
     assert_eq!(ReplayCamera::open(&source(&file.0)).unwrap().frames(), 1);
-    let e = ReplayActuator::open(&source(&file.0)).unwrap_err().to_string();
+    let e = ReplayActuator::open(&source(&file.0))
+        .unwrap_err()
+        .to_string();
     assert!(
         e.contains(&file.0.display().to_string()) && e.contains("camera-only"),
         "{e}"
@@ -247,7 +253,9 @@ fn camera_only_and_broken_files_are_refused_with_the_file_named() {
 
     let junk = TempFile::new("junk");
     std::fs::write(&junk.0, b"not an mcap file at all").unwrap();
-    let e = ReplayCamera::open(&source(&junk.0)).unwrap_err().to_string();
+    let e = ReplayCamera::open(&source(&junk.0))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("junk.mcap"), "{e}");
     let missing = ReplayCamera::open(&source(Path::new("/nonexistent/x.mcap")))
         .unwrap_err()

@@ -30,20 +30,38 @@ const W: u32 = 8;
 const H: u32 = 6;
 
 fn colour(i: u32) -> image::RgbImage {
-    image::RgbImage::from_fn(W, H, |x, y| image::Rgb([(x * 30) as u8, (y * 40) as u8, (i * 50) as u8]))
+    image::RgbImage::from_fn(W, H, |x, y| {
+        image::Rgb([(x * 30) as u8, (y * 40) as u8, (i * 50) as u8])
+    })
 }
 
 fn depth(i: u32) -> image::ImageBuffer<image::Luma<u16>, Vec<u16>> {
     // 5000 units per metre; 0 is no reading.
-    image::ImageBuffer::from_fn(W, H, |x, y| image::Luma([if x == 0 { 0 } else { (5000 + 1000 * i + x * 7 + y) as u16 }]))
+    image::ImageBuffer::from_fn(W, H, |x, y| {
+        image::Luma([if x == 0 {
+            0
+        } else {
+            (5000 + 1000 * i + x * 7 + y) as u16
+        }])
+    })
 }
 
 /// Three colour and three depth images; the third depth is 30 ms off its colour image.
 fn dataset(tag: &str) -> TempDir {
     let d = TempDir::new(tag);
-    let rgb_t = ["1305031102.175304", "1305031102.211214", "1305031102.243211"];
-    let depth_t = ["1305031102.160407", "1305031102.226738", "1305031102.273211"];
-    let mut rgb_txt = String::from("# color images\n# file: 'rgbd_dataset_freiburg1_test.bag'\n# timestamp filename\n");
+    let rgb_t = [
+        "1305031102.175304",
+        "1305031102.211214",
+        "1305031102.243211",
+    ];
+    let depth_t = [
+        "1305031102.160407",
+        "1305031102.226738",
+        "1305031102.273211",
+    ];
+    let mut rgb_txt = String::from(
+        "# color images\n# file: 'rgbd_dataset_freiburg1_test.bag'\n# timestamp filename\n",
+    );
     let mut depth_txt = String::from("# depth maps\n# timestamp filename\n\n");
     for i in 0..3u32 {
         let r = format!("rgb/{}.png", rgb_t[i as usize]);
@@ -90,8 +108,14 @@ fn imports_associated_pairs_in_millimetres_and_replays_them() {
     for (k, f) in frames.iter().enumerate() {
         let i = k as u32;
         assert_eq!(f.header.stamp.k, k as u64);
-        assert_eq!((f.header.fx, f.header.cy, f.header.depth_scale), (517.3, 255.3, 0.001));
-        assert_eq!(&f.payload[..(W * H * 3) as usize], colour(i).as_raw().as_slice());
+        assert_eq!(
+            (f.header.fx, f.header.cy, f.header.depth_scale),
+            (517.3, 255.3, 0.001)
+        );
+        assert_eq!(
+            &f.payload[..(W * H * 3) as usize],
+            colour(i).as_raw().as_slice()
+        );
         let fr = imsl_common::msg::FrameRef::new(&f.header, &f.payload);
         assert_eq!(fr.depth_raw(0, 2), 0);
         // 5000 + 1000 i + 3*7 + 2 units of 1/5000 m, in millimetres (rounded).
@@ -117,10 +141,18 @@ fn a_malformed_line_names_its_file_and_line() {
     let mut text = std::fs::read_to_string(&list).unwrap();
     text.push_str("1305031102.3 depth/a.png extra\n");
     std::fs::write(&list, &text).unwrap();
-    let e = import_tum(&d.0, &d.0.join("x.mcap"), &options()).unwrap_err().to_string();
-    assert!(e.contains("depth.txt:7:") && e.contains("expected 'timestamp filename'"), "{e}");
+    let e = import_tum(&d.0, &d.0.join("x.mcap"), &options())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("depth.txt:7:") && e.contains("expected 'timestamp filename'"),
+        "{e}"
+    );
     let e = parse_list(Path::new("rgb.txt"), "# c\n13x5.1 rgb/a.png\n").unwrap_err();
-    assert!(e.to_string().starts_with("rgb.txt:2: timestamp '13x5.1'"), "{e}");
+    assert!(
+        e.to_string().starts_with("rgb.txt:2: timestamp '13x5.1'"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -129,14 +161,25 @@ fn missing_images_and_wrong_depth_formats_are_named() {
     // An 8-bit image where a 16-bit depth PNG belongs.
     let first_depth = d.0.join("depth/1305031102.160407.png");
     colour(0).save(&first_depth).unwrap();
-    let e = import_tum(&d.0, &d.0.join("x.mcap"), &options()).unwrap_err().to_string();
-    assert!(e.contains("1305031102.160407.png") && e.contains("16-bit grayscale"), "{e}");
-    std::fs::remove_file(&first_depth).unwrap();
-    let e = import_tum(&d.0, &d.0.join("x.mcap"), &options()).unwrap_err().to_string();
-    assert!(e.contains("1305031102.160407.png"), "{e}");
-    let e = import_tum(Path::new("/nonexistent/tum"), &d.0.join("x.mcap"), &options())
+    let e = import_tum(&d.0, &d.0.join("x.mcap"), &options())
         .unwrap_err()
         .to_string();
+    assert!(
+        e.contains("1305031102.160407.png") && e.contains("16-bit grayscale"),
+        "{e}"
+    );
+    std::fs::remove_file(&first_depth).unwrap();
+    let e = import_tum(&d.0, &d.0.join("x.mcap"), &options())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("1305031102.160407.png"), "{e}");
+    let e = import_tum(
+        Path::new("/nonexistent/tum"),
+        &d.0.join("x.mcap"),
+        &options(),
+    )
+    .unwrap_err()
+    .to_string();
     assert!(e.contains("/nonexistent/tum/rgb.txt"), "{e}");
 }
 
@@ -155,7 +198,10 @@ fn association_is_greedy_closest_first_and_one_to_one() {
 
 #[test]
 fn timestamps_and_intrinsics_parse_exactly() {
-    assert_eq!(parse_timestamp("1305031102.175304"), Some(1_305_031_102_175_304_000));
+    assert_eq!(
+        parse_timestamp("1305031102.175304"),
+        Some(1_305_031_102_175_304_000)
+    );
     assert_eq!(parse_timestamp("12"), Some(12_000_000_000));
     for bad in ["", ".5", "1.2.3", "-1", "1e9", "1.0000000001"] {
         assert_eq!(parse_timestamp(bad), None, "{bad}");
@@ -165,7 +211,12 @@ fn timestamps_and_intrinsics_parse_exactly() {
     assert_eq!(Intrinsics::parse("fr3", dir).unwrap(), Intrinsics::FR3);
     assert_eq!(
         Intrinsics::parse("500,501,320,240", dir).unwrap(),
-        Intrinsics { fx: 500.0, fy: 501.0, cx: 320.0, cy: 240.0 }
+        Intrinsics {
+            fx: 500.0,
+            fy: 501.0,
+            cx: 320.0,
+            cy: 240.0
+        }
     );
     for bad in ["fr4", "1,2,3", "0,1,2,3", "a,b,c,d"] {
         let e = Intrinsics::parse(bad, dir).unwrap_err().to_string();
