@@ -17,7 +17,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, Sender, SyncSender, TryRecvError, channel, sync_channel};
+use std::sync::mpsc::{Receiver, Sender, SyncSender, channel, sync_channel};
 use std::thread::JoinHandle;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
@@ -133,10 +133,7 @@ impl Recorder {
     /// Copies the frame (into a buffer the writer gave back, if there is one) and queues it.
     pub fn frame(&mut self, h: &FrameHeader, payload: &[u8]) -> Result<()> {
         let len = h.layout().len().min(payload.len());
-        let mut buf = match self.spare.try_recv() {
-            Ok(b) => b,
-            Err(TryRecvError::Empty | TryRecvError::Disconnected) => Vec::new(),
-        };
+        let mut buf = self.spare.try_recv().unwrap_or_default();
         buf.clear();
         buf.extend_from_slice(&payload[..len]);
         self.send(Item::Frame(*h, buf))
