@@ -39,6 +39,9 @@ pub enum Command {
     Hz(HzArgs),
     /// Show a supervised run: processes, cycle, aspects, M1, restarts and topic health.
     Status(StatusArgs),
+    /// Convert a dataset into a replayable recording (MCAP).
+    #[command(subcommand)]
+    Import(Import),
 }
 
 #[derive(Clone, Debug, Args)]
@@ -133,6 +136,31 @@ pub struct StatusArgs {
     pub json: bool,
 }
 
+#[derive(Debug, Subcommand)]
+pub enum Import {
+    /// A TUM RGB-D dataset folder (rgb.txt, depth.txt, rgb/, depth/) into a camera recording.
+    Tum(TumArgs),
+}
+
+#[derive(Clone, Debug, Args)]
+pub struct TumArgs {
+    /// The dataset folder.
+    pub dir: PathBuf,
+    /// The recording to write.
+    #[arg(long, value_name = "FILE.mcap")]
+    pub out: PathBuf,
+    /// Intrinsics: `auto` (by the folder name, freiburg1/2/3, else `default`), `default` (the
+    /// TUM ROS default 525, 525, 319.5, 239.5), `fr1`, `fr2`, `fr3`, or `FX,FY,CX,CY`.
+    #[arg(long, default_value = "auto")]
+    pub intrinsics: String,
+    /// Largest colour/depth time difference of an associated pair, in seconds.
+    #[arg(long, default_value_t = 0.02)]
+    pub max_difference: f64,
+    /// Import at most this many frames.
+    #[arg(long)]
+    pub max_frames: Option<usize>,
+}
+
 /// How the five stages are executed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -213,6 +241,9 @@ pub struct RunArgs {
     /// Print no progress line.
     #[arg(long)]
     pub quiet: bool,
+    /// Record every topic, the camera intrinsics and the run description to this MCAP file.
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
 }
 
 #[derive(Debug, Subcommand)]

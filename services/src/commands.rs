@@ -33,6 +33,7 @@ pub fn dispatch(command: Command) -> Result<ExitCode> {
         Command::Echo(args) => crate::introspect::echo(&args),
         Command::Hz(args) => crate::introspect::hz(&args),
         Command::Status(args) => crate::introspect::status(&args),
+        Command::Import(crate::cli::Import::Tum(args)) => crate::import::tum_command(&args),
     }
 }
 
@@ -113,7 +114,8 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
     if let Ok(camera) = imsl_common::driver::DriverSpec::parse(&args.camera) {
         spec.clock = crate::freerun::ClockSpec::from_args(args.clock, args.fps, &camera, args.mode);
     }
-    let run = spec.validate()?;
+    let mut run = spec.validate()?;
+    run.record = args.record.clone();
     let line = ProgressLine::new(args.quiet);
     let result = run_inproc(&run, &mut |p| line.update(p))?;
     line.finish();

@@ -46,6 +46,8 @@ pub struct Run {
     pub camera: DriverSpec,
     pub actuator: DriverSpec,
     pub pacing: Pacing,
+    /// `--record FILE.mcap`: where to record every topic, if anywhere.
+    pub record: Option<std::path::PathBuf>,
 }
 
 /// Reads a world argument: a built-in name or a file; returns its TOML text.
@@ -136,6 +138,7 @@ impl RunSpec {
             aspects,
             camera,
             actuator,
+            record: None,
         })
     }
 }

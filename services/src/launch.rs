@@ -375,6 +375,8 @@ pub struct Launch {
     /// Lockstep, or free-running for a hardware camera (`imsl run --clock`; a launch file
     /// always uses `auto` at [`FILE_FPS`]).
     pub clock: ClockSpec,
+    /// `imsl run --record FILE.mcap`: where the supervisor records every topic, if anywhere.
+    pub record: Option<PathBuf>,
 }
 
 /// The frame rate of a free-running camera started from a launch file.
@@ -484,6 +486,7 @@ impl Launch {
             }),
             health: Health::uniform(DEFAULT_DEADLINE),
             clock: auto_clock(&args.camera, args.fps, args.clock),
+            record: args.record.clone(),
         })
     }
 
@@ -520,6 +523,10 @@ impl Launch {
             clock: self.clock,
         }
         .validate()
+        .map(|mut run| {
+            run.record = self.record.clone();
+            run
+        })
     }
 }
 
@@ -746,6 +753,7 @@ impl Validator<'_> {
             services,
             health,
             clock,
+            record: None,
         })
     }
 

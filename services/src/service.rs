@@ -6,7 +6,7 @@ use crate::cli::{NodeArgs, Service};
 use crate::clock::MonotonicClock;
 use crate::config::{Run, RunSpec};
 use crate::freerun::{Pacing, PollInbox, run_camera_free, run_features_free};
-use crate::inproc::{actuator_driver_at, camera_driver, learner_stage};
+use crate::inproc::{camera_driver, learner_stage};
 use crate::node::{
     Exit, NodeError, run_actuator, run_aspects, run_camera, run_features, run_learner,
 };
@@ -224,22 +224,32 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
     let dir = &setup.dir;
     let timing_log = TimingLog::from_env(dir, args.service.name())?;
     let timing = Rc::new(Timing::new(Box::new(MonotonicClock), timing_log));
+    let guard = crate::replay::ReplayGuard::for_run(&run)?;
     let result = match args.service {
         Service::Camera => {
             let mut stage = CameraStage::new(camera_driver(&run)?);
-            let mut inbox = Timed::new(transport.subscriber::<ActuatorState>()?, &timing);
+            let inbox = Timed::new(transport.subscriber::<ActuatorState>()?, &timing);
             let layout = stage.format().layout();
             let mut out = Timed::new(transport.frame_publisher_with(layout, frames)?, &timing);
             match run.pacing {
-                Pacing::Lockstep => run_camera(&mut stage, &mut inbox, &mut out, &mut log),
-                Pacing::Free { period_ns } => run_camera_free(
-                    &mut stage,
-                    &mut inbox,
-                    &mut out,
-                    &MonotonicClock,
-                    period_ns,
-                    &mut log,
-                ),
+                Pacing::Lockstep => {
+                    let mut inbox =
+                        guard.guard_inbox(inbox, crate::replay::ReplayGuard::check_state);
+                    run_camera(&mut stage, &mut inbox, &mut out, &mut log)
+                }
+                // A free-running camera has no replay to guard (`auto` picks lockstep for
+                // replay drivers).
+                Pacing::Free { period_ns } => {
+                    let mut inbox = inbox;
+                    run_camera_free(
+                        &mut stage,
+                        &mut inbox,
+                        &mut out,
+                        &MonotonicClock,
+                        period_ns,
+                        &mut log,
+                    )
+                }
             }
         }
         Service::FeatureExtraction => {
@@ -287,10 +297,13 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
             let path = dir.join(ACTUATOR_CHECKPOINT);
             let record: Option<ActuatorRecord> = load_checkpoint(&path, ACTUATOR_KIND)?;
             let mut stage = match record {
-                Some(r) => ActuatorStage::resume(actuator_driver_at(&run, Some(r.theta))?, r),
-                None => ActuatorStage::new(actuator_driver_at(&run, None)?),
+                Some(r) => ActuatorStage::resume(guard.actuator_driver(&run, Some(r.theta))?, r),
+                None => ActuatorStage::new(guard.actuator_driver(&run, None)?),
             };
-            let mut inbox = Timed::new(transport.subscriber::<Command>()?, &timing);
+            let mut inbox = guard.guard_inbox(
+                Timed::new(transport.subscriber::<Command>()?, &timing),
+                crate::replay::ReplayGuard::check_command,
+            );
             let mut out = Timed::new(transport.publisher::<ActuatorState>()?, &timing);
             run_actuator(
                 &mut stage,

@@ -452,6 +452,11 @@ fn supervise(
             })
             .collect(),
     };
+    // A recorder subscribes before any service starts, so it sees every message.
+    let mut recorder = match &run.record {
+        Some(path) => Some(crate::record::ProcessRecorder::start(run, path)?),
+        None => None,
+    };
     let mut state = RunState {
         name: run.spec.run.clone(),
         started_unix_ms: status::unix_ms(),
@@ -547,8 +552,13 @@ fn supervise(
         &children,
         &health,
     );
+    // The recording is finished even when the run failed, so what was recorded stays readable.
+    let recorded = recorder.as_mut().map(|r| r.finish());
     outcome?;
     final_write?;
+    if let Some(r) = recorded {
+        r?;
+    }
     drop(health);
     drop((beliefs, commands, transport));
     let learner = learner_checkpoint(dir)?
