@@ -1,5 +1,6 @@
 //! The `imsl` command line: argument definitions (clap) shared by `main` and the supervisor.
 
+pub use crate::experiment::timing::ComputeScope;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 
@@ -101,8 +102,14 @@ pub struct RunArgs {
 
 #[derive(Debug, Subcommand)]
 pub enum Experiment {
-    /// The paper's Table I: strategies x thresholds x seeds.
+    /// The paper's Table I and Fig. 3: strategies x thresholds x seeds.
     Table1(Table1Args),
+    /// The paper's Table II and Fig. 5: the turntable with noise, both strategies to
+    /// habituation over seeds.
+    Table2(Table2Args),
+    /// The paper's Fig. 6: measured compute per decision against execution time per action;
+    /// log M1 against wall time for a sweep of alpha = execute / (compute + execute).
+    Alpha(AlphaArgs),
 }
 
 #[derive(Clone, Debug, Args)]
@@ -118,8 +125,56 @@ pub struct Table1Args {
     /// Strategies, comma-separated.
     #[arg(long, value_delimiter = ',', default_value = "im,random")]
     pub strategies: Vec<String>,
+    /// Run every other strategy for as many actions as random took with the same seed
+    /// (continuing past habituation, as the paper did for its figures); the table still counts
+    /// the actions to each threshold.
+    #[arg(long)]
+    pub same_actions: bool,
     /// Output folder for table1.csv and the plots.
     #[arg(long, default_value = "imsl-out/table1")]
+    pub out: PathBuf,
+}
+
+#[derive(Clone, Debug, Args)]
+#[command(mut_arg("world", |a| a.default_value("turntable")))]
+pub struct Table2Args {
+    #[command(flatten)]
+    pub common: LoopArgs,
+    /// Number of seeds (0..N) per strategy.
+    #[arg(long, default_value_t = 3)]
+    pub seeds: u64,
+    /// Output folder for table2.csv and table2.png.
+    #[arg(long, default_value = "imsl-out/table2")]
+    pub out: PathBuf,
+}
+
+#[derive(Clone, Debug, Args)]
+pub struct AlphaArgs {
+    #[command(flatten)]
+    pub common: LoopArgs,
+    /// Number of seeds (0..N); one timed run per strategy (im, random) and seed.
+    #[arg(long, default_value_t = 1)]
+    pub seeds: u64,
+    /// Execution time of one action, milliseconds. Default from the world's actuator: 300 for
+    /// the room's pan head (a PTU slews the mean random move of ~19 degrees in ~0.15 s, then
+    /// settles ~0.1 s and takes one 30 Hz frame), 2000 for the turntable (a quarter turn at a
+    /// gentle 60 deg/s so the object does not slide, plus settling and a frame).
+    #[arg(long)]
+    pub execute_ms: Option<f64>,
+    /// The alphas of the sweep, each in (0, 1], comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "0.5,0.2,0.1,0.05,0.02,0.01")]
+    pub alphas: Vec<f64>,
+    /// What counts as compute per decision: chain (feature extraction + aspect inference +
+    /// learner; the render and actuator stand in for the camera and the motion) or decision
+    /// (the learner alone, the paper's notion where random needs no compute).
+    #[arg(long, value_enum, default_value_t = ComputeScope::Chain)]
+    pub compute: ComputeScope,
+    /// Runs at a time (1 by default: parallel runs share cores and caches and inflate the
+    /// measured compute).
+    #[arg(long, default_value_t = 1)]
+    pub jobs: usize,
+    /// Output folder for alpha.csv, compute.csv and alpha.png.
+    #[arg(long, default_value = "imsl-out/alpha")]
     pub out: PathBuf,
 }
 

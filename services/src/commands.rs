@@ -19,7 +19,26 @@ pub fn dispatch(command: Command) -> Result<ExitCode> {
         Command::Render(args) => render(&args),
         Command::Experiment(Experiment::Table1(args)) => {
             print!("{}", crate::experiment::table1(&args)?);
-            println!("wrote {}", args.out.join("table1.csv").display());
+            println!(
+                "wrote {} (and table1.png, fig3_m1.png, fig3_m2.png, model_error.png)",
+                args.out.join("table1.csv").display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Experiment(Experiment::Table2(args)) => {
+            print!("{}", crate::experiment::table2(&args)?);
+            println!(
+                "wrote {} (and table2.png)",
+                args.out.join("table2.csv").display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Experiment(Experiment::Alpha(args)) => {
+            print!("{}", crate::experiment::alpha(&args)?);
+            println!(
+                "wrote {} (and compute.csv, alpha.png)",
+                args.out.join("alpha.csv").display()
+            );
             Ok(ExitCode::SUCCESS)
         }
         Command::Node(args) => crate::service::run_node(&args),

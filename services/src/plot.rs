@@ -50,6 +50,16 @@ pub const PALETTE: [RGBColor; 6] = [
 
 /// Draws `panels` stacked vertically into a PNG at `path`.
 pub fn plot_panels(path: &Path, panels: &[Panel]) -> Result<()> {
+    plot(path, panels, false)
+}
+
+/// Draws `panels` stacked vertically into a PNG at `path`, with a logarithmic x axis (for
+/// times spanning orders of magnitude; points at x <= 0 are left out).
+pub fn plot_panels_log_x(path: &Path, panels: &[Panel]) -> Result<()> {
+    plot(path, panels, true)
+}
+
+fn plot(path: &Path, panels: &[Panel], log_x: bool) -> Result<()> {
     register_font();
     let height = 420 * panels.len().max(1) as u32;
     let root = BitMapBackend::new(path, (1100, height)).into_drawing_area();
@@ -57,7 +67,7 @@ pub fn plot_panels(path: &Path, panels: &[Panel]) -> Result<()> {
         root.fill(&WHITE)?;
         let areas = root.split_evenly((panels.len().max(1), 1));
         for (panel, area) in panels.iter().zip(areas.iter()) {
-            draw_panel(area, panel)?;
+            draw_panel(area, panel, log_x)?;
         }
         root.present()?;
         Ok(())
@@ -70,17 +80,32 @@ pub fn plot_panels(path: &Path, panels: &[Panel]) -> Result<()> {
 fn draw_panel(
     area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
     panel: &Panel,
+    log_x: bool,
 ) -> Result<(), Box<dyn std::error::Error>> {
     let finite = |v: f64| v.is_finite() && (!panel.log_y || v > 0.0);
+    let finite_x = |v: f64| v.is_finite() && (!log_x || v > 0.0);
+    let shown = |p: &(f64, f64)| finite(p.1) && finite_x(p.0);
     let pts = || {
         panel
             .series
             .iter()
             .flat_map(|s| s.points.iter())
-            .filter(|p| finite(p.1))
+            .filter(|p| shown(p))
     };
-    let x_max = pts().map(|p| p.0).fold(1.0_f64, f64::max);
-    let x_min = pts().map(|p| p.0).fold(x_max, f64::min).min(0.0);
+    let (x_min, x_max) = if log_x {
+        let hi = pts().map(|p| p.0).fold(f64::NEG_INFINITY, f64::max);
+        let lo = pts().map(|p| p.0).fold(f64::INFINITY, f64::min);
+        if lo.is_finite() && hi > lo {
+            (lo, hi)
+        } else if lo.is_finite() {
+            (lo * 0.5, lo * 2.0)
+        } else {
+            (1e-3, 1.0)
+        }
+    } else {
+        let hi = pts().map(|p| p.0).fold(1.0_f64, f64::max);
+        (pts().map(|p| p.0).fold(hi, f64::min).min(0.0), hi)
+    };
     let mut y_min = pts().map(|p| p.1).fold(f64::INFINITY, f64::min);
     let mut y_max = pts().map(|p| p.1).fold(f64::NEG_INFINITY, f64::max);
     if let Some((h, _)) = &panel.hline
@@ -116,15 +141,16 @@ fn draw_panel(
                 .draw()?;
             for s in &panel.series {
                 let colour = s.colour;
-                chart
-                    .draw_series(LineSeries::new(
-                        s.points.iter().copied().filter(|p| finite(p.1)),
-                        colour.stroke_width(2),
-                    ))?
-                    .label(s.label.as_str())
-                    .legend(move |(x, y)| {
+                let drawn = chart.draw_series(LineSeries::new(
+                    s.points.iter().copied().filter(|p| shown(p)),
+                    colour.stroke_width(2),
+                ))?;
+                // A series without a label shares the legend entry of the one before it.
+                if !s.label.is_empty() {
+                    drawn.label(s.label.as_str()).legend(move |(x, y)| {
                         PathElement::new(vec![(x, y), (x + 22, y)], colour.stroke_width(2))
                     });
+                }
             }
             if let Some((h, label)) = &panel.hline {
                 let red = RGBColor(200, 0, 0);
@@ -144,11 +170,21 @@ fn draw_panel(
                 .draw()?;
         }};
     }
-    if panel.log_y {
-        finish!(builder.build_cartesian_2d(x_min..x_max, (y_min * 0.8..y_max * 1.25).log_scale())?);
-    } else {
-        let pad = (y_max - y_min) * 0.05;
-        finish!(builder.build_cartesian_2d(x_min..x_max, y_min - pad..y_max + pad)?);
+    let pad = (y_max - y_min) * 0.05;
+    match (log_x, panel.log_y) {
+        (false, true) => finish!(
+            builder.build_cartesian_2d(x_min..x_max, (y_min * 0.8..y_max * 1.25).log_scale())?
+        ),
+        (false, false) => {
+            finish!(builder.build_cartesian_2d(x_min..x_max, y_min - pad..y_max + pad)?)
+        }
+        (true, true) => finish!(builder.build_cartesian_2d(
+            (x_min..x_max).log_scale(),
+            (y_min * 0.8..y_max * 1.25).log_scale()
+        )?),
+        (true, false) => finish!(
+            builder.build_cartesian_2d((x_min..x_max).log_scale(), y_min - pad..y_max + pad)?
+        ),
     }
     Ok(())
 }

@@ -1,0 +1,209 @@
+//! `imsl experiment table2`: the paper's Table II and Fig. 5, the turntable with noise on. Both
+//! strategies stop at habituation (no `--same-actions` here, as in the paper); per seed, the
+//! actions to habituate and the number of aspects discovered.
+
+use super::median;
+use crate::cli::{Mode, Table2Args};
+use crate::config::RunSpec;
+use crate::inproc::run_inproc;
+use crate::monitor::TraceRow;
+use crate::outputs::write_text;
+use crate::plot::{PALETTE, Panel, Series, plot_panels};
+use anyhow::{Context, Result, bail};
+use rayon::prelude::*;
+use std::fmt::Write as _;
+
+/// The strategies of Table II.
+pub const STRATEGIES: [&str; 2] = ["im", "random"];
+
+/// One run of Table II.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Table2Run {
+    pub strategy: String,
+    pub seed: u64,
+    /// Actions taken (to habituation, or the `--max-actions` cap).
+    pub actions: u64,
+    pub aspects: u32,
+    pub habituated: bool,
+    /// M1 when the run ended.
+    pub m1: f64,
+    pub trace: Vec<TraceRow>,
+}
+
+/// Runs both strategies over the seeds in parallel, each until habituation or the cap.
+pub fn run_table2(args: &Table2Args) -> Result<Vec<Table2Run>> {
+    if args.seeds == 0 {
+        bail!("table2 needs at least one seed");
+    }
+    let runs = STRATEGIES
+        .iter()
+        .flat_map(|s| (0..args.seeds).map(move |seed| (*s, seed)))
+        .map(|(s, seed)| {
+            let name = format!("table2-{s}-{seed}");
+            RunSpec::from_args(&args.common, name, s, seed, Mode::Inproc, "sim", "sim")?
+                .validate()
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let results: Vec<Result<Table2Run>> = runs
+        .par_iter()
+        .map(|run| {
+            let result = run_inproc(run, &mut |_| {})?;
+            let progress = result.monitor.progress();
+            Ok(Table2Run {
+                strategy: run.spec.strategy.clone(),
+                seed: run.spec.seed,
+                actions: progress.actions,
+                aspects: result.bank.len() as u32,
+                habituated: result.learner.habituated(),
+                m1: progress.m1,
+                trace: result.monitor.rows().to_vec(),
+            })
+        })
+        .collect();
+    results
+        .into_iter()
+        .zip(&runs)
+        .map(|(r, run)| {
+            r.with_context(|| format!("strategy {}, seed {}", run.spec.strategy, run.spec.seed))
+        })
+        .collect()
+}
+
+/// `table2.csv`: one row per run.
+pub fn table2_csv(runs: &[Table2Run]) -> String {
+    let mut csv = String::from("strategy,seed,actions,aspects,habituated,m1\n");
+    for r in runs {
+        let _ = writeln!(
+            csv,
+            "{},{},{},{},{},{}",
+            r.strategy, r.seed, r.actions, r.aspects, r.habituated, r.m1
+        );
+    }
+    csv
+}
+
+/// The printed table, laid out as the paper's: a row per seed with actions and aspects of both
+/// strategies, then the medians.
+pub fn format_table2(runs: &[Table2Run]) -> String {
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "{:>6}  {:>10} {:>10}  {:>10} {:>10}  {:>10} {:>10}",
+        "seed", "IM actions", "rnd actions", "IM aspects", "rnd aspects", "IM hab.", "rnd hab."
+    );
+    let find = |s: &str, seed: u64| runs.iter().find(|r| r.strategy == s && r.seed == seed);
+    let mut seeds: Vec<u64> = runs.iter().map(|r| r.seed).collect();
+    seeds.sort_unstable();
+    seeds.dedup();
+    let cell = |r: Option<&Table2Run>, f: &dyn Fn(&Table2Run) -> String| r.map_or("-".into(), f);
+    for &seed in &seeds {
+        let (im, rnd) = (find("im", seed), find("random", seed));
+        let _ = writeln!(
+            out,
+            "{:>6}  {:>10} {:>10}  {:>10} {:>10}  {:>10} {:>10}",
+            seed,
+            cell(im, &|r| r.actions.to_string()),
+            cell(rnd, &|r| r.actions.to_string()),
+            cell(im, &|r| r.aspects.to_string()),
+            cell(rnd, &|r| r.aspects.to_string()),
+            cell(im, &|r| r.habituated.to_string()),
+            cell(rnd, &|r| r.habituated.to_string()),
+        );
+    }
+    let med = |s: &str, f: &dyn Fn(&Table2Run) -> f64| {
+        let mut xs: Vec<f64> = runs.iter().filter(|r| r.strategy == s).map(f).collect();
+        median(&mut xs)
+    };
+    let hab = |s: &str| {
+        let all = runs.iter().filter(|r| r.strategy == s).count();
+        let yes = runs.iter().filter(|r| r.strategy == s && r.habituated).count();
+        format!("{yes}/{all}")
+    };
+    let _ = writeln!(
+        out,
+        "{:>6}  {:>10.0} {:>10.0}  {:>10.1} {:>10.1}  {:>10} {:>10}",
+        "median",
+        med("im", &|r| r.actions as f64),
+        med("random", &|r| r.actions as f64),
+        med("im", &|r| r.aspects as f64),
+        med("random", &|r| r.aspects as f64),
+        hab("im"),
+        hab("random"),
+    );
+    out
+}
+
+/// Fig. 5: M1, and min/median/max M2, against actions for seed 0 of both strategies (IM blue,
+/// random green, the habituation threshold red).
+pub fn fig5_panels(runs: &[Table2Run], threshold: f64, world: &str) -> Vec<Panel> {
+    let seed0: Vec<&Table2Run> = runs.iter().filter(|r| r.seed == 0).collect();
+    let line = |r: &Table2Run, f: fn(&TraceRow) -> f64| -> Vec<(f64, f64)> {
+        r.trace
+            .iter()
+            .enumerate()
+            .map(|(i, row)| ((i + 1) as f64, f(row)))
+            .collect()
+    };
+    let colour = |s: &str| if s == "im" { PALETTE[0] } else { PALETTE[1] };
+    let m1 = seed0
+        .iter()
+        .map(|r| Series {
+            label: format!("{} ({} aspects)", r.strategy, r.aspects),
+            colour: colour(&r.strategy),
+            points: line(r, |row| row.m1),
+        })
+        .collect();
+    let mut m2 = Vec::new();
+    for r in &seed0 {
+        let c = colour(&r.strategy);
+        let faint = |v: u8| ((v as u16 + 255) / 2) as u8;
+        let light = plotters::style::RGBColor(faint(c.0), faint(c.1), faint(c.2));
+        let stats: [(&str, fn(&TraceRow) -> f64, _); 3] = [
+            ("max", |row| row.m2_max, light),
+            ("median", |row| row.m2_median, c),
+            ("min", |row| row.m2_min, light),
+        ];
+        for (name, f, colour) in stats {
+            m2.push(Series {
+                label: format!("{}: {name} over aspects", r.strategy),
+                colour,
+                points: line(r, f),
+            });
+        }
+    }
+    vec![
+        Panel {
+            title: format!(
+                "Metric 1 on {world} (seed 0): largest residual reward; spikes are new aspects"
+            ),
+            x_label: "actions taken".into(),
+            y_label: "M1 (reward, log scale)".into(),
+            log_y: true,
+            series: m1,
+            hline: Some((threshold, format!("habituation threshold {threshold}"))),
+        },
+        Panel {
+            title: format!(
+                "Metric 2 on {world} (seed 0): residual reward per aspect, summed over actions"
+            ),
+            x_label: "actions taken".into(),
+            y_label: "M2 (reward, log scale)".into(),
+            log_y: true,
+            series: m2,
+            hline: None,
+        },
+    ]
+}
+
+/// Runs Table II, writes `table2.csv` and `table2.png` under `args.out`, returns the table.
+pub fn table2(args: &Table2Args) -> Result<String> {
+    let runs = run_table2(args)?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    write_text(&args.out.join("table2.csv"), &table2_csv(&runs))?;
+    plot_panels(
+        &args.out.join("table2.png"),
+        &fig5_panels(&runs, args.common.threshold, &args.common.world),
+    )?;
+    Ok(format_table2(&runs))
+}

@@ -1,0 +1,178 @@
+//! The in-process chain of `inproc::run_inproc` with a clock around every stage call, so the
+//! alpha experiment measures the compute time per control decision of the real chain.
+//!
+//! The clock lives here, in the services shell; the stages in `common`/`sim` never read one.
+//! The loop is the one of `run_inproc` (same stages, drivers, order and random streams), which
+//! the tests check by comparing the traces of both.
+
+use crate::config::Run;
+use crate::inproc::{RunResult, actuator_driver, camera_driver, learner_stage, monitor};
+use anyhow::{Result, bail};
+use imsl_common::msg::{Belief, FeatureSet, FrameHeader, flags};
+use imsl_common::perception::aspects::AspectBank;
+use imsl_common::perception::features::FeatureExtractor;
+use imsl_common::pipeline::{ActuatorStage, AspectStage, CameraStage, FeatureStage};
+use std::time::Instant;
+
+/// Wall-clock seconds of each stage call, one entry per control decision (cycle).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct StageTimes {
+    /// The simulated camera's render (on a robot: the sensor, not compute).
+    pub camera: Vec<f64>,
+    /// Feature extraction (multi-scale LoG blobs, colour, 3D).
+    pub features: Vec<f64>,
+    /// Aspect inference (generalized Hough scoring, new aspects).
+    pub aspects: Vec<f64>,
+    /// The learner: belief update of counts and rewards, and the strategy's choice.
+    pub learner: Vec<f64>,
+}
+
+/// Which stage calls count as the compute of one control decision.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ComputeScope {
+    /// Everything the robot's computer does from a frame to the command: feature extraction,
+    /// aspect inference and the learner (the simulated render and actuator stand in for the
+    /// camera and the motion, so they are not compute).
+    Chain,
+    /// Only the learner's step (model update and the strategy's choice), the paper's notion in
+    /// which random exploration needs no computation.
+    Decision,
+}
+
+impl ComputeScope {
+    /// The name used in files and messages.
+    pub fn name(self) -> &'static str {
+        match self {
+            ComputeScope::Chain => "chain",
+            ComputeScope::Decision => "decision",
+        }
+    }
+}
+
+impl StageTimes {
+    /// Seconds of compute of each decision under `scope`.
+    pub fn compute(&self, scope: ComputeScope) -> Vec<f64> {
+        match scope {
+            ComputeScope::Decision => self.learner.clone(),
+            ComputeScope::Chain => self
+                .features
+                .iter()
+                .zip(&self.aspects)
+                .zip(&self.learner)
+                .map(|((f, a), l)| f + a + l)
+                .collect(),
+        }
+    }
+}
+
+/// A finished run and the time its stages took per decision.
+pub struct TimedRun {
+    pub result: RunResult,
+    pub times: StageTimes,
+}
+
+/// Seconds since `start`.
+fn since(start: Instant) -> f64 {
+    start.elapsed().as_secs_f64()
+}
+
+/// Runs all five stages in this process until the learner is done, timing every stage call.
+/// The monitor (evaluation against ground truth) runs outside the clocks.
+pub fn run_timed(run: &Run) -> Result<TimedRun> {
+    let mut camera = CameraStage::new(camera_driver(run)?);
+    let mut features = FeatureStage::new(FeatureExtractor::new(run.features.clone()));
+    let mut aspects = AspectStage::new(AspectBank::new(run.aspects.clone()));
+    let mut learner = learner_stage(run)?;
+    let mut actuator = ActuatorStage::new(actuator_driver(run)?);
+    let mut monitor = monitor(run);
+    let mut times = StageTimes::default();
+
+    let mut header: FrameHeader = camera.format();
+    let mut payload = vec![0u8; header.layout().len()];
+    let mut feature_set = Box::<FeatureSet>::default();
+    let mut belief = Box::<Belief>::default();
+    let mut state = actuator.current();
+    loop {
+        let t = Instant::now();
+        camera.step(&state, &mut header, &mut payload)?;
+        times.camera.push(since(t));
+        let t = Instant::now();
+        features.step(&header, &payload, &mut feature_set)?;
+        times.features.push(since(t));
+        let t = Instant::now();
+        aspects.step(&feature_set, &mut belief)?;
+        times.aspects.push(since(t));
+        let t = Instant::now();
+        let stepped = learner.step(&belief)?;
+        times.learner.push(since(t));
+        let Some((command, _)) = stepped else {
+            bail!("learner dropped cycle {} as a duplicate", belief.stamp.k);
+        };
+        monitor.observe(&belief, &command);
+        if command.stamp.has(flags::DONE) {
+            break;
+        }
+        match actuator.step(&command)? {
+            Some(next) => state = next,
+            None => bail!(
+                "actuator dropped command {} as a duplicate",
+                command.stamp.k
+            ),
+        }
+    }
+    Ok(TimedRun {
+        result: RunResult {
+            monitor,
+            learner: learner.learner().clone(),
+            bank: aspects.bank().clone(),
+        },
+        times,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cli::{LoopArgs, Mode};
+    use crate::config::RunSpec;
+    use crate::inproc::run_inproc;
+
+    pub(crate) fn small_run(strategy: &str, actions: u64) -> Run {
+        let args = LoopArgs {
+            world: "room".into(),
+            threshold: 0.001,
+            max_actions: actions,
+            window: 10.0,
+            initial_reward: 1.0,
+            reading: "belief-weighted".into(),
+        };
+        RunSpec::from_args(&args, "t".into(), strategy, 1, Mode::Inproc, "sim", "sim")
+            .and_then(RunSpec::validate)
+            .expect("valid run")
+    }
+
+    /// The timed loop is the loop of `run_inproc`: the same trace, and one time per stage and
+    /// cycle (the learner's final DONE cycle included).
+    #[test]
+    fn the_timed_chain_is_the_inproc_chain() {
+        let run = small_run("im", 12);
+        let timed = run_timed(&run).expect("timed run");
+        let plain = run_inproc(&run, &mut |_| {}).expect("plain run");
+        assert_eq!(timed.result.monitor.rows(), plain.monitor.rows());
+        assert_eq!(timed.result.learner, plain.learner);
+        let cycles = timed.result.monitor.rows().len() + 1;
+        let t = &timed.times;
+        for stage in [&t.camera, &t.features, &t.aspects, &t.learner] {
+            assert_eq!(stage.len(), cycles);
+            assert!(stage.iter().all(|s| s.is_finite() && *s >= 0.0));
+        }
+        // Feature extraction of a 640x480 frame cannot take zero time.
+        assert!(t.features.iter().all(|s| *s > 0.0));
+        let chain = t.compute(ComputeScope::Chain);
+        let decision = t.compute(ComputeScope::Decision);
+        for i in 0..cycles {
+            assert_eq!(chain[i], t.features[i] + t.aspects[i] + t.learner[i]);
+            assert_eq!(decision[i], t.learner[i]);
+        }
+    }
+}
