@@ -162,7 +162,11 @@ pub struct AlphaArgs {
     #[arg(long)]
     pub execute_ms: Option<f64>,
     /// The alphas of the sweep, each in (0, 1], comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "0.5,0.2,0.1,0.05,0.02,0.01")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "0.5,0.2,0.1,0.05,0.02,0.01"
+    )]
     pub alphas: Vec<f64>,
     /// What counts as compute per decision: chain (feature extraction + aspect inference +
     /// learner; the render and actuator stand in for the camera and the motion) or decision

@@ -151,8 +151,7 @@ pub fn run_alpha(args: &AlphaArgs) -> Result<Vec<AlphaRun>> {
         .flat_map(|s| (0..args.seeds).map(move |seed| (*s, seed)))
         .map(|(s, seed)| {
             let name = format!("alpha-{s}-{seed}");
-            RunSpec::from_args(&args.common, name, s, seed, Mode::Inproc, "sim", "sim")?
-                .validate()
+            RunSpec::from_args(&args.common, name, s, seed, Mode::Inproc, "sim", "sim")?.validate()
         })
         .collect::<Result<Vec<_>>>()?;
     let pool = rayon::ThreadPoolBuilder::new()
@@ -165,10 +164,11 @@ pub fn run_alpha(args: &AlphaArgs) -> Result<Vec<AlphaRun>> {
             .map(|run| {
                 let timed = run_timed(run)?;
                 let trace = timed.result.monitor.rows().to_vec();
+                let habituated = timed.result.learner.habituated();
                 Ok(AlphaRun {
                     strategy: run.spec.strategy.clone(),
                     seed: run.spec.seed,
-                    actions: actions_to_threshold(&trace, threshold),
+                    actions: actions_to_threshold(&trace, threshold, habituated),
                     trace,
                     times: timed.times,
                 })
@@ -459,7 +459,11 @@ pub fn format_report(
 /// Runs the experiment, writes `alpha.csv`, `compute.csv` and `alpha.png` under `args.out`,
 /// and returns the printed report.
 pub fn alpha(args: &AlphaArgs) -> Result<String> {
-    if let Some(a) = args.alphas.iter().find(|a| !(a.is_finite() && **a > 0.0 && **a <= 1.0)) {
+    if let Some(a) = args
+        .alphas
+        .iter()
+        .find(|a| !(a.is_finite() && **a > 0.0 && **a <= 1.0))
+    {
         bail!("--alphas: {a} is not in (0, 1]");
     }
     if let Some(e) = args.execute_ms
@@ -468,8 +472,12 @@ pub fn alpha(args: &AlphaArgs) -> Result<String> {
         bail!("--execute-ms: {e} is not a finite number of milliseconds > 0");
     }
     let runs = run_alpha(args)?;
-    let world = crate::config::world_text(&args.common.world)
-        .and_then(|t| Ok(imsl_sim::world::World::from_toml_named(&t, &args.common.world)?))?;
+    let world = crate::config::world_text(&args.common.world).and_then(|t| {
+        Ok(imsl_sim::world::World::from_toml_named(
+            &t,
+            &args.common.world,
+        )?)
+    })?;
     let (execute_ms, note) = match args.execute_ms {
         Some(ms) => (ms, "--execute-ms".to_string()),
         None => {
@@ -489,8 +497,14 @@ pub fn alpha(args: &AlphaArgs) -> Result<String> {
     );
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    write_text(&args.out.join("alpha.csv"), &alpha_csv(&runs, &report, &args.alphas))?;
-    write_text(&args.out.join("compute.csv"), &compute_csv(&runs, args.compute))?;
+    write_text(
+        &args.out.join("alpha.csv"),
+        &alpha_csv(&runs, &report, &args.alphas),
+    )?;
+    write_text(
+        &args.out.join("compute.csv"),
+        &compute_csv(&runs, args.compute),
+    )?;
     plot_panels_log_x(
         &args.out.join("alpha.png"),
         &[alpha_panel(
@@ -502,4 +516,189 @@ pub fn alpha(args: &AlphaArgs) -> Result<String> {
         )],
     )?;
     Ok(format_report(&runs, &report, &args.alphas, &note))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cli::LoopArgs;
+    use crate::experiment::tests::trace;
+
+    fn close(a: f64, b: f64) -> bool {
+        (a - b).abs() <= 1e-12 * a.abs().max(b.abs()).max(1.0)
+    }
+
+    /// Hand-computed: IM takes 100 actions, random 2000; random computes 1 ms per decision,
+    /// IM 50 ms; an action executes in 300 ms.
+    #[test]
+    fn crossover_and_break_even_by_hand() {
+        let (n_im, n_r, c_im, c_r, e) = (100.0, 2000.0, 0.050, 0.001, 0.300);
+        // alpha* = 100 * 0.3 / (2000 * 0.301) = 30 / 602.
+        let a = crossover_alpha(n_im, n_r, c_r, e);
+        assert!(close(a, 30.0 / 602.0), "{a}");
+        // At alpha*, both reach the threshold at the same time: 2000 * 0.301 = 602 s.
+        assert!(close(n_im * im_seconds_per_action(a, e), 602.0));
+        assert!(close(n_r * (c_r + e), 602.0));
+        // Random's compute 0: the paper's N_IM / N_random = 1/20.
+        assert!(close(crossover_alpha(n_im, n_r, 0.0, e), 0.05));
+        // Measured alpha: 0.3 / 0.35.
+        assert!(close(measured_alpha(c_im, e), 0.3 / 0.35));
+        // Break-even execution time: (100 * 0.05 - 2000 * 0.001) / 1900 = 3 / 1900 s.
+        match break_even(n_im, n_r, c_im, c_r) {
+            BreakEven::Above(s) => assert!(close(s, 3.0 / 1900.0), "{s}"),
+            other => panic!("{other:?}"),
+        }
+        // At that execution time the measured alpha is exactly the crossover.
+        let e_star = 3.0 / 1900.0;
+        assert!(close(
+            measured_alpha(c_im, e_star),
+            crossover_alpha(n_im, n_r, c_r, e_star)
+        ));
+    }
+
+    #[test]
+    fn break_even_edge_cases() {
+        // IM computes no more than random per action: it pays off at any execution time.
+        assert_eq!(break_even(100.0, 2000.0, 0.010, 0.010), BreakEven::Always);
+        assert_eq!(break_even(2000.0, 2000.0, 0.0, 0.0), BreakEven::Never);
+        assert_eq!(break_even(10.0, f64::INFINITY, 1.0, 0.0), BreakEven::Always);
+        assert_eq!(break_even(f64::INFINITY, 10.0, 1.0, 0.0), BreakEven::Never);
+        assert_eq!(
+            break_even(f64::INFINITY, f64::INFINITY, 1.0, 0.0),
+            BreakEven::Undefined
+        );
+        assert_eq!(crossover_alpha(10.0, f64::INFINITY, 0.0, 0.3), 0.0);
+        assert!(crossover_alpha(f64::INFINITY, f64::INFINITY, 0.0, 0.3).is_nan());
+    }
+
+    fn synthetic(strategy: &str, seed: u64, m1: &[f64], compute_s: f64) -> AlphaRun {
+        let n = m1.len() + 1;
+        let trace = trace(m1);
+        AlphaRun {
+            strategy: strategy.into(),
+            seed,
+            actions: actions_to_threshold(&trace, 0.1, false),
+            trace,
+            times: StageTimes {
+                camera: vec![1.0; n],
+                features: vec![compute_s * 0.75; n],
+                aspects: vec![compute_s * 0.25; n],
+                learner: vec![0.0; n],
+            },
+        }
+    }
+
+    /// The CSV rows are the runs' actions times the per-action time of each alpha.
+    #[test]
+    fn csv_rows_follow_from_the_runs() {
+        let runs = vec![
+            synthetic("im", 0, &[1.0, 0.5, 0.05], 0.008),
+            synthetic("random", 0, &[1.0, 0.9, 0.8, 0.5, 0.2, 0.01], 0.004),
+        ];
+        let im = cost(&runs, "im", ComputeScope::Chain);
+        let random = cost(&runs, "random", ComputeScope::Chain);
+        assert_eq!(im.actions, 2.0);
+        assert_eq!(random.actions, 5.0);
+        assert!(close(im.compute_s, 0.008));
+        assert_eq!(cost(&runs, "im", ComputeScope::Decision).compute_s, 0.0);
+        let report = AlphaReport::new(im, random, 0.2, ComputeScope::Chain);
+        // 2 * 0.2 / (5 * 0.204)
+        assert!(close(report.crossover, 0.4 / 1.02));
+        let csv = alpha_csv(&runs, &report, &[0.5, 0.1]);
+        let lines: Vec<Vec<&str>> = csv.lines().map(|l| l.split(',').collect()).collect();
+        assert_eq!(
+            lines[0],
+            [
+                "alpha",
+                "strategy",
+                "seed",
+                "source",
+                "actions_to_threshold",
+                "compute_ms",
+                "execute_ms",
+                "seconds_per_action",
+                "seconds_to_threshold"
+            ]
+        );
+        // Two sweep alphas and the measured one, two runs each.
+        assert_eq!(lines.len(), 1 + 3 * 2);
+        let num = |s: &str| s.parse::<f64>().expect("number");
+        let im_half = &lines[1];
+        assert_eq!((im_half[0], im_half[1], im_half[3]), ("0.5", "im", "sweep"));
+        assert_eq!(im_half[4], "2");
+        assert!(
+            close(num(im_half[5]), 200.0),
+            "IM compute at alpha 1/2 is E"
+        );
+        assert!(close(num(im_half[8]), 2.0 * 0.4));
+        let random_tenth = &lines[4];
+        assert_eq!((random_tenth[0], random_tenth[1]), ("0.1", "random"));
+        assert!(close(num(random_tenth[8]), 5.0 * 0.204));
+        let measured = &lines[5];
+        assert_eq!(measured[3], "measured");
+        assert!(close(num(measured[0]), 0.2 / 0.208));
+        assert!(close(num(measured[5]), 8.0));
+        assert!(close(num(measured[8]), 2.0 * 0.208));
+        let text = format_report(&runs, &report, &[0.5, 0.1], "test");
+        assert!(
+            text.contains(&format!("crossover alpha: {:.4}", 0.4 / 1.02)),
+            "{text}"
+        );
+        // Break-even: (2 * 0.008 - 5 * 0.004) / 3 < 0, so IM pays off at any execution time.
+        assert!(text.contains("longer than 0 ms"), "{text}");
+        let compute = compute_csv(&runs, ComputeScope::Chain);
+        let row: Vec<&str> = compute.lines().nth(1).expect("a row").split(',').collect();
+        assert_eq!((row[0], row[2], row[7]), ("im", "4", "chain"));
+        assert!(close(num(row[8]), 8.0) && close(num(row[9]), 8.0));
+    }
+
+    /// A small real run: both strategies through the timed chain, files written and consistent.
+    #[test]
+    fn a_small_alpha_experiment_writes_consistent_files() {
+        let out = std::env::temp_dir().join(format!("imsl-alpha-test-{}", std::process::id()));
+        let args = AlphaArgs {
+            common: LoopArgs {
+                world: "room".into(),
+                // M1 falls below 1 once every (aspect, action) pair has been tried.
+                threshold: 1.0,
+                max_actions: 90,
+                window: 2.0,
+                initial_reward: 1.0,
+                reading: "belief-weighted".into(),
+            },
+            seeds: 1,
+            execute_ms: None,
+            alphas: vec![0.5, 0.05],
+            compute: ComputeScope::Chain,
+            jobs: 2,
+            out: out.clone(),
+        };
+        let text = alpha(&args).expect("alpha experiment");
+        assert!(text.contains("crossover alpha: "), "{text}");
+        assert!(text.contains("default for a pan head"), "{text}");
+        let csv = std::fs::read_to_string(out.join("alpha.csv")).expect("alpha.csv");
+        let rows: Vec<Vec<String>> = csv
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').map(String::from).collect())
+            .collect();
+        assert_eq!(rows.len(), 3 * 2);
+        for r in &rows {
+            assert_eq!(r[6], "300");
+            let per: f64 = r[7].parse().expect("seconds per action");
+            if r[4] == "inf" {
+                assert_eq!(r[8], "inf");
+            } else {
+                let n: f64 = r[4].parse().expect("actions");
+                assert!(close(r[8].parse::<f64>().expect("seconds"), n * per));
+            }
+        }
+        // IM visits every pair within the cap on this world.
+        assert!(rows.iter().any(|r| r[1] == "im" && r[4] != "inf"), "{csv}");
+        let compute = std::fs::read_to_string(out.join("compute.csv")).expect("compute.csv");
+        assert_eq!(compute.lines().count(), 3);
+        let png = std::fs::read(out.join("alpha.png")).expect("alpha.png");
+        assert_eq!(&png[1..4], b"PNG");
+        let _ = std::fs::remove_dir_all(&out);
+    }
 }

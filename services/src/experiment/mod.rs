@@ -28,9 +28,19 @@ pub fn median(xs: &mut [f64]) -> f64 {
 }
 
 /// Actions taken before the first cycle whose M1 is below `threshold`: the length of the run
-/// the learner would have stopped at that threshold. `None` if M1 never drops below it.
-pub fn actions_to_threshold(rows: &[TraceRow], threshold: f64) -> Option<u64> {
-    rows.iter().position(|r| r.m1 < threshold).map(|i| i as u64)
+/// the learner would have stopped at that threshold. A run that stopped at that very threshold
+/// (`habituated`) has no row for its final cycle, so its length counts. `None` if M1 never
+/// dropped below the threshold.
+pub fn actions_to_threshold(rows: &[TraceRow], threshold: f64, habituated: bool) -> Option<u64> {
+    rows.iter()
+        .position(|r| r.m1 < threshold)
+        .map(|i| i as u64)
+        .or(habituated.then_some(rows.len() as u64))
+}
+
+/// Whether two traces are the same, bit for bit (NaN equal to NaN, unlike `==`).
+pub fn same_trace(a: &[TraceRow], b: &[TraceRow]) -> bool {
+    format!("{a:?}") == format!("{b:?}")
 }
 
 /// Minimum, median and maximum across runs of one value per action.
@@ -46,7 +56,11 @@ pub struct Band {
 impl Band {
     /// Points `(actions, y)` of one of the three lines.
     pub fn points(&self, ys: &[f64]) -> Vec<(f64, f64)> {
-        self.actions.iter().copied().zip(ys.iter().copied()).collect()
+        self.actions
+            .iter()
+            .copied()
+            .zip(ys.iter().copied())
+            .collect()
     }
 }
 
@@ -118,9 +132,11 @@ pub(crate) mod tests {
     #[test]
     fn threshold_is_reached_before_the_first_row_below_it() {
         let t = trace(&[1.0, 0.5, 0.05, 0.2, 0.01]);
-        assert_eq!(actions_to_threshold(&t, 0.1), Some(2));
-        assert_eq!(actions_to_threshold(&t, 0.02), Some(4));
-        assert_eq!(actions_to_threshold(&t, 0.001), None);
+        assert_eq!(actions_to_threshold(&t, 0.1, false), Some(2));
+        assert_eq!(actions_to_threshold(&t, 0.02, false), Some(4));
+        assert_eq!(actions_to_threshold(&t, 0.001, false), None);
+        // The run stopped at 0.001 after its five actions.
+        assert_eq!(actions_to_threshold(&t, 0.001, true), Some(5));
     }
 
     /// Shorter runs carry their last value; the band is taken over what is there.

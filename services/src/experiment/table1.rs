@@ -8,10 +8,10 @@
 
 use crate::cli::{Mode, Table1Args};
 use crate::config::RunSpec;
+use crate::experiment::{band, median};
 use crate::inproc::run_inproc;
 use crate::monitor::TraceRow;
 use crate::outputs::write_text;
-use crate::experiment::{band, median};
 use crate::plot::{PALETTE, Panel, Series, plot_panels};
 use anyhow::{Context, Result, bail};
 use plotters::style::RGBColor;
@@ -192,7 +192,11 @@ pub fn run_table1(args: &Table1Args) -> Result<Vec<Table1Run>> {
     if args.thresholds.is_empty() || args.strategies.is_empty() || args.seeds == 0 {
         bail!("table1 needs at least one threshold, one strategy and one seed");
     }
-    if let Some(t) = args.thresholds.iter().find(|t| !(t.is_finite() && **t > 0.0)) {
+    if let Some(t) = args
+        .thresholds
+        .iter()
+        .find(|t| !(t.is_finite() && **t > 0.0))
+    {
         bail!("--thresholds: {t} is not a finite number > 0");
     }
     let min_t = args
@@ -445,6 +449,7 @@ pub fn table1(args: &Table1Args) -> Result<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::experiment::same_trace;
 
     fn row(k: u64, m1: f64, aspects: u32) -> TraceRow {
         TraceRow {
@@ -520,5 +525,150 @@ mod tests {
             lines[2].contains("1500") && lines[2].contains("7.500"),
             "{text}"
         );
+    }
+
+    fn small_args(out: &std::path::Path, same_actions: bool, cap: u64) -> Table1Args {
+        Table1Args {
+            common: crate::cli::LoopArgs {
+                world: "room".into(),
+                threshold: 0.001,
+                max_actions: cap,
+                // With a short window M1 falls below 1 soon after every pair was tried.
+                window: 2.0,
+                initial_reward: 1.0,
+                reading: "belief-weighted".into(),
+            },
+            seeds: 1,
+            thresholds: vec![1.0],
+            strategies: vec!["im".into(), "random".into()],
+            same_actions,
+            out: out.to_path_buf(),
+        }
+    }
+
+    /// `--same-actions`: IM runs as many actions as random did with its seed, past its own
+    /// habituation, and the table still counts the actions to each threshold; the run that
+    /// stopped at habituation is a prefix of the longer one.
+    #[test]
+    fn same_actions_runs_im_on_past_habituation() {
+        let out = std::env::temp_dir().join(format!("imsl-t1-same-{}", std::process::id()));
+        let plain = run_table1(&small_args(&out, false, 120)).expect("table1");
+        // Random cannot reach 0.001 within 100 actions: it runs all 100, and IM with it.
+        let same_args = Table1Args {
+            thresholds: vec![1.0, 0.001],
+            ..small_args(&out, true, 100)
+        };
+        let same = run_table1(&same_args).expect("table1 --same-actions");
+        let get = |runs: &[Table1Run], s: &str| {
+            runs.iter()
+                .find(|r| r.strategy == s)
+                .expect("run")
+                .trace
+                .clone()
+        };
+        let (im_plain, im_same) = (get(&plain, "im"), get(&same, "im"));
+        let random = get(&same, "random");
+        assert_eq!(random.len(), 100);
+        assert_eq!(im_same.len(), random.len());
+        assert!(im_plain.len() < 100, "IM habituated at {}", im_plain.len());
+        assert!(same_trace(&im_same[..im_plain.len()], &im_plain));
+        // The same actions, aspects and habituation at the threshold (the model error differs:
+        // the stopped run has no row for its final update).
+        let cells = |runs: &[Table1Run]| {
+            let r = &runs.iter().find(|r| r.strategy == "im").expect("im").rows[0];
+            (r.threshold, r.actions, r.aspects, r.habituated)
+        };
+        assert_eq!(cells(&plain), cells(&same));
+        assert_eq!(cells(&plain), (1.0, im_plain.len() as u64, 6, true));
+        // The CSV: one row per threshold and run, run_actions the length of the run.
+        let csv = table1_csv(&same);
+        let lines: Vec<Vec<&str>> = csv.lines().map(|l| l.split(',').collect()).collect();
+        assert_eq!(
+            lines[0],
+            [
+                "threshold",
+                "strategy",
+                "seed",
+                "actions",
+                "aspects",
+                "habituated",
+                "tv_mean",
+                "tv_max",
+                "run_actions"
+            ]
+        );
+        // Two thresholds x two runs.
+        assert_eq!(lines.len(), 5);
+        assert_eq!(
+            lines[1][..6],
+            ["1", "im", "0", &im_plain.len().to_string(), "6", "true"]
+        );
+        assert_eq!(lines[1][8], "100");
+        assert_eq!(
+            lines[2][..6],
+            ["0.001", "im", "0", "100", &lines[2][4], "false"]
+        );
+        assert_eq!(
+            lines[4][..6],
+            ["0.001", "random", "0", "100", &lines[4][4], "false"]
+        );
+        assert!(
+            run_table1(&Table1Args {
+                strategies: vec!["im".into()],
+                ..small_args(&out, true, 10)
+            })
+            .is_err()
+        );
+    }
+
+    fn run(strategy: &str, seed: u64, m1: &[f64]) -> Table1Run {
+        let trace: Vec<TraceRow> = m1
+            .iter()
+            .enumerate()
+            .map(|(k, m)| row(k as u64, *m, 3))
+            .collect();
+        Table1Run {
+            strategy: strategy.into(),
+            seed,
+            rows: rows_for_thresholds(&trace, m1.len() as u64, 3, false, &[0.1], strategy, seed),
+            trace,
+        }
+    }
+
+    /// The Fig. 3 panels are the across-seed statistics of the traces.
+    #[test]
+    fn fig3_panels_show_the_seed_statistics() {
+        let runs = vec![
+            run("im", 0, &[1.0, 0.5, 0.05]),
+            run("im", 1, &[1.0, 0.3]),
+            run("im", 2, &[0.9, 0.2, 0.1, 0.01]),
+            run("random", 0, &[1.0, 0.9]),
+        ];
+        let strategies = vec!["im".to_string(), "random".to_string()];
+        let m1 = fig3_m1_panel(&runs, &strategies, 0.1);
+        // IM: median, min, max; random (one seed): its line alone.
+        assert_eq!(m1.series.len(), 4);
+        assert_eq!(m1.series[0].label, "im: median over 3 seeds");
+        assert_eq!(
+            m1.series[0].points,
+            vec![(1.0, 1.0), (2.0, 0.3), (3.0, 0.1), (4.0, 0.05)]
+        );
+        assert_eq!(m1.series[1].points[1], (2.0, 0.2));
+        assert_eq!(m1.series[2].points[3], (4.0, 0.3));
+        assert_eq!(m1.series[3].points, vec![(1.0, 1.0), (2.0, 0.9)]);
+        assert_eq!(m1.hline.as_ref().map(|h| h.0), Some(0.1));
+        let m2 = fig3_m2_panel(&runs, &strategies);
+        assert_eq!(m2.series.len(), 6);
+        // The test rows have m2_max = m1: the median over seeds of the max line is M1's.
+        assert_eq!(m2.series[0].points, m1.series[0].points);
+        let err = model_error_panel(&runs, &strategies);
+        assert_eq!(err.series.len(), 4);
+        // tv_mean of the test rows is k: the median over seeds after action 3 is 2.
+        assert_eq!(err.series[0].points[2], (3.0, 2.0));
+        let out = std::env::temp_dir().join(format!("imsl-fig3-{}.png", std::process::id()));
+        plot_panels(&out, &[m1, m2, err]).expect("plot");
+        let png = std::fs::read(&out).expect("png");
+        assert_eq!(&png[1..4], b"PNG");
+        let _ = std::fs::remove_file(&out);
     }
 }

@@ -40,8 +40,7 @@ pub fn run_table2(args: &Table2Args) -> Result<Vec<Table2Run>> {
         .flat_map(|s| (0..args.seeds).map(move |seed| (*s, seed)))
         .map(|(s, seed)| {
             let name = format!("table2-{s}-{seed}");
-            RunSpec::from_args(&args.common, name, s, seed, Mode::Inproc, "sim", "sim")?
-                .validate()
+            RunSpec::from_args(&args.common, name, s, seed, Mode::Inproc, "sim", "sim")?.validate()
         })
         .collect::<Result<Vec<_>>>()?;
     let results: Vec<Result<Table2Run>> = runs
@@ -116,7 +115,10 @@ pub fn format_table2(runs: &[Table2Run]) -> String {
     };
     let hab = |s: &str| {
         let all = runs.iter().filter(|r| r.strategy == s).count();
-        let yes = runs.iter().filter(|r| r.strategy == s && r.habituated).count();
+        let yes = runs
+            .iter()
+            .filter(|r| r.strategy == s && r.habituated)
+            .count();
         format!("{yes}/{all}")
     };
     let _ = writeln!(
@@ -206,4 +208,69 @@ pub fn table2(args: &Table2Args) -> Result<String> {
         &fig5_panels(&runs, args.common.threshold, &args.common.world),
     )?;
     Ok(format_table2(&runs))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cli::LoopArgs;
+
+    /// A small run on the noisy turntable: every output is written and agrees with the runs.
+    #[test]
+    fn a_small_table2_run_writes_consistent_outputs() {
+        let out = std::env::temp_dir().join(format!("imsl-table2-test-{}", std::process::id()));
+        let args = Table2Args {
+            common: LoopArgs {
+                world: "turntable".into(),
+                threshold: 0.001,
+                max_actions: 12,
+                window: 10.0,
+                initial_reward: 1.0,
+                reading: "belief-weighted".into(),
+            },
+            seeds: 2,
+            out: out.clone(),
+        };
+        let runs = run_table2(&args).expect("table2 runs");
+        assert_eq!(runs.len(), 4);
+        for r in &runs {
+            assert_eq!(r.actions, 12, "capped before habituation");
+            assert!(!r.habituated);
+            assert_eq!(r.trace.len() as u64, r.actions);
+            assert!(r.aspects >= 1);
+            // The final (stopping) cycle may still add an aspect after the last action.
+            assert!(r.trace.last().is_some_and(|t| t.aspects <= r.aspects));
+        }
+        let csv = table2_csv(&runs);
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(lines[0], "strategy,seed,actions,aspects,habituated,m1");
+        assert_eq!(lines.len(), 5);
+        let first: Vec<&str> = lines[1].split(',').collect();
+        assert_eq!(
+            first[..5],
+            ["im", "0", "12", &runs[0].aspects.to_string(), "false"]
+        );
+        let table = format_table2(&runs);
+        let rows: Vec<&str> = table.lines().collect();
+        assert_eq!(rows.len(), 1 + 2 + 1, "{table}");
+        assert!(
+            rows[3].starts_with("median") && rows[3].contains("0/2"),
+            "{table}"
+        );
+        let panels = fig5_panels(&runs, 0.001, "turntable");
+        assert_eq!(panels.len(), 2);
+        assert_eq!(panels[0].series.len(), 2);
+        assert_eq!(panels[1].series.len(), 6);
+        assert_eq!(panels[0].series[0].points.len(), 12);
+
+        let text = table2(&args).expect("table2");
+        assert_eq!(text, table, "the runs are deterministic");
+        assert_eq!(
+            std::fs::read_to_string(out.join("table2.csv")).expect("csv"),
+            csv
+        );
+        let png = std::fs::read(out.join("table2.png")).expect("png");
+        assert_eq!(&png[1..4], b"PNG");
+        let _ = std::fs::remove_dir_all(&out);
+    }
 }

@@ -158,7 +158,10 @@ mod tests {
         let run = small_run("im", 12);
         let timed = run_timed(&run).expect("timed run");
         let plain = run_inproc(&run, &mut |_| {}).expect("plain run");
-        assert_eq!(timed.result.monitor.rows(), plain.monitor.rows());
+        assert!(crate::experiment::same_trace(
+            timed.result.monitor.rows(),
+            plain.monitor.rows()
+        ));
         assert_eq!(timed.result.learner, plain.learner);
         let cycles = timed.result.monitor.rows().len() + 1;
         let t = &timed.times;
