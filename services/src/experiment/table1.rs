@@ -264,6 +264,9 @@ pub fn table1_csv(runs: &[Table1Run]) -> String {
     csv
 }
 
+/// One line of a statistics panel: its name, the value it plots, its colour.
+type Stat = (&'static str, fn(&TraceRow) -> f64, RGBColor);
+
 /// A lighter shade of `c` (for the across-seed min/max lines).
 fn light(c: RGBColor) -> RGBColor {
     let mix = |v: u8| ((v as u16 + 2 * 255) / 3) as u8;
@@ -322,7 +325,7 @@ pub fn fig3_m2_panel(runs: &[Table1Run], strategies: &[String]) -> Panel {
     for (i, s) in strategies.iter().enumerate() {
         let traces = traces_of(runs, s);
         let colour = PALETTE[i % PALETTE.len()];
-        let stats: [(&str, fn(&TraceRow) -> f64, RGBColor); 3] = [
+        let stats: [Stat; 3] = [
             ("max", |r| r.m2_max, light(colour)),
             ("median", |r| r.m2_median, colour),
             ("min", |r| r.m2_min, light(light(colour))),
@@ -606,11 +609,11 @@ mod tests {
         assert_eq!(lines[1][8], "100");
         assert_eq!(
             lines[2][..6],
-            ["0.001", "im", "0", "100", &lines[2][4], "false"]
+            ["0.001", "im", "0", "100", lines[2][4], "false"]
         );
         assert_eq!(
             lines[4][..6],
-            ["0.001", "random", "0", "100", &lines[4][4], "false"]
+            ["0.001", "random", "0", "100", lines[4][4], "false"]
         );
         assert!(
             run_table1(&Table1Args {

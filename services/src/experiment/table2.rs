@@ -135,6 +135,13 @@ pub fn format_table2(runs: &[Table2Run]) -> String {
     out
 }
 
+/// One M2 line: its name, the value it plots, its colour.
+type Stat = (
+    &'static str,
+    fn(&TraceRow) -> f64,
+    plotters::style::RGBColor,
+);
+
 /// Fig. 5: M1, and min/median/max M2, against actions for seed 0 of both strategies (IM blue,
 /// random green, the habituation threshold red).
 pub fn fig5_panels(runs: &[Table2Run], threshold: f64, world: &str) -> Vec<Panel> {
@@ -160,7 +167,7 @@ pub fn fig5_panels(runs: &[Table2Run], threshold: f64, world: &str) -> Vec<Panel
         let c = colour(&r.strategy);
         let faint = |v: u8| ((v as u16 + 255) / 2) as u8;
         let light = plotters::style::RGBColor(faint(c.0), faint(c.1), faint(c.2));
-        let stats: [(&str, fn(&TraceRow) -> f64, _); 3] = [
+        let stats: [Stat; 3] = [
             ("max", |row| row.m2_max, light),
             ("median", |row| row.m2_median, c),
             ("min", |row| row.m2_min, light),
