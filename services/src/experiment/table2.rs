@@ -87,7 +87,7 @@ pub fn format_table2(runs: &[Table2Run]) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "{:>6}  {:>10} {:>10}  {:>10} {:>10}  {:>10} {:>10}",
+        "{:>6}  {:>12} {:>12}  {:>12} {:>12}  {:>9} {:>9}",
         "seed", "IM actions", "rnd actions", "IM aspects", "rnd aspects", "IM hab.", "rnd hab."
     );
     let find = |s: &str, seed: u64| runs.iter().find(|r| r.strategy == s && r.seed == seed);
@@ -99,7 +99,7 @@ pub fn format_table2(runs: &[Table2Run]) -> String {
         let (im, rnd) = (find("im", seed), find("random", seed));
         let _ = writeln!(
             out,
-            "{:>6}  {:>10} {:>10}  {:>10} {:>10}  {:>10} {:>10}",
+            "{:>6}  {:>12} {:>12}  {:>12} {:>12}  {:>9} {:>9}",
             seed,
             cell(im, &|r| r.actions.to_string()),
             cell(rnd, &|r| r.actions.to_string()),
@@ -123,7 +123,7 @@ pub fn format_table2(runs: &[Table2Run]) -> String {
     };
     let _ = writeln!(
         out,
-        "{:>6}  {:>10.0} {:>10.0}  {:>10.1} {:>10.1}  {:>10} {:>10}",
+        "{:>6}  {:>12.0} {:>12.0}  {:>12.1} {:>12.1}  {:>9} {:>9}",
         "median",
         med("im", &|r| r.actions as f64),
         med("random", &|r| r.actions as f64),
