@@ -124,6 +124,13 @@ fn draw_panel(
             y_min + 1.0
         };
     }
+    // Curves against a logarithmic time axis start at the top left and fall to the right,
+    // which leaves the lower left free for the legend.
+    let legend_at = if log_x {
+        SeriesLabelPosition::LowerLeft
+    } else {
+        SeriesLabelPosition::MiddleRight
+    };
     let mut builder = ChartBuilder::on(area);
     builder
         .caption(&panel.title, ("sans-serif", 22))
@@ -164,6 +171,7 @@ fn draw_panel(
             }
             chart
                 .configure_series_labels()
+                .position(legend_at)
                 .background_style(WHITE.mix(0.85))
                 .border_style(BLACK)
                 .label_font(("sans-serif", 14))

@@ -80,7 +80,7 @@ pub fn measured_alpha(compute_im_s: f64, execute_s: f64) -> f64 {
 pub enum BreakEven {
     /// IM reaches the threshold sooner whenever an action takes longer than this (seconds).
     Above(f64),
-    /// IM is sooner at any execution time (fewer actions, no more compute per action).
+    /// IM is sooner at any execution time (its fewer actions need less compute in total).
     Always,
     /// IM never is: it needs at least as many actions as random.
     Never,
@@ -348,11 +348,12 @@ pub fn alpha_panel(
     }
     Panel {
         title: format!(
-            "M1 against wall time on {world} (seed 0), {:.0} ms per action executed; alpha = execute/(compute+execute), crossover {:.4}",
+            "M1 against wall time, {world} seed 0: {:.0} ms/action, crossover alpha {:.4}",
             e * 1e3,
             report.crossover
         ),
-        x_label: "wall time (s, log scale)".into(),
+        x_label: "wall time (s, log scale); alpha = execute / (compute + execute) of one IM action"
+            .into(),
         y_label: "M1, largest residual reward (log scale)".into(),
         log_y: true,
         series,
@@ -443,7 +444,7 @@ pub fn format_report(
             format!("IM pays off on a robot whose action takes longer than {:.3} ms", s * 1e3)
         }
         BreakEven::Always => {
-            "IM pays off on a robot whose action takes longer than 0 ms (at any execution time: fewer actions and no more compute per action than random)".into()
+            "IM pays off on a robot whose action takes longer than 0 ms (at any execution time: its fewer actions need less compute in total than random's)".into()
         }
         BreakEven::Never => {
             "IM does not pay off at any execution time: it needs at least as many actions as random".into()
