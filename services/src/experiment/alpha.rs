@@ -289,6 +289,16 @@ const IM_COLOURS: [RGBColor; 8] = [
 ];
 const RANDOM_COLOUR: RGBColor = RGBColor(44, 160, 44);
 
+/// Milliseconds of `s` seconds, with three decimals below 1 ms.
+fn fmt_ms(s: f64) -> String {
+    let ms = s * 1e3;
+    if ms < 1.0 {
+        format!("{ms:.3}")
+    } else {
+        format!("{ms:.1}")
+    }
+}
+
 /// Fig. 6: log M1 against wall time (seed 0), random once and IM once per alpha and at the
 /// measured alpha.
 pub fn alpha_panel(
@@ -311,8 +321,8 @@ pub fn alpha_panel(
     if let Some(r) = seed0("random") {
         series.push(Series {
             label: format!(
-                "random: {:.1} ms compute + {:.0} ms execute per action",
-                report.random.compute_s * 1e3,
+                "random: {} ms compute + {:.0} ms execute per action",
+                fmt_ms(report.random.compute_s),
                 e * 1e3
             ),
             colour: RANDOM_COLOUR,
@@ -330,8 +340,8 @@ pub fn alpha_panel(
             let per_action = im_seconds_per_action(alpha, e);
             let label = if is_measured {
                 format!(
-                    "IM, measured alpha {alpha:.4} ({:.1} ms compute)",
-                    report.im.compute_s * 1e3
+                    "IM, measured alpha {alpha:.6} ({} ms compute)",
+                    fmt_ms(report.im.compute_s)
                 )
             } else {
                 format!(
@@ -419,7 +429,7 @@ pub fn format_report(
         let t_im = report.im.actions * per;
         let _ = writeln!(
             out,
-            "{:>10.4} {:>16.1} {:>14.1} {:>16.1} {:>10.3}{tag}",
+            "{:>10.6} {:>16.3} {:>14.1} {:>16.1} {:>10.3}{tag}",
             alpha,
             (per - e) * 1e3,
             t_im,
@@ -434,7 +444,7 @@ pub fn format_report(
     );
     let _ = writeln!(
         out,
-        "measured alpha: {:.4} (IM compute {:.3} ms + execute {:.0} ms per action)",
+        "measured alpha: {:.6} (IM compute {:.3} ms + execute {:.0} ms per action)",
         report.measured,
         report.im.compute_s * 1e3,
         e * 1e3
