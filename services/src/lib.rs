@@ -2,16 +2,26 @@
 //! transport, and the `imsl` command line.
 
 pub mod cli;
+pub mod clock;
 pub mod commands;
 pub mod config;
+pub mod deploy;
 pub mod experiment;
 pub mod finish;
+pub mod health;
 pub mod inproc;
+pub mod introspect;
+pub mod introspect_latency;
+pub mod launch;
 pub mod monitor;
 pub mod node;
+pub mod observe;
 pub mod outputs;
+pub mod placement;
 pub mod plot;
 pub mod ports;
 pub mod service;
+pub mod status;
 pub mod supervisor;
+pub mod timing;
 pub mod transport;
