@@ -27,14 +27,38 @@ pub const NO_ACTION: u32 = u32::MAX;
 pub unsafe trait PlainMessage: Copy + Send + 'static {}
 
 /// Bits of [`Stamp::flags`].
+///
+/// Added within protocol version 1 (new bits, old meanings kept): [`NO_IMAGE`],
+/// [`ACTION_FAILED`], [`RETRY`] and [`HOLD`]. A reader that knows only [`FAULT`] still skips a
+/// faulted cycle, as before.
+///
+/// [`NO_IMAGE`]: flags::NO_IMAGE
+/// [`ACTION_FAILED`]: flags::ACTION_FAILED
+/// [`RETRY`]: flags::RETRY
+/// [`HOLD`]: flags::HOLD
+/// [`FAULT`]: flags::FAULT
 pub mod flags {
-    /// The action that led to this cycle failed (the driver reported a fault); the learner does
-    /// not count it.
+    /// This cycle is no observation the learner counts: the action that led to it failed
+    /// ([`ACTION_FAILED`]) or the camera delivered no image ([`NO_IMAGE`]), or both. Aspect
+    /// inference leaves its aspects unchanged and the learner re-issues its pending command.
     pub const FAULT: u32 = 1;
     /// The learner has finished (habituated or reached its action budget); downstream stops.
     pub const DONE: u32 = 2;
     /// Aspect inference created a new aspect in this cycle.
     pub const NEW_ASPECT: u32 = 4;
+    /// The camera driver faulted: the frame carries no image (its payload is not a picture);
+    /// feature extraction passes it on with no features. Always set with [`FAULT`].
+    pub const NO_IMAGE: u32 = 8;
+    /// The actuator reported a fault for the command that led to this cycle: the commanded
+    /// pose was not reached. Always set with [`FAULT`].
+    pub const ACTION_FAILED: u32 = 16;
+    /// On a command: re-issued after a faulted cycle, not a new action (the learner's counts,
+    /// belief and action budget are unchanged).
+    pub const RETRY: u32 = 32;
+    /// On a command: do not move; report the current pose again so the camera can observe the
+    /// outcome of the pending action (after a camera fault). `action` and `theta` name the
+    /// pending action, or are [`super::NO_ACTION`] and NaN before the first one.
+    pub const HOLD: u32 = 64;
 }
 
 /// The header every message starts with.

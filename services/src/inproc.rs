@@ -73,11 +73,22 @@ pub fn monitor(run: &Run) -> Monitor {
 ///
 /// `on_cycle` sees the progress after every cycle (for progress lines).
 pub fn run_inproc(run: &Run, on_cycle: &mut dyn FnMut(&Progress)) -> Result<RunResult> {
-    let mut camera = CameraStage::new(camera_driver(run)?);
+    run_inproc_with(run, camera_driver(run)?, actuator_driver(run)?, on_cycle)
+}
+
+/// [`run_inproc`] with the given drivers instead of the ones the run names (tests use it to
+/// wrap drivers, e.g. to inject faults).
+pub fn run_inproc_with(
+    run: &Run,
+    camera: Box<dyn CameraDriver>,
+    actuator: Box<dyn ActuatorDriver>,
+    on_cycle: &mut dyn FnMut(&Progress),
+) -> Result<RunResult> {
+    let mut camera = CameraStage::new(camera);
     let mut features = FeatureStage::new(FeatureExtractor::new(run.features.clone()));
     let mut aspects = AspectStage::new(AspectBank::new(run.aspects.clone()));
     let mut learner = learner_stage(run)?;
-    let mut actuator = ActuatorStage::new(actuator_driver(run)?);
+    let mut actuator = ActuatorStage::new(actuator);
     let mut monitor = monitor(run);
 
     let mut header: FrameHeader = camera.format();
@@ -86,7 +97,9 @@ pub fn run_inproc(run: &Run, on_cycle: &mut dyn FnMut(&Progress)) -> Result<RunR
     let mut belief = Box::<Belief>::default();
     let mut state = actuator.current();
     loop {
-        camera.step(&state, &mut header, &mut payload)?;
+        if let Some(fault) = camera.step(&state, &mut header, &mut payload)? {
+            eprintln!("imsl: camera fault at cycle {}: {fault}", state.stamp.k);
+        }
         features.step(&header, &payload, &mut feature_set)?;
         aspects.step(&feature_set, &mut belief)?;
         let Some((command, _)) = learner.step(&belief)? else {
@@ -98,7 +111,15 @@ pub fn run_inproc(run: &Run, on_cycle: &mut dyn FnMut(&Progress)) -> Result<RunR
             break;
         }
         match actuator.step(&command)? {
-            Some(next) => state = next,
+            Some((next, fault)) => {
+                if let Some(fault) = fault {
+                    eprintln!(
+                        "imsl: actuator fault at command {}: {fault}",
+                        command.stamp.k
+                    );
+                }
+                state = next;
+            }
             None => bail!(
                 "actuator dropped command {} as a duplicate",
                 command.stamp.k

@@ -5,6 +5,8 @@ pub mod cli;
 pub mod commands;
 pub mod config;
 pub mod experiment;
+#[cfg(test)]
+mod fault_tests;
 pub mod finish;
 pub mod inproc;
 pub mod monitor;

@@ -33,7 +33,8 @@ pub struct TraceRow {
     pub belief_argmax: u32,
     /// The true aspect of that pose (-1 without ground truth or out of every aspect).
     pub true_aspect: i64,
-    /// Whether the action that led to cycle `k` failed.
+    /// Whether a fault (a failed action or a frame without image) came between the previous
+    /// action and the observation of cycle `k` (the pending command was re-issued).
     pub fault: bool,
 }
 
@@ -41,6 +42,8 @@ pub struct TraceRow {
 #[derive(Clone, Debug, Default)]
 pub struct Progress {
     pub actions: u64,
+    /// Faulted cycles (failed action or no image), each answered by a re-issued command.
+    pub faults: u64,
     pub aspects: u32,
     pub m1: f64,
     pub done: bool,
@@ -52,6 +55,10 @@ pub struct Monitor {
     map: AspectMap,
     shadow: Atg,
     prev_belief: Option<Vec<f64>>,
+    /// The action whose outcome the next good belief shows (the learner's pending action).
+    pending: Option<u32>,
+    /// A faulted cycle came since the last row.
+    faulted: bool,
     rows: Vec<TraceRow>,
     progress: Progress,
 }
@@ -65,23 +72,35 @@ impl Monitor {
             map: AspectMap::new(n_true),
             shadow: Atg::new(n_actions, config),
             prev_belief: None,
+            pending: None,
+            faulted: false,
             rows: Vec::new(),
             progress: Progress::default(),
         }
     }
 
     /// Records the belief of cycle `k` and the command the learner decided from it.
+    ///
+    /// Like the learner, a faulted belief ([`flags::FAULT`]) is not counted and answered by a
+    /// re-issued command ([`flags::RETRY`]): it gives no row; the next row is marked `fault`.
     pub fn observe(&mut self, belief: &Belief, command: &Command) {
         let probs = belief.probs();
-        let fault = belief.stamp.has(flags::FAULT);
+        if belief.stamp.has(flags::FAULT) {
+            self.faulted = true;
+            self.progress.faults += 1;
+            self.progress.aspects = command.aspects;
+            self.progress.m1 = command.m1;
+            return;
+        }
         self.shadow.ensure_aspects(probs.len());
-        if let Some(prev) = &self.prev_belief
-            && !fault
-            && belief.action != NO_ACTION
+        if let (Some(prev), Some(action)) = (&self.prev_belief, self.pending)
+            && action != NO_ACTION
         {
-            self.shadow.update(prev, belief.action as usize, probs);
+            self.shadow.update(prev, action as usize, probs);
         }
         self.prev_belief = Some(probs.to_vec());
+        self.pending = Some(command.action);
+        let fault = std::mem::take(&mut self.faulted);
         let argmax = argmax(probs);
         let true_aspect = self.truth.as_ref().and_then(|t| t.aspect_of(belief.theta));
         if let Some(t) = true_aspect {

@@ -162,12 +162,14 @@ pub fn run_learner(
     }
 }
 
-/// Actuator: command in, actuator state out; checkpoints after every executed command.
+/// Actuator: command in, actuator state out; checkpoints after every executed command and
+/// logs every driver fault.
 pub fn run_actuator(
     stage: &mut ActuatorStage,
     inbox: &mut impl Inbox<Command>,
     out: &mut impl Outbox<ActuatorState>,
     save: &mut dyn FnMut(&ActuatorRecord) -> Result<(), String>,
+    log: &mut dyn FnMut(&str),
 ) -> Result<Exit, NodeError> {
     let first = stage.current();
     out.publish_with(|s| *s = first)?;
@@ -180,7 +182,13 @@ pub fn run_actuator(
             return Ok(Exit::Done);
         }
         // A command already executed (a resend after a restart) is dropped.
-        if let Some(state) = stage.step(&command)? {
+        if let Some((state, fault)) = stage.step(&command)? {
+            if let Some(message) = fault {
+                log(&format!(
+                    "actuator fault at command {}: {message}",
+                    command.stamp.k
+                ));
+            }
             save(&stage.record()).map_err(NodeError::Checkpoint)?;
             out.publish_with(|s| *s = state)?;
         }
@@ -254,9 +262,13 @@ mod tests {
                 .unwrap()
             });
             s.spawn(|| {
-                run_actuator(&mut actuator, &mut command_in, &mut state_out, &mut |_| {
-                    Ok(())
-                })
+                run_actuator(
+                    &mut actuator,
+                    &mut command_in,
+                    &mut state_out,
+                    &mut |_| Ok(()),
+                    &mut |_| {},
+                )
                 .unwrap()
             });
             run_learner(&mut learner, &mut belief_in, &mut command_out, &mut |_| {

@@ -202,6 +202,7 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
                 &mut inbox,
                 &mut out,
                 &mut saver(path, ACTUATOR_KIND),
+                &mut log,
             )
         }
     };
