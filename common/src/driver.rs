@@ -68,8 +68,8 @@ pub enum DriverSpec {
     Ptu { device: String, baud: u32 },
     /// GRBL-controlled stepper turntable.
     Grbl { device: String, baud: u32 },
-    /// Dynamixel Protocol 2.0 servo.
-    Dynamixel { device: String, baud: u32 },
+    /// Dynamixel Protocol 2.0 servo with ID `id` (0 to 252; default 1, the factory setting).
+    Dynamixel { device: String, baud: u32, id: u8 },
     /// Kinect v1 through libfreenect.
     Freenect { index: u32 },
     /// OpenNI2 device or `.oni` file.
@@ -77,6 +77,11 @@ pub enum DriverSpec {
     /// Intel RealSense.
     Realsense { serial: Option<String> },
 }
+
+/// The servo ID of `dynamixel:DEVICE[@BAUD]` without `#ID` (the factory setting).
+pub const DEFAULT_DYNAMIXEL_ID: u8 = 1;
+/// The largest Dynamixel servo ID (253 is reserved, 254 is the broadcast ID).
+pub const MAX_DYNAMIXEL_ID: u8 = 252;
 
 /// A driver name that could not be understood.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
@@ -88,7 +93,8 @@ pub struct DriverSpecError {
 
 impl DriverSpec {
     /// Parses `sim`, `replay:FILE`, `ptu:DEVICE[@BAUD]`, `grbl:DEVICE[@BAUD]`,
-    /// `dynamixel:DEVICE[@BAUD]`, `freenect[:INDEX]`, `openni2[:URI]`, `realsense[:SERIAL]`.
+    /// `dynamixel:DEVICE[@BAUD][#ID]`, `freenect[:INDEX]`, `openni2[:URI]`,
+    /// `realsense[:SERIAL]`.
     pub fn parse(spec: &str) -> Result<DriverSpec, DriverSpecError> {
         let err = |reason: &str| DriverSpecError {
             spec: spec.to_string(),
@@ -98,25 +104,26 @@ impl DriverSpec {
             Some((k, a)) => (k, Some(a)),
             None => (spec, None),
         };
-        let serial = |default_baud: u32| -> Result<(String, u32), DriverSpecError> {
-            let arg = arg
-                .filter(|a| !a.is_empty())
-                .ok_or_else(|| err("expected DEVICE[@BAUD]"))?;
-            match arg.rsplit_once('@') {
-                Some((dev, baud)) => {
-                    let baud = baud
-                        .parse::<u32>()
-                        .ok()
-                        .filter(|b| *b > 0)
-                        .ok_or_else(|| err("baud rate must be a positive integer"))?;
-                    if dev.is_empty() {
-                        return Err(err("expected DEVICE[@BAUD]"));
+        let serial =
+            |arg: Option<&str>, default_baud: u32| -> Result<(String, u32), DriverSpecError> {
+                let arg = arg
+                    .filter(|a| !a.is_empty())
+                    .ok_or_else(|| err("expected DEVICE[@BAUD]"))?;
+                match arg.rsplit_once('@') {
+                    Some((dev, baud)) => {
+                        let baud = baud
+                            .parse::<u32>()
+                            .ok()
+                            .filter(|b| *b > 0)
+                            .ok_or_else(|| err("baud rate must be a positive integer"))?;
+                        if dev.is_empty() {
+                            return Err(err("expected DEVICE[@BAUD]"));
+                        }
+                        Ok((dev.to_string(), baud))
                     }
-                    Ok((dev.to_string(), baud))
+                    None => Ok((arg.to_string(), default_baud)),
                 }
-                None => Ok((arg.to_string(), default_baud)),
-            }
-        };
+            };
         let optional = || arg.filter(|a| !a.is_empty()).map(str::to_string);
         match kind {
             "sim" if arg.is_none() => Ok(DriverSpec::Sim),
@@ -124,10 +131,23 @@ impl DriverSpec {
                 Some(file) => Ok(DriverSpec::Replay(PathBuf::from(file))),
                 None => Err(err("expected replay:FILE.mcap")),
             },
-            "ptu" => serial(9600).map(|(device, baud)| DriverSpec::Ptu { device, baud }),
-            "grbl" => serial(115_200).map(|(device, baud)| DriverSpec::Grbl { device, baud }),
+            "ptu" => serial(arg, 9600).map(|(device, baud)| DriverSpec::Ptu { device, baud }),
+            "grbl" => serial(arg, 115_200).map(|(device, baud)| DriverSpec::Grbl { device, baud }),
             "dynamixel" => {
-                serial(57_600).map(|(device, baud)| DriverSpec::Dynamixel { device, baud })
+                let (arg, id) = match arg.and_then(|a| a.rsplit_once('#')) {
+                    Some((rest, id)) => {
+                        let id = id
+                            .parse::<u8>()
+                            .ok()
+                            .filter(|i| *i <= MAX_DYNAMIXEL_ID)
+                            .ok_or_else(|| {
+                                err("servo ID after '#' must be an integer from 0 to 252")
+                            })?;
+                        (Some(rest), id)
+                    }
+                    None => (arg, DEFAULT_DYNAMIXEL_ID),
+                };
+                serial(arg, 57_600).map(|(device, baud)| DriverSpec::Dynamixel { device, baud, id })
             }
             "freenect" => match optional() {
                 None => Ok(DriverSpec::Freenect { index: 0 }),
@@ -139,8 +159,8 @@ impl DriverSpec {
             "openni2" => Ok(DriverSpec::Openni2 { uri: optional() }),
             "realsense" => Ok(DriverSpec::Realsense { serial: optional() }),
             _ => Err(err(
-                "expected sim, replay:FILE, ptu:DEV[@BAUD], grbl:DEV[@BAUD], dynamixel:DEV[@BAUD], \
-                 freenect[:INDEX], openni2[:URI] or realsense[:SERIAL]",
+                "expected sim, replay:FILE, ptu:DEV[@BAUD], grbl:DEV[@BAUD], \
+                 dynamixel:DEV[@BAUD][#ID], freenect[:INDEX], openni2[:URI] or realsense[:SERIAL]",
             )),
         }
     }
@@ -177,7 +197,14 @@ impl fmt::Display for DriverSpec {
             DriverSpec::Replay(p) => write!(f, "replay:{}", p.display()),
             DriverSpec::Ptu { device, baud } => write!(f, "ptu:{device}@{baud}"),
             DriverSpec::Grbl { device, baud } => write!(f, "grbl:{device}@{baud}"),
-            DriverSpec::Dynamixel { device, baud } => write!(f, "dynamixel:{device}@{baud}"),
+            DriverSpec::Dynamixel {
+                device,
+                baud,
+                id: DEFAULT_DYNAMIXEL_ID,
+            } => write!(f, "dynamixel:{device}@{baud}"),
+            DriverSpec::Dynamixel { device, baud, id } => {
+                write!(f, "dynamixel:{device}@{baud}#{id}")
+            }
             DriverSpec::Freenect { index } => write!(f, "freenect:{index}"),
             DriverSpec::Openni2 { uri: None } => write!(f, "openni2"),
             DriverSpec::Openni2 { uri: Some(u) } => write!(f, "openni2:{u}"),
@@ -224,12 +251,38 @@ mod tests {
             DriverSpec::parse("realsense").unwrap(),
             DriverSpec::Realsense { serial: None }
         );
+        assert_eq!(
+            DriverSpec::parse("dynamixel:/dev/ttyUSB1").unwrap(),
+            DriverSpec::Dynamixel {
+                device: "/dev/ttyUSB1".into(),
+                baud: 57_600,
+                id: 1
+            }
+        );
+        assert_eq!(
+            DriverSpec::parse("dynamixel:/dev/ttyUSB1@1000000#12").unwrap(),
+            DriverSpec::Dynamixel {
+                device: "/dev/ttyUSB1".into(),
+                baud: 1_000_000,
+                id: 12
+            }
+        );
+        assert_eq!(
+            DriverSpec::parse("dynamixel:/dev/ttyUSB1#0").unwrap(),
+            DriverSpec::Dynamixel {
+                device: "/dev/ttyUSB1".into(),
+                baud: 57_600,
+                id: 0
+            }
+        );
         for s in [
             "sim",
             "replay:a.mcap",
             "ptu:/dev/x@9600",
             "openni2:f.oni",
             "freenect:1",
+            "dynamixel:/dev/x@57600",
+            "dynamixel:/dev/x@57600#252",
         ] {
             assert_eq!(DriverSpec::parse(s).unwrap().to_string(), s);
         }
@@ -246,10 +299,18 @@ mod tests {
             "replay:",
             "kinect",
             "sim:x",
+            "dynamixel:/dev/x#",
+            "dynamixel:/dev/x#253",
+            "dynamixel:/dev/x#-1",
+            "dynamixel:/dev/x@57600#one",
+            "dynamixel:#3",
+            "dynamixel:@57600#3",
         ] {
             let e = DriverSpec::parse(bad).unwrap_err();
             assert_eq!(e.spec, bad);
             assert!(!e.reason.is_empty());
         }
+        let e = DriverSpec::parse("dynamixel:/dev/x#300").unwrap_err();
+        assert!(e.to_string().contains("servo ID"), "{e}");
     }
 }

@@ -6,8 +6,7 @@ use crate::ptu::{PtuDriver, PtuOptions};
 use imsl_common::driver::{ActuatorDriver, DriverFault, DriverSpec};
 use imsl_common::msg::Fault;
 
-/// The servo ID used for `dynamixel:DEVICE[@BAUD]` (the factory default).
-pub const DEFAULT_DYNAMIXEL_ID: u8 = 1;
+pub use imsl_common::driver::DEFAULT_DYNAMIXEL_ID;
 
 /// Opens the hardware actuator `spec` names (`ptu:`, `grbl:`, `dynamixel:`). The simulated
 /// and replayed actuators are not hardware and are opened by the actuator service itself;
@@ -24,10 +23,10 @@ pub fn open_actuator(spec: &DriverSpec) -> Result<Box<dyn ActuatorDriver>, Drive
             *baud,
             GrblOptions::default(),
         )?)),
-        DriverSpec::Dynamixel { device, baud } => Ok(Box::new(DynamixelDriver::open(
+        DriverSpec::Dynamixel { device, baud, id } => Ok(Box::new(DynamixelDriver::open(
             device,
             *baud,
-            DEFAULT_DYNAMIXEL_ID,
+            *id,
             DxlOptions::default(),
         )?)),
         DriverSpec::Sim | DriverSpec::Replay(_) => Err(DriverFault::new(
@@ -69,6 +68,25 @@ mod tests {
             assert!(driver.describe().starts_with(kind), "{}", driver.describe());
             assert!(driver.pose().unwrap().is_finite());
         }
+    }
+
+    #[test]
+    fn the_dynamixel_driver_talks_to_the_servo_id_of_its_name() {
+        let dxl = DxlSim::spawn(DxlSimConfig {
+            id: 7,
+            ..DxlSimConfig::default()
+        })
+        .unwrap();
+        let path = dxl.path().display().to_string();
+        let mut driver = open_actuator(&spec(&format!("dynamixel:{path}#7"))).unwrap();
+        assert!(driver.pose().unwrap().is_finite());
+        assert!(driver.describe().contains('7'), "{}", driver.describe());
+        drop(driver);
+        // The default ID 1 finds no servo on this bus.
+        let e = open_actuator(&spec(&format!("dynamixel:{path}")))
+            .err()
+            .unwrap();
+        assert_ne!(e.fault, Fault::None, "{e}");
     }
 
     #[test]

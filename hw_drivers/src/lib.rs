@@ -3,9 +3,11 @@
 //! Actuators: [`ptu`] (FLIR / Directed Perception pan-tilt unit), [`grbl`] (GRBL stepper
 //! turntable) and [`dynamixel`] (Dynamixel Protocol 2.0 servo), opened from a driver name by
 //! [`actuator::open_actuator`]. [`devsim`] holds faithful device simulators on
-//! pseudo-terminals that the drivers are tested against.
+//! pseudo-terminals that the drivers are tested against. RGB-D cameras ([`camera`]) are
+//! behind cargo features and opened by [`camera::open_camera`].
 
 pub mod actuator;
+pub mod camera;
 pub mod devsim;
 pub mod dynamixel;
 pub mod grbl;
@@ -13,3 +15,4 @@ pub mod ptu;
 mod serial;
 
 pub use actuator::open_actuator;
+pub use camera::open_camera;

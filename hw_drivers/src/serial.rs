@@ -7,8 +7,12 @@ use serialport::{ClearBuffer, SerialPort, TTYPort};
 use std::io::{self, Read, Write};
 use std::time::{Duration, Instant};
 
+/// How long a driver waits after failing to reopen its port before it reports the fault, so a
+/// pipeline that retries every failed command does not spin while the device is unplugged.
+pub(crate) const REOPEN_PAUSE: Duration = Duration::from_millis(200);
+
 /// Opens the port of a driver if it is closed; a fresh port always needs a handshake, so
-/// `resync` is set.
+/// `resync` is set. A failed reopen reports its fault after [`REOPEN_PAUSE`].
 pub(crate) fn ensure_open(
     link: &mut Option<Link>,
     resync: &mut bool,
@@ -17,7 +21,13 @@ pub(crate) fn ensure_open(
     baud: u32,
 ) -> Result<(), DriverFault> {
     if link.is_none() {
-        *link = Some(Link::open(describe, device, baud)?);
+        match Link::open(describe, device, baud) {
+            Ok(l) => *link = Some(l),
+            Err(e) => {
+                std::thread::sleep(REOPEN_PAUSE);
+                return Err(e);
+            }
+        }
         *resync = true;
     }
     Ok(())

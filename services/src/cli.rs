@@ -24,6 +24,40 @@ pub enum Command {
     Blobs(BlobsArgs),
     /// Run one service of a run's process set (started by `imsl run`, by hand or a supervisor).
     Node(NodeArgs),
+    /// Simulate a serial device (PTU, GRBL turntable, Dynamixel servo) on a pseudo-terminal
+    /// until Ctrl-C, to try a hardware driver without hardware.
+    Devsim(DevsimArgs),
+}
+
+/// A device `imsl devsim` can simulate.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum DevsimDevice {
+    /// FLIR / Directed Perception PTU-D46/E46 pan-tilt unit (ASCII protocol).
+    Ptu,
+    /// GRBL 1.1 stepper turntable.
+    Grbl,
+    /// Dynamixel X-series servo (Protocol 2.0).
+    Dynamixel,
+}
+
+#[derive(Clone, Debug, Args)]
+pub struct DevsimArgs {
+    /// The device to simulate.
+    #[arg(value_enum)]
+    pub device: DevsimDevice,
+    /// Publish the port at this path (a symbolic link to the pseudo-terminal, kept across a
+    /// simulated unplug); default a fresh temporary path.
+    #[arg(long)]
+    pub link: Option<PathBuf>,
+    /// The servo's ID (dynamixel only; default 1).
+    #[arg(long)]
+    pub id: Option<u8>,
+    /// Inject a fault SECONDS after the start: SECONDS:FAULT with FAULT one of drop=N (swallow
+    /// the next N replies), corrupt=N (corrupt the next N replies), limit (the next move hits
+    /// a limit or an obstruction), unplug=SECONDS (the port vanishes and comes back after that
+    /// long). Repeatable. The same FAULT forms typed on standard input are injected at once.
+    #[arg(long = "fault", value_name = "SECONDS:FAULT")]
+    pub faults: Vec<String>,
 }
 
 /// How the five stages are executed.

@@ -24,7 +24,13 @@ pub struct RunResult {
 pub fn camera_driver(run: &Run) -> Result<Box<dyn CameraDriver>> {
     match &run.camera {
         DriverSpec::Sim => Ok(Box::new(SimCamera::new(&run.world, run.spec.seed))),
-        other => bail!("--camera {other}: this driver is not available in this build"),
+        DriverSpec::Replay(_) => {
+            bail!(
+                "--camera {}: replay is not available in this build yet",
+                run.camera
+            )
+        }
+        hw => imsl_hw::open_camera(hw).with_context(|| format!("--camera {hw}")),
     }
 }
 

@@ -12,6 +12,7 @@ mod dynamixel;
 mod grbl;
 mod ptu;
 mod runner;
+pub mod serve;
 
 pub use dynamixel::{DxlSim, DxlSimConfig};
 pub use grbl::{GrblSim, GrblSimConfig};
@@ -59,6 +60,11 @@ pub enum DevSimError {
     Stopped,
     #[error("the simulator thread panicked")]
     Panicked,
+    #[error("fault '{spec}': expected {expected}")]
+    Fault {
+        spec: String,
+        expected: &'static str,
+    },
 }
 
 /// A configuration error for `field` holding `value`.

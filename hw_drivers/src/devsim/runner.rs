@@ -6,11 +6,22 @@ use super::{DevSimError, SimFault};
 use serialport::{SerialPort, TTYPort};
 use std::collections::VecDeque;
 use std::io::{Read, Write};
+use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, Sender, TryRecvError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
+
+/// Marks `fd` close-on-exec.
+fn set_cloexec(fd: std::os::fd::RawFd) -> std::io::Result<()> {
+    // SAFETY: fcntl on a descriptor this process owns, with plain integer arguments.
+    let flags = unsafe { libc::fcntl(fd, libc::F_GETFD) };
+    if flags < 0 || unsafe { libc::fcntl(fd, libc::F_SETFD, flags | libc::FD_CLOEXEC) } < 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    Ok(())
+}
 
 /// How long the device thread waits for input before advancing its model.
 const POLL: Duration = Duration::from_millis(2);
@@ -130,6 +141,14 @@ impl PtyLink {
     /// Creates a fresh pty pair and points the link at its slave.
     fn up(&mut self) -> Result<(), DevSimError> {
         let (mut master, slave) = TTYPort::pair()?;
+        // A process started while the simulator runs must not inherit the pty: its copies
+        // would keep an "unplugged" port alive for the driver.
+        for fd in [master.as_raw_fd(), slave.as_raw_fd()] {
+            set_cloexec(fd).map_err(|source| DevSimError::Link {
+                path: self.path.clone(),
+                source,
+            })?;
+        }
         master.set_timeout(POLL)?;
         let target = slave.name().ok_or_else(|| DevSimError::Link {
             path: self.path.clone(),

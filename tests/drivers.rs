@@ -1,0 +1,184 @@
+//! End-to-end tests of hardware drivers in the real five-process set, each against a device
+//! simulator started with `imsl devsim` (its own process, as a user runs it): a fault is
+//! reported and the run completes; the fakenect camera delivers frames through the chain.
+
+mod support;
+
+use imsl_services::transport::leftover_files;
+use std::io::{BufRead, BufReader, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdin, Stdio};
+use std::time::{Duration, Instant};
+use support::*;
+
+/// Far above any expected runtime (about 20 s here): only a hung run reaches it.
+const WATCHDOG: Duration = Duration::from_secs(300);
+
+/// A running `imsl devsim`: its stdin (to inject faults) and its stdout lines.
+struct Devsim {
+    child: Child,
+    stdin: ChildStdin,
+    lines: std::sync::mpsc::Receiver<String>,
+    driver: String,
+}
+
+impl Devsim {
+    fn start(device: &str, link: &Path) -> Devsim {
+        let mut child = imsl()
+            .args(["devsim", device, "--link"])
+            .arg(link)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("start imsl devsim");
+        let stdin = child.stdin.take().expect("stdin");
+        let stdout = child.stdout.take().expect("stdout");
+        let (tx, lines) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                let _ = tx.send(line);
+            }
+        });
+        let mut sim = Devsim {
+            child,
+            stdin,
+            lines,
+            driver: String::new(),
+        };
+        let line = sim.expect_line("--actuator ");
+        sim.driver = line.trim_start_matches("--actuator ").to_string();
+        sim
+    }
+
+    /// Waits for a line starting with `prefix`.
+    fn expect_line(&mut self, prefix: &str) -> String {
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok(line) if line.starts_with(prefix) => return line,
+                Ok(_) => {}
+                Err(e) => panic!("imsl devsim printed no '{prefix}' line: {e}"),
+            }
+        }
+    }
+
+    fn inject(&mut self, fault: &str) {
+        writeln!(self.stdin, "{fault}").expect("write to imsl devsim");
+        self.expect_line(&format!("injected {fault}"));
+    }
+
+    /// Stops it with SIGINT, as Ctrl-C does, and checks it ends cleanly.
+    fn stop(mut self) {
+        signal(self.child.id(), "INT");
+        let status = wait_with_watchdog(&mut self.child, Duration::from_secs(30));
+        assert!(status.success(), "imsl devsim ended with {status}");
+        self.expect_line("stopped");
+    }
+}
+
+#[test]
+fn devsim_serves_a_driver_until_interrupted() {
+    let tmp = TempDir::new("devsim");
+    for device in ["ptu", "grbl", "dynamixel"] {
+        let link: PathBuf = tmp.path().join(device);
+        let mut sim = Devsim::start(device, &link);
+        assert_eq!(sim.driver, format!("{device}:{}", link.display()));
+        let spec = imsl_common::driver::DriverSpec::parse(&sim.driver).expect("driver name");
+        let mut driver = imsl_hw::open_actuator(&spec).expect("open the driver");
+        let start = driver.pose().expect("pose");
+        let reached = driver.execute(0, 0, start + 0.1).expect("move");
+        assert!(
+            (reached - start - 0.1).abs() < 0.01,
+            "{device}: {start} -> {reached}"
+        );
+        sim.inject("unplug=0.5");
+        assert!(driver.execute(1, 0, start).is_err(), "{device}: unplugged");
+        std::thread::sleep(Duration::from_millis(700));
+        let back = driver.execute(2, 0, start).expect("back after the unplug");
+        assert!((back - start).abs() < 0.01, "{device}");
+        drop(driver);
+        sim.stop();
+        assert!(
+            std::fs::symlink_metadata(&link).is_err(),
+            "the port is removed"
+        );
+    }
+    // A malformed fault is refused at start with its text.
+    let out = run_to_end(
+        imsl().args(["devsim", "ptu", "--fault", "3:melt"]),
+        Duration::from_secs(60),
+    );
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("melt"));
+}
+
+/// A PTU unplugged for a second in the middle of a run: the actuator reports the fault, the
+/// learner re-issues the failed command instead of counting it, and the run completes its
+/// actions once the unit is back.
+#[test]
+fn a_ptu_unplugged_mid_run_is_reported_and_the_run_completes() {
+    let tmp = TempDir::new("ptu-fault");
+    let mut sim = Devsim::start("ptu", &tmp.path().join("ptu"));
+    let out = tmp.path().join("out");
+    let run = run_name("ptu-fault");
+    let actions = 30;
+    let mut child = imsl()
+        .args(["run", "--quiet", "--seed", "2", "--max-actions"])
+        .arg(actions.to_string())
+        .args(["--run", &run, "--actuator", &sim.driver, "--out"])
+        .arg(&out)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start imsl run");
+    let stderr = child.stderr.take().expect("stderr");
+    let stderr = std::thread::spawn(move || std::io::read_to_string(stderr).unwrap_or_default());
+    // Unplug once the learner has answered a few cycles.
+    let start = Instant::now();
+    let ckpt = out.join(".imsl").join("learner.ckpt");
+    while !ckpt.exists() {
+        assert!(
+            child.try_wait().expect("poll").is_none(),
+            "the run ended early"
+        );
+        assert!(start.elapsed() < WATCHDOG, "the run never started");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(1500));
+    sim.inject("unplug=1");
+    let status = wait_with_watchdog(&mut child, WATCHDOG);
+    let stderr = stderr.join().expect("stderr reader");
+    assert!(status.success(), "imsl run failed: {stderr}");
+    assert!(
+        stderr.contains("actuator fault at command") && stderr.contains("ptu:"),
+        "the fault was not reported: {stderr}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&read(&out.join("summary.json"))).expect("summary.json");
+    assert_eq!(
+        summary["actions"].as_u64(),
+        Some(actions),
+        "{summary}\n{stderr}"
+    );
+    let trace = read(&out.join("trace.csv"));
+    let mut lines = trace.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).expect(name);
+    let (fault, pose) = (col("fault"), col("pose"));
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len() as u64, actions);
+    assert!(
+        rows.iter().any(|r| r[fault] == "1"),
+        "no row marks the fault:\n{trace}"
+    );
+    // Every counted observation has a real pose from the unit.
+    assert!(
+        rows.iter()
+            .all(|r| r[pose].parse::<f64>().is_ok_and(f64::is_finite))
+    );
+    assert!(leftover_files(&run).expect("list leftovers").is_empty());
+    sim.stop();
+}
