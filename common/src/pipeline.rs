@@ -731,9 +731,13 @@ mod tests {
     }
 
     fn belief(k: u64, probs: &[f64], fl: u32) -> Belief {
-        let mut b = Belief::default();
-        b.stamp = Stamp::new(k);
-        b.stamp.flags = fl;
+        let mut b = Belief {
+            stamp: Stamp {
+                flags: fl,
+                ..Stamp::new(k)
+            },
+            ..Default::default()
+        };
         b.count = probs.len() as u32;
         b.probs[..probs.len()].copy_from_slice(probs);
         b
@@ -817,7 +821,6 @@ mod tests {
         let failing = Box::new(Actuator {
             pose: 0.5,
             fail: true,
-            ..Default::default()
         });
         let mut actuator = ActuatorStage::resume(failing, actuator.record());
         let (s3, fault) = actuator.step(&cmd).unwrap().unwrap();

@@ -343,7 +343,7 @@ impl CameraDriver for FreenectCamera {
         self.buffers.depth_new = false;
         let buffers: *mut Buffers = &mut *self.buffers;
         CURRENT.with(|c| c.set(buffers));
-        let result = self.pump();
+        let result = self.pump(buffers);
         CURRENT.with(|c| c.set(std::ptr::null_mut()));
         result?;
         *header = kinect::format();
@@ -354,10 +354,20 @@ impl CameraDriver for FreenectCamera {
 }
 
 impl FreenectCamera {
-    /// Processes events until a new colour and a new depth frame have arrived.
-    fn pump(&mut self) -> Result<(), DriverFault> {
+    /// Processes events until a new colour and a new depth frame have arrived in `buffers`
+    /// (this camera's buffers, written by the callbacks, so read through the pointer).
+    fn pump(&mut self, buffers: *mut Buffers) -> Result<(), DriverFault> {
         let mut rounds = 0;
-        while !(self.buffers.rgb_new && self.buffers.depth_new) {
+        loop {
+            // SAFETY: `buffers` points at this camera's boxed buffers, alive for the whole
+            // call; the callbacks set the flags through it, so they are read anew each round.
+            let done = unsafe {
+                std::ptr::read_volatile(&(*buffers).rgb_new)
+                    && std::ptr::read_volatile(&(*buffers).depth_new)
+            };
+            if done {
+                break;
+            }
             if rounds == MAX_ROUNDS {
                 return Err(fault(
                     Fault::Timeout,
