@@ -25,7 +25,7 @@ pub fn camera_driver(run: &Run) -> Result<Box<dyn CameraDriver>> {
     match &run.camera {
         DriverSpec::Sim => Ok(Box::new(SimCamera::new(&run.world, run.spec.seed))),
         DriverSpec::Replay(path) => Ok(Box::new(crate::replay::open_camera(path)?)),
-        other => bail!("--camera {other}: this driver is not available in this build"),
+        hw => imsl_hw::open_camera(hw).with_context(|| format!("--camera {hw}")),
     }
 }
 
@@ -75,11 +75,29 @@ pub fn monitor(run: &Run) -> Monitor {
 /// `on_cycle` sees the progress after every cycle (for progress lines).
 pub fn run_inproc(run: &Run, on_cycle: &mut dyn FnMut(&Progress)) -> Result<RunResult> {
     let guard = crate::replay::ReplayGuard::for_run(run)?;
-    let mut camera = CameraStage::new(camera_driver(run)?);
+    run_inproc_with(
+        run,
+        camera_driver(run)?,
+        guard.actuator_driver(run, None)?,
+        on_cycle,
+    )
+}
+
+/// [`run_inproc`] with the given drivers instead of the ones the run names (tests use it to
+/// wrap drivers, e.g. to inject faults). A replay recording the run names still guards the
+/// cycles (a divergence from it ends the run).
+pub fn run_inproc_with(
+    run: &Run,
+    camera: Box<dyn CameraDriver>,
+    actuator: Box<dyn ActuatorDriver>,
+    on_cycle: &mut dyn FnMut(&Progress),
+) -> Result<RunResult> {
+    let guard = crate::replay::ReplayGuard::for_run(run)?;
+    let mut camera = CameraStage::new(camera);
     let mut features = FeatureStage::new(FeatureExtractor::new(run.features.clone()));
     let mut aspects = AspectStage::new(AspectBank::new(run.aspects.clone()));
     let mut learner = learner_stage(run)?;
-    let mut actuator = ActuatorStage::new(guard.actuator_driver(run, None)?);
+    let mut actuator = ActuatorStage::new(actuator);
     let mut monitor = monitor(run);
     let mut recorder = match &run.record {
         Some(path) => Some(crate::record::Recorder::for_run(path, run)?),
@@ -93,7 +111,9 @@ pub fn run_inproc(run: &Run, on_cycle: &mut dyn FnMut(&Progress)) -> Result<RunR
     let mut state = actuator.current();
     loop {
         guard.check_state(&state)?;
-        camera.step(&state, &mut header, &mut payload)?;
+        if let Some(fault) = camera.step(&state, &mut header, &mut payload)? {
+            eprintln!("imsl: camera fault at cycle {}: {fault}", state.stamp.k);
+        }
         features.step(&header, &payload, &mut feature_set)?;
         aspects.step(&feature_set, &mut belief)?;
         let Some((command, _)) = learner.step(&belief)? else {
@@ -109,7 +129,15 @@ pub fn run_inproc(run: &Run, on_cycle: &mut dyn FnMut(&Progress)) -> Result<RunR
         }
         guard.check_command(&command)?;
         match actuator.step(&command)? {
-            Some(next) => state = next,
+            Some((next, fault)) => {
+                if let Some(fault) = fault {
+                    eprintln!(
+                        "imsl: actuator fault at command {}: {fault}",
+                        command.stamp.k
+                    );
+                }
+                state = next;
+            }
             None => bail!(
                 "actuator dropped command {} as a duplicate",
                 command.stamp.k

@@ -8,6 +8,8 @@ pub mod commands;
 pub mod config;
 pub mod deploy;
 pub mod experiment;
+#[cfg(test)]
+mod fault_tests;
 pub mod finish;
 pub mod freerun;
 pub mod health;

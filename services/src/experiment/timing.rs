@@ -113,7 +113,8 @@ pub fn run_timed(run: &Run) -> Result<TimedRun> {
             break;
         }
         match actuator.step(&command)? {
-            Some(next) => state = next,
+            // A sim actuator does not fault; a fault would reach the learner in the state.
+            Some((next, _fault)) => state = next,
             None => bail!(
                 "actuator dropped command {} as a duplicate",
                 command.stamp.k
