@@ -7,7 +7,9 @@
 //! Times are thread CPU time (`CLOCK_THREAD_CPUTIME_ID`), which other processes on a shared
 //! machine disturb far less than wall time; wall time is printed too.
 //!
-//! `cargo bench -p imsl --bench chain [-- ACTIONS]` (default 600 actions per world and renderer).
+//! `cargo bench -p imsl --bench chain [-- ACTIONS] [WORLD ...]` (default 600 actions per world
+//! and renderer; worlds `room` and `turntable`, or world files, for example a copy of the room at
+//! another resolution as a baseline).
 
 use anyhow::{Context, Result, bail};
 use imsl_common::driver::{CameraDriver, DriverFault};
@@ -185,19 +187,28 @@ fn report(label: &str, m: &Measured) -> f64 {
 
 fn main() -> Result<()> {
     // `cargo bench` passes `--bench`; a plain number is the action budget.
-    let actions = std::env::args()
-        .skip(1)
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let actions = args
+        .iter()
         .find_map(|a| a.parse::<u64>().ok())
         .unwrap_or(600);
+    let mut worlds: Vec<&str> = args
+        .iter()
+        .filter(|a| !a.starts_with('-') && a.parse::<u64>().is_err())
+        .map(String::as_str)
+        .collect();
+    if worlds.is_empty() {
+        worlds = vec!["room", "turntable"];
+    }
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()
         .context("a one-thread pool")?;
-    println!(
-        "chain per action, random strategy, seed 0, {actions} actions, one thread (640x480 frames)"
-    );
-    for world in ["room", "turntable"] {
+    println!("chain per action, random strategy, seed 0, {actions} actions, one thread");
+    for world in worlds {
         let run = run_spec(world, actions, 0)?;
+        let format = Renderer::new(&run.world).format();
+        println!("{world}: {}x{} frames", format.width, format.height);
         let fast = pool.install(|| measure(&run, Render::Fast))?;
         let reference = pool.install(|| measure(&run, Render::Reference))?;
         if fast.aspects != reference.aspects || fast.actions != reference.actions {

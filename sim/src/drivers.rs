@@ -226,7 +226,7 @@ mod tests {
         let world = World::from_arg("room").unwrap();
         let mut cam = SimCamera::new(&world, 1);
         let mut header = cam.format();
-        assert_eq!((header.width, header.height), (640, 480));
+        assert_eq!((header.width, header.height), (320, 240));
         let mut payload = vec![0u8; header.layout().len()];
         cam.capture(4, -0.3, &mut header, &mut payload).unwrap();
         assert_eq!(header.stamp.k, 4);

@@ -1337,7 +1337,8 @@ mod tests {
         let want = (c.z - 0.1 * c.z / c.norm()) * 1000.0;
         assert!((z - want).abs() < 2.0, "depth {z} vs {want}");
         // Beside the near ball the far green one shows.
-        let side = frame.rgb_at(ui + 45, vi);
+        // (The near ball's radius is 0.05 fx px, the far one's 0.117 fx px.)
+        let side = frame.rgb_at(ui + (0.085 * world.camera().fx).round() as u32, vi);
         assert!(
             side[1] > 100 && side[1] > 4 * side[0],
             "far ball beside: {side:?}"
@@ -1353,7 +1354,7 @@ mod tests {
         let mut h = r.format();
         r.render_into(-0.3, 5, 7, &mut h, &mut a);
         assert_eq!(h.theta, -0.3);
-        assert_eq!(h.width, 640);
+        assert_eq!(h.width, 320);
         assert_eq!(h.depth_scale, 0.001);
         r.render_into(-0.3, 5, 7, &mut h, &mut b);
         assert!(a == b, "same seed and k give identical bytes");
@@ -1438,9 +1439,10 @@ mod tests {
         let (h, payload) = render_frame(&world, 0.0, 0, 0);
         let frame = FrameRef::new(&h, &payload);
         // The image centre looks at the far wall (about 4 m away).
-        assert_eq!(frame.depth_raw(320, 240), 0);
+        let (w, h) = (world.camera().width, world.camera().height);
+        assert_eq!(frame.depth_raw(w / 2, h / 2), 0);
         // The floor seen at the bottom of the image is about 2.1 m away.
-        let z = frame.depth_raw(320, 479);
+        let z = frame.depth_raw(w / 2, h - 1);
         assert!((2000..2200).contains(&z), "floor depth {z}");
     }
 
@@ -1550,7 +1552,7 @@ mod tests {
         assert_eq!(h.action, 5);
         assert!((h.theta - world.actions()[5]).abs() < 1e-15);
         let img = image::open(&rgb).unwrap().to_rgb8();
-        assert_eq!(img.dimensions(), (640, 480));
+        assert_eq!(img.dimensions(), (320, 240));
         let d = image::open(&depth).unwrap();
         assert_eq!(d.color(), image::ColorType::L16);
         let (_, payload) = render_frame(&world, world.actions()[5], 0, 0);

@@ -398,6 +398,25 @@ mod tests {
     }
 
     #[test]
+    fn room_segments_are_the_ones_worlds_room_toml_lists() {
+        // The table in the comment of worlds/room.toml (rounded to 1e-3 rad).
+        let listed: [(f64, f64, &[usize]); 6] = [
+            (-0.900, -0.619, &[0, 1]),
+            (-0.619, -0.429, &[0, 1, 2]),
+            (-0.429, -0.232, &[1, 2]),
+            (-0.232, -0.035, &[1, 2, 3]),
+            (-0.035, 0.120, &[2, 3]),
+            (0.120, 0.300, &[2, 3, 4]),
+        ];
+        let truth = Truth::new(&World::from_arg("room").unwrap());
+        assert_eq!(truth.segments().len(), listed.len());
+        for (g, (lo, hi, balls)) in truth.segments().iter().zip(listed) {
+            assert!((g.lo - lo).abs() <= 1e-3 && (g.hi - hi).abs() <= 1e-3, "{g:?}");
+            assert_eq!(truth.aspects()[g.aspect].features, balls, "{g:?}");
+        }
+    }
+
+    #[test]
     fn room_balls_are_well_sized_apart_and_unoccluded() {
         let world = World::from_arg("room").unwrap();
         let Scene::Room { balls } = world.scene() else {
@@ -419,7 +438,7 @@ mod tests {
             for &i in &features_in_view(&world, theta) {
                 let r = discs[i].2;
                 assert!(
-                    (12.0..=35.0).contains(&r),
+                    (6.0..=17.5).contains(&r),
                     "ball {i} radius {r} px at pan {theta}"
                 );
             }
@@ -428,7 +447,7 @@ mod tests {
                     let (a, b) = (discs[i], discs[j]);
                     let gap = (a.0 - b.0).hypot(a.1 - b.1) - a.2 - b.2;
                     assert!(
-                        gap > 20.0,
+                        gap > 10.0,
                         "balls {i} and {j} {gap} px apart at pan {theta}"
                     );
                 }

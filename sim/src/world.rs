@@ -1386,9 +1386,9 @@ mod tests {
         for (i, a) in room.actions().iter().enumerate() {
             assert!((a - (-0.8 + 0.1 * i as f64)).abs() < 1e-12);
         }
-        assert_eq!(room.camera().width, 640);
+        assert_eq!(room.camera().width, 320);
         assert_eq!(room.depth_scale(), 0.001);
-        assert_eq!(room.border_px(), 48);
+        assert_eq!(room.border_px(), 24);
         assert!(room.has_ground_truth());
         let tt = World::from_arg("turntable").unwrap();
         assert_eq!(tt.kind(), WorldKind::Turntable);
@@ -1444,7 +1444,7 @@ mod tests {
             e.key().starts_with("balls[") && e.key().ends_with("].radius"),
             "{e}"
         );
-        let e = err_of(&room_with("width = 640", "width = -3"));
+        let e = err_of(&room_with("width = 320", "width = -3"));
         assert_eq!(e.key(), "camera.width", "{e}");
         let e = err_of(&room_with("limits = [-0.9, 0.3]", "limits = [-0.9]"));
         assert_eq!(e.key(), "actuator.limits", "{e}");
@@ -1468,7 +1468,7 @@ mod tests {
             "color = [1.0, 0.1, 1.1]",
         ));
         assert!(e.key().ends_with("].color"), "{e}");
-        let e = err_of(&room_with("border_px = 48", "border_px = 400"));
+        let e = err_of(&room_with("border_px = 24", "border_px = 400"));
         assert_eq!(e.key(), "camera.border_px");
     }
 
