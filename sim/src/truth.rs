@@ -411,7 +411,10 @@ mod tests {
         let truth = Truth::new(&World::from_arg("room").unwrap());
         assert_eq!(truth.segments().len(), listed.len());
         for (g, (lo, hi, balls)) in truth.segments().iter().zip(listed) {
-            assert!((g.lo - lo).abs() <= 1e-3 && (g.hi - hi).abs() <= 1e-3, "{g:?}");
+            assert!(
+                (g.lo - lo).abs() <= 1e-3 && (g.hi - hi).abs() <= 1e-3,
+                "{g:?}"
+            );
             assert_eq!(truth.aspects()[g.aspect].features, balls, "{g:?}");
         }
     }
