@@ -147,7 +147,7 @@ fn measure(run: &Run, render: Render) -> Result<Measured> {
             break;
         }
         match actuator.step(&command)? {
-            Some(next) => state = next,
+            Some((next, _fault)) => state = next,
             None => bail!("actuator dropped command {}", command.stamp.k),
         }
         let t5 = thread_cpu();

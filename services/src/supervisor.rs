@@ -19,6 +19,7 @@ use crate::status::{self, RunStatus, ServiceStatus, TopicStatus};
 use crate::transport::{Subscriber, Transport, TransportError, cleanup_run};
 use anyhow::{Context, Result, bail};
 use imsl_common::msg::{Belief, Command};
+use std::os::unix::process::CommandExt as _;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command as Process, ExitStatus, Stdio};
@@ -95,6 +96,19 @@ impl Children {
         }
         if let Some(s) = &plan.scheduling {
             cmd.arg("--sched").arg(s.arg());
+        }
+        // A service ends (SIGTERM: it saves its state) when its supervisor dies, even by
+        // SIGKILL, rather than running on unsupervised. systemd-started services are not
+        // children of a supervisor and are unaffected.
+        // SAFETY: the closure runs between fork and exec and only calls prctl, which is
+        // async-signal-safe.
+        unsafe {
+            cmd.pre_exec(|| {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) == -1 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
         }
         cmd.stdin(Stdio::null())
             .stdout(Stdio::null())
