@@ -49,8 +49,18 @@ fn freenect_reports_no_device_and_replays_a_fakenect_dump_into_features() {
         "libfreenect0.5 is missing: {e}"
     );
 
-    // A dump of three simulated room frames at three pans.
-    let world = World::from_arg("room").unwrap();
+    // A dump of three simulated room frames at three pans, seen at the Kinect's 640x480 (the
+    // built-in room renders at 320x240).
+    let text = imsl_sim::world::ROOM_TOML
+        .replace("width = 320", "width = 640")
+        .replace("height = 240", "height = 480")
+        .replace("fx = 262.5", "fx = 525.0")
+        .replace("fy = 262.5", "fy = 525.0")
+        .replace("cx = 159.5", "cx = 319.5")
+        .replace("cy = 119.5", "cy = 239.5")
+        .replace("border_px = 24", "border_px = 48");
+    let world = World::from_toml_str(&text).unwrap();
+    assert_eq!((world.camera().width, world.camera().height), (640, 480));
     let mut sim = SimCamera::new(&world, 0);
     let dir = std::env::temp_dir().join(format!("imsl-fakenect-{}", std::process::id()));
     let thetas = [-0.6, -0.3, 0.1];
