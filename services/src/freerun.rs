@@ -16,10 +16,10 @@
 
 use crate::cli::Mode;
 use crate::clock::Clock;
-use crate::node::{Exit, NodeError};
+use crate::node::{Exit, NodeError, done_stamp, publish_done_frame};
 use crate::ports::{FrameInbox, FrameOutbox, Outbox, PortError};
 use imsl_common::driver::DriverSpec;
-use imsl_common::msg::{ActuatorState, FeatureSet, FrameHeader, PlainMessage, Stamp, flags};
+use imsl_common::msg::{ActuatorState, FeatureSet, PlainMessage, flags};
 use imsl_common::pipeline::{CameraStage, FeatureStage};
 use serde::{Deserialize, Serialize};
 use std::time::Duration;
@@ -184,12 +184,6 @@ pub fn uses_frame(last: Option<u64>, k: u64) -> bool {
     last.is_none_or(|l| k > l)
 }
 
-fn done_stamp(stamp: &Stamp) -> Stamp {
-    let mut s = *stamp;
-    s.flags |= flags::DONE;
-    s
-}
-
 /// Free-running camera: every `period_ns` it captures at the latest reported pose and publishes
 /// the frame tagged by [`FrameChooser`], its `t_ns` set to the capture's start on `clock`
 /// (publishing ports keep a `t_ns` the loop set). Between captures it waits for actuator states.
@@ -214,17 +208,7 @@ pub fn run_camera_free(
                 break;
             };
             if state.stamp.has(flags::DONE) {
-                out.publish_frame(0, |h, _| {
-                    *h = FrameHeader {
-                        stamp: Stamp {
-                            t_ns: 0,
-                            ..done_stamp(&state.stamp)
-                        },
-                        width: 0,
-                        height: 0,
-                        ..format
-                    };
-                })?;
+                publish_done_frame(out, format, &state.stamp)?;
                 return Ok(Exit::Done);
             }
             chooser.report(&state);
@@ -294,6 +278,7 @@ mod tests {
     use crate::config::RunSpec;
     use crate::inproc::camera_driver;
     use crate::ports::memory::{Frame, MemInbox, sink};
+    use imsl_common::msg::Stamp;
     use imsl_common::perception::features::FeatureExtractor;
     use proptest::prelude::*;
     use std::cell::Cell;

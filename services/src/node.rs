@@ -30,10 +30,32 @@ pub enum Exit {
     Done,
 }
 
-fn done_stamp(stamp: &Stamp) -> Stamp {
+/// `stamp` with [`flags::DONE`] set.
+pub(crate) fn done_stamp(stamp: &Stamp) -> Stamp {
     let mut s = *stamp;
     s.flags |= flags::DONE;
     s
+}
+
+/// Forwards the end of the run as an empty frame of `format` for the cycle of `state`. Its
+/// `t_ns` is left 0 so the publishing port stamps the publish time (a frame publisher keeps a
+/// time the loop set, which would otherwise be the actuator state's).
+pub(crate) fn publish_done_frame(
+    out: &mut impl FrameOutbox,
+    format: FrameHeader,
+    state: &Stamp,
+) -> Result<(), PortError> {
+    out.publish_frame(0, |h, _| {
+        *h = FrameHeader {
+            stamp: Stamp {
+                t_ns: 0,
+                ..done_stamp(state)
+            },
+            width: 0,
+            height: 0,
+            ..format
+        };
+    })
 }
 
 /// Camera: actuator state in, frame out.
@@ -48,14 +70,7 @@ pub fn run_camera(
     loop {
         let state = inbox.recv_with(|s| *s)?;
         if state.stamp.has(flags::DONE) {
-            out.publish_frame(0, |h, _| {
-                *h = FrameHeader {
-                    stamp: done_stamp(&state.stamp),
-                    width: 0,
-                    height: 0,
-                    ..format
-                };
-            })?;
+            publish_done_frame(out, format, &state.stamp)?;
             return Ok(Exit::Done);
         }
         let fault = out.publish_frame(len, |h, p| stage.step(&state, h, p))??;
