@@ -14,11 +14,26 @@
 //!
 //! [`write_atomic`] makes a checkpoint crash-safe: a reader sees either the old file or the new
 //! one, never a torn write.
+//!
+//! [`SlotFile`] is the per-cycle form: a file of two slots overwritten in place by turns, so a
+//! checkpoint costs one write into the page cache instead of a file creation and a rename (on
+//! ext4 a rename over an existing file flushes the new one: about 1 ms against 1 us). Its
+//! layout (integers little-endian):
+//!
+//! | bytes | content |
+//! | --- | --- |
+//! | 8 | magic `b"IMSLSLOT"` |
+//! | 8 | slot size `c` |
+//! | `c` | slot 0: sequence number (8), snapshot length (8), the snapshot |
+//! | `c` | slot 1: the same |
+//!
+//! [`read`] takes the valid snapshot with the higher sequence number, so a write torn by a
+//! killed process leaves the previous one readable.
 
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 use std::fs::{self, File};
-use std::io::{self, Write};
+use std::io::{self, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
 /// The first four bytes of every snapshot.
@@ -258,13 +273,199 @@ pub fn save<T: Serialize>(path: &Path, kind: &str, value: &T) -> Result<(), Snap
     write_atomic(path, &bytes)
 }
 
-/// The bytes of the file at `path`.
+/// The snapshot bytes of the file at `path`: the whole file, or for a [`SlotFile`] the valid
+/// slot with the higher sequence number.
 pub fn read(path: &Path) -> Result<Vec<u8>, SnapshotError> {
-    fs::read(path).map_err(|source| SnapshotError::Io {
+    let bytes = fs::read(path).map_err(|source| SnapshotError::Io {
         path: path.to_path_buf(),
         action: "read",
         source,
+    })?;
+    if !bytes.starts_with(&SLOT_MAGIC) {
+        return Ok(bytes);
+    }
+    latest_slot(&bytes)
+        .map(|(_, snapshot)| snapshot.to_vec())
+        .map_err(|e| e.with_path(path))
+}
+
+/// The first eight bytes of a [`SlotFile`].
+pub const SLOT_MAGIC: [u8; 8] = *b"IMSLSLOT";
+const SLOT_FILE_HEADER: u64 = 16;
+const SLOT_HEADER: u64 = 16;
+
+/// Whether `bytes` is one well-framed snapshot (magic, version, lengths, body hash), without
+/// decoding its body.
+fn is_whole_snapshot(bytes: &[u8]) -> bool {
+    let mut r = Reader { rest: bytes };
+    let framed = (|| -> Result<bool, SnapshotError> {
+        if r.take(MAGIC.len(), "magic")? != MAGIC
+            || u32::from_le_bytes(r.array("format version")?) != FORMAT_VERSION
+        {
+            return Ok(false);
+        }
+        let kind_len = u16::from_le_bytes(r.array("kind length")?);
+        r.take(usize::from(kind_len), "kind tag")?;
+        let body_len = u64::from_le_bytes(r.array("body length")?);
+        let hash = u64::from_le_bytes(r.array("body hash")?);
+        Ok(r.rest.len() as u64 == body_len && fnv1a64(r.rest) == hash)
+    })();
+    framed.unwrap_or(false)
+}
+
+/// The sequence number and bytes of the newest valid snapshot of a slot file's bytes.
+fn latest_slot(bytes: &[u8]) -> Result<(u64, &[u8]), SnapshotError> {
+    let mut r = Reader {
+        rest: &bytes[SLOT_MAGIC.len()..],
+    };
+    let cap = u64::from_le_bytes(r.array("slot size")?);
+    let mut best: Option<(u64, &[u8])> = None;
+    for slot in 0..2u64 {
+        let start = SLOT_FILE_HEADER.saturating_add(slot.saturating_mul(cap));
+        let Some(slot_bytes) = usize::try_from(start).ok().and_then(|s| bytes.get(s..)) else {
+            continue;
+        };
+        let mut s = Reader { rest: slot_bytes };
+        let (Ok(seq), Ok(len)) = (s.array::<8>("sequence"), s.array::<8>("length")) else {
+            continue;
+        };
+        let (seq, len) = (u64::from_le_bytes(seq), u64::from_le_bytes(len));
+        if len > cap.saturating_sub(SLOT_HEADER) {
+            continue;
+        }
+        let Some(snapshot) = usize::try_from(len).ok().and_then(|n| s.rest.get(..n)) else {
+            continue;
+        };
+        if is_whole_snapshot(snapshot) && best.is_none_or(|(b, _)| seq > b) {
+            best = Some((seq, snapshot));
+        }
+    }
+    best.ok_or_else(|| SnapshotError::Corrupt {
+        detail: "neither slot of the checkpoint holds a whole snapshot".into(),
     })
+}
+
+/// A checkpoint file written in place by turns into two slots (see the module docs): each
+/// [`SlotFile::write`] survives the writing process being killed at any point, not a power
+/// loss. Made for per-cycle checkpoints on the control loop's critical path.
+#[derive(Debug)]
+pub struct SlotFile {
+    path: PathBuf,
+    /// The open file; `None` until the first write creates it, so the file never exists
+    /// without a whole snapshot in it.
+    file: Option<File>,
+    cap: u64,
+    seq: u64,
+}
+
+impl SlotFile {
+    /// Opens the slot file at `path` for writing; if it is missing or unreadable, the first
+    /// write creates it with room for snapshots of `initial` bytes. Sequence numbers continue
+    /// from the file's newest valid slot, and a one-file snapshot at `path` is kept as a slot.
+    pub fn open(path: &Path, initial: usize) -> Result<SlotFile, SnapshotError> {
+        let existing = fs::read(path).ok();
+        if let Some(plain) = existing.as_deref().filter(|b| is_whole_snapshot(b)) {
+            // A checkpoint of the one-file layout moves into slot 1, so it is never missing.
+            return Self::create(path, Self::cap_for(plain.len().max(initial)), 1, plain);
+        }
+        if let Some(bytes) = existing.filter(|b| b.starts_with(&SLOT_MAGIC)) {
+            let cap = bytes
+                .get(8..16)
+                .and_then(|c| c.try_into().ok())
+                .map_or(0, u64::from_le_bytes);
+            // The next write goes to the slot after the newest valid one, so the valid one
+            // survives it even when the other slot held a torn, higher-numbered write.
+            if let Ok((seq, _)) = latest_slot(&bytes) {
+                let file = fs::OpenOptions::new()
+                    .write(true)
+                    .open(path)
+                    .map_err(Self::io_error(path, "open"))?;
+                return Ok(SlotFile {
+                    path: path.to_path_buf(),
+                    file: Some(file),
+                    cap,
+                    seq,
+                });
+            }
+        }
+        Ok(SlotFile {
+            path: path.to_path_buf(),
+            file: None,
+            cap: Self::cap_for(initial),
+            seq: 0,
+        })
+    }
+
+    fn io_error(path: &Path, action: &'static str) -> impl FnOnce(io::Error) -> SnapshotError {
+        let path = path.to_path_buf();
+        move |source| SnapshotError::Io {
+            path,
+            action,
+            source,
+        }
+    }
+
+    /// Where the slot of sequence number `seq` starts.
+    fn slot_at(cap: u64, seq: u64) -> u64 {
+        SLOT_FILE_HEADER + (seq % 2) * cap
+    }
+
+    /// The slot size that holds a snapshot of `len` bytes with room to grow.
+    fn cap_for(len: usize) -> u64 {
+        (2 * (len as u64 + SLOT_HEADER))
+            .next_power_of_two()
+            .max(4096)
+    }
+
+    /// A new file of slot size `cap`, atomically replacing `path`, with `first` (sequence
+    /// number `seq`) in its slot.
+    fn create(path: &Path, cap: u64, seq: u64, first: &[u8]) -> Result<SlotFile, SnapshotError> {
+        let mut bytes = Vec::with_capacity(usize::try_from(SLOT_FILE_HEADER + cap).unwrap_or(0));
+        bytes.extend_from_slice(&SLOT_MAGIC);
+        bytes.extend_from_slice(&cap.to_le_bytes());
+        // Slot `seq % 2`, as [`SlotFile::write`] places it; an empty slot 0 reads as invalid.
+        bytes.resize(usize::try_from(Self::slot_at(cap, seq)).unwrap_or(0), 0);
+        bytes.extend_from_slice(&seq.to_le_bytes());
+        bytes.extend_from_slice(&(first.len() as u64).to_le_bytes());
+        bytes.extend_from_slice(first);
+        write_replace(path, &bytes, Durability::Process)?;
+        let file = fs::OpenOptions::new()
+            .write(true)
+            .open(path)
+            .map_err(Self::io_error(path, "open"))?;
+        Ok(SlotFile {
+            path: path.to_path_buf(),
+            file: Some(file),
+            cap,
+            seq,
+        })
+    }
+
+    /// Writes `snapshot` (the bytes of [`encode`]) over the older slot. The first write, and one
+    /// larger than a slot, create the file anew (an atomic replace, as rare as doublings).
+    pub fn write(&mut self, snapshot: &[u8]) -> Result<(), SnapshotError> {
+        let seq = self.seq + 1;
+        let fits = snapshot.len() as u64 + SLOT_HEADER <= self.cap;
+        let Some(file) = self.file.as_mut().filter(|_| fits) else {
+            let cap = if fits {
+                self.cap
+            } else {
+                Self::cap_for(snapshot.len())
+            };
+            *self = Self::create(&self.path, cap, seq, snapshot)?;
+            return Ok(());
+        };
+        let mut slot = Vec::with_capacity(snapshot.len() + SLOT_HEADER as usize);
+        slot.extend_from_slice(&seq.to_le_bytes());
+        slot.extend_from_slice(&(snapshot.len() as u64).to_le_bytes());
+        slot.extend_from_slice(snapshot);
+        let at = Self::slot_at(self.cap, seq);
+        file.seek(SeekFrom::Start(at))
+            .and_then(|_| file.write_all(&slot))
+            .map_err(Self::io_error(&self.path, "write a checkpoint slot of"))?;
+        self.seq = seq;
+        Ok(())
+    }
 }
 
 /// Reads a snapshot of kind `kind` from `path`; format errors name the path.
@@ -412,5 +613,81 @@ mod tests {
         let err = load::<Sample>(&missing, "sample").expect_err("missing");
         assert!(matches!(err, SnapshotError::Io { action: "read", .. }));
         fs::remove_dir_all(&dir).expect("cleanup");
+    }
+
+    fn numbered(i: u64, values: usize) -> Sample {
+        Sample {
+            name: format!("cycle {i}"),
+            values: vec![i as f64; values],
+            flag: Some(i),
+        }
+    }
+
+    #[test]
+    fn a_slot_file_reads_back_its_newest_snapshot_and_survives_a_torn_write() {
+        let dir = temp_dir("slots");
+        let path = dir.join("stage.ckpt");
+        let mut slots = SlotFile::open(&path, 100).expect("open");
+        assert!(!path.exists(), "the file exists only with a snapshot in it");
+        for i in 1..=5 {
+            slots
+                .write(&encode("sample", &numbered(i, 3)).expect("encode"))
+                .expect("write");
+            assert_eq!(
+                load::<Sample>(&path, "sample").expect("load"),
+                numbered(i, 3)
+            );
+        }
+        drop(slots);
+
+        // A write torn by a kill: the newer slot (5, odd: slot 1) loses its tail.
+        let mut bytes = fs::read(&path).expect("read");
+        let cap = u64::from_le_bytes(bytes[8..16].try_into().expect("cap"));
+        let torn = usize::try_from(SLOT_FILE_HEADER + cap + SLOT_HEADER + 40).expect("offset");
+        bytes[torn] ^= 0xff;
+        fs::write(&path, &bytes).expect("tear");
+        assert_eq!(
+            load::<Sample>(&path, "sample").expect("older"),
+            numbered(4, 3)
+        );
+
+        // Reopening continues after the newest valid slot, overwriting the torn one first.
+        let mut slots = SlotFile::open(&path, 100).expect("reopen");
+        slots
+            .write(&encode("sample", &numbered(6, 3)).expect("encode"))
+            .expect("write");
+        assert_eq!(
+            load::<Sample>(&path, "sample").expect("load"),
+            numbered(6, 3)
+        );
+        fs::remove_dir_all(&dir).expect("clean up");
+    }
+
+    #[test]
+    fn a_slot_file_grows_for_large_snapshots_and_replaces_plain_files() {
+        let dir = temp_dir("slots-grow");
+        let path = dir.join("stage.ckpt");
+        save(&path, "sample", &numbered(0, 1)).expect("plain");
+        assert_eq!(
+            load::<Sample>(&path, "sample").expect("plain"),
+            numbered(0, 1)
+        );
+        let mut slots = SlotFile::open(&path, 10).expect("open");
+        for (i, n) in [(1, 10), (2, 2000), (3, 10), (4, 9000)] {
+            slots
+                .write(&encode("sample", &numbered(i, n)).expect("encode"))
+                .expect("write");
+            assert_eq!(
+                load::<Sample>(&path, "sample").expect("load"),
+                numbered(i, n)
+            );
+        }
+        let mut bytes = fs::read(&path).expect("read");
+        bytes.truncate(20);
+        fs::write(&path, &bytes).expect("truncate");
+        let err = load::<Sample>(&path, "sample").expect_err("no whole slot");
+        assert!(err.to_string().contains("stage.ckpt"), "{err}");
+        assert!(err.to_string().contains("neither slot"), "{err}");
+        fs::remove_dir_all(&dir).expect("clean up");
     }
 }

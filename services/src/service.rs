@@ -24,7 +24,7 @@ use imsl_common::pipeline::{
     ActuatorRecord, ActuatorStage, AspectStage, AspectState, CameraStage, FeatureStage,
     LearnerStage, LearnerState,
 };
-use imsl_common::snapshot::{self, Durability, write_replace};
+use imsl_common::snapshot::{self, SlotFile};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 use std::path::{Path, PathBuf};
@@ -171,13 +171,19 @@ pub fn load_checkpoint<T: DeserializeOwned>(path: &Path, kind: &str) -> Result<O
         .with_context(|| format!("resuming from {}", path.display()))
 }
 
-fn saver<T: Serialize>(path: PathBuf, kind: &'static str) -> impl FnMut(&T) -> Result<(), String> {
-    move |value: &T| {
+/// The per-cycle checkpoint writer of a stage: a [`SlotFile`] at `path`, so a checkpoint costs
+/// one write into the page cache on the control loop's critical path. It survives the process
+/// being killed, not a power loss; the final state is written durably by the supervisor.
+fn saver<T: Serialize>(
+    path: PathBuf,
+    kind: &'static str,
+) -> Result<impl FnMut(&T) -> Result<(), String>> {
+    let mut slots = SlotFile::open(&path, 4096)
+        .with_context(|| format!("opening the checkpoint {}", path.display()))?;
+    Ok(move |value: &T| {
         let bytes = snapshot::encode(kind, value).map_err(|e| e.to_string())?;
-        // Per-cycle checkpoints must survive the process being killed, not a power loss; the
-        // final state is written durably by the supervisor.
-        write_replace(&path, &bytes, Durability::Process).map_err(|e| e.to_string())
-    }
+        slots.write(&bytes).map_err(|e| e.to_string())
+    })
 }
 
 /// The learner checkpoint of a run folder, if any.
@@ -275,7 +281,7 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
                 &mut stage,
                 &mut inbox,
                 &mut out,
-                &mut saver(path, ASPECTS_KIND),
+                &mut saver(path, ASPECTS_KIND)?,
             )
         }
         Service::Learner => {
@@ -290,7 +296,7 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
                 &mut stage,
                 &mut inbox,
                 &mut out,
-                &mut saver(path, LEARNER_KIND),
+                &mut saver(path, LEARNER_KIND)?,
             )
         }
         Service::Actuator => {
@@ -309,7 +315,7 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
                 &mut stage,
                 &mut inbox,
                 &mut out,
-                &mut saver(path, ACTUATOR_KIND),
+                &mut saver(path, ACTUATOR_KIND)?,
                 &mut log,
             )
         }
