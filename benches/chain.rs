@@ -96,6 +96,7 @@ fn run_spec(world: &str, actions: u64, seed: u64) -> Result<Run> {
         window: 10.0,
         initial_reward: 1.0,
         reading: "belief-weighted".to_string(),
+        confirm_views: 3,
     };
     RunSpec::from_args(
         &args,

@@ -15,6 +15,7 @@ fn args(world: &str, actions: u64) -> LoopArgs {
         window: 10.0,
         initial_reward: 1.0,
         reading: "belief-weighted".to_string(),
+        confirm_views: 3,
     }
 }
 

@@ -237,6 +237,10 @@ pub struct LoopArgs {
     /// Which rows of Algorithm 1 receive reward samples: belief-weighted, visited or literal.
     #[arg(long, default_value = "belief-weighted")]
     pub reading: String,
+    /// Sightings of a novel constellation before it becomes an aspect (1 creates aspects at
+    /// once; more keeps actuation noise from creating spurious ones).
+    #[arg(long, default_value_t = imsl_common::perception::aspects::AspectParams::default().confirm_views)]
+    pub confirm_views: u32,
 }
 
 #[derive(Clone, Debug, Args)]

@@ -97,7 +97,10 @@ impl RunSpec {
             mode,
             learner,
             features: FeatureParams::default(),
-            aspects: AspectParams::default(),
+            aspects: AspectParams {
+                confirm_views: args.confirm_views,
+                ..AspectParams::default()
+            },
             camera: camera.to_string(),
             actuator: actuator.to_string(),
             clock: ClockSpec::Lockstep,

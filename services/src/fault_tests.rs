@@ -19,6 +19,7 @@ fn quiet_room(actions: u64, seed: u64) -> Run {
         window: 10.0,
         initial_reward: 1.0,
         reading: "belief-weighted".into(),
+        confirm_views: 3,
     };
     let mut spec = RunSpec::from_args(
         &args,

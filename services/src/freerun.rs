@@ -409,6 +409,7 @@ mod tests {
             window: 10.0,
             initial_reward: 1.0,
             reading: "belief-weighted".into(),
+            confirm_views: 3,
         };
         let run = RunSpec::from_args(
             &args,

@@ -104,6 +104,7 @@ struct RunToml {
     reading: Option<String>,
     window: Option<f64>,
     initial_reward: Option<f64>,
+    confirm_views: Option<u32>,
     out: Option<PathBuf>,
 }
 
@@ -364,6 +365,8 @@ pub struct Launch {
     pub strategy: String,
     pub seed: u64,
     pub learner: LearnerParams,
+    /// Aspect-inference parameters (`confirm_views` comes from the file or `imsl run`).
+    pub aspects: AspectParams,
     /// Drivers (validated; replay paths resolved).
     pub camera: String,
     pub actuator: String,
@@ -475,6 +478,7 @@ impl Launch {
             strategy: spec.strategy,
             seed: spec.seed,
             learner: spec.learner,
+            aspects: spec.aspects,
             camera: spec.camera,
             actuator: spec.actuator,
             out: args.out.clone(),
@@ -517,7 +521,7 @@ impl Launch {
             mode: crate::cli::Mode::Processes,
             learner: self.learner,
             features: FeatureParams::default(),
-            aspects: AspectParams::default(),
+            aspects: self.aspects.clone(),
             camera: self.camera.clone(),
             actuator: self.actuator.clone(),
             clock: self.clock,
@@ -687,6 +691,14 @@ impl Validator<'_> {
             )?,
             max_actions: Some(max_actions),
         };
+        let confirm_views = run.confirm_views.unwrap_or(defaults.common.confirm_views);
+        if !(1..=1000).contains(&confirm_views) {
+            return Err(self.invalid("run.confirm_views", confirm_views, "1 to 1000"));
+        }
+        let aspects = AspectParams {
+            confirm_views,
+            ..AspectParams::default()
+        };
         let out = self.resolve(&run.out.unwrap_or(defaults.out));
 
         let default_placement = self.placement(
@@ -747,6 +759,7 @@ impl Validator<'_> {
             strategy,
             seed: run.seed.unwrap_or(defaults.seed),
             learner,
+            aspects,
             camera,
             actuator,
             out,
@@ -1041,6 +1054,7 @@ mod tests {
             ("[run]\nthreshold = \"high\"", "run.threshold"),
             ("[run]\nstrategy = \"clever\"", "run.strategy"),
             ("[run]\nreading = \"all\"", "run.reading"),
+            ("[run]\nconfirm_views = 0", "run.confirm_views"),
             ("[run]\nmax_actions = 0", "run.max_actions"),
             ("[run]\nname = \"no spaces\"", "run.name"),
             ("[run]\nworld = \"missing.toml\"", "run.world"),

@@ -540,6 +540,7 @@ mod tests {
                 window: 2.0,
                 initial_reward: 1.0,
                 reading: "belief-weighted".into(),
+                confirm_views: 3,
             },
             seeds: 1,
             thresholds: vec![1.0],

@@ -234,6 +234,7 @@ mod tests {
                 window: 10.0,
                 initial_reward: 1.0,
                 reading: "belief-weighted".into(),
+                confirm_views: 3,
             },
             seeds: 2,
             out: out.clone(),
