@@ -13,13 +13,10 @@
 
 use anyhow::{Context, Result, bail};
 use imsl_common::driver::{CameraDriver, DriverFault};
-use imsl_common::msg::{Belief, FeatureSet, FrameHeader, flags};
-use imsl_common::perception::aspects::AspectBank;
-use imsl_common::perception::features::FeatureExtractor;
-use imsl_common::pipeline::{ActuatorStage, AspectStage, CameraStage, FeatureStage};
+use imsl_common::msg::FrameHeader;
 use imsl_services::cli::{LoopArgs, Mode};
 use imsl_services::config::{Run, RunSpec};
-use imsl_services::inproc::{actuator_driver, learner_stage, monitor};
+use imsl_services::inproc::{Stage, StageHook, actuator_driver, run_inproc_hooked};
 use imsl_sim::Renderer;
 use std::time::Instant;
 
@@ -78,7 +75,36 @@ fn thread_cpu() -> f64 {
     ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
 }
 
+/// The table's columns: the stages of a cycle, the monitor and the actuator's move as "rest".
 const STAGES: [&str; 5] = ["render", "features", "aspects", "learner", "rest"];
+
+/// The column of a stage.
+fn column(stage: Stage) -> usize {
+    match stage {
+        Stage::Camera => 0,
+        Stage::Features => 1,
+        Stage::Aspects => 2,
+        Stage::Learner => 3,
+        Stage::Monitor | Stage::Actuator => 4,
+    }
+}
+
+/// The stage hook that adds up thread CPU time per column and counts the learner's decisions.
+#[derive(Default)]
+struct CpuClock {
+    cpu: [f64; 5],
+    actions: u64,
+}
+
+impl StageHook for CpuClock {
+    fn stage<R>(&mut self, stage: Stage, call: impl FnOnce() -> R) -> R {
+        let start = thread_cpu();
+        let out = call();
+        self.cpu[column(stage)] += thread_cpu() - start;
+        self.actions += u64::from(stage == Stage::Learner);
+        out
+    }
+}
 
 /// Per-stage CPU seconds, wall seconds and actions of one run.
 struct Measured {
@@ -109,60 +135,21 @@ fn run_spec(world: &str, actions: u64, seed: u64) -> Result<Run> {
     .validate()
 }
 
-/// The loop of `imsl_services::inproc::run_inproc`, with a clock around every stage.
+/// The loop of `imsl_services::inproc::run_inproc` itself, with a CPU clock as its stage hook.
 fn measure(run: &Run, render: Render) -> Result<Measured> {
-    let mut camera = CameraStage::new(Box::new(BenchCamera {
+    let camera = Box::new(BenchCamera {
         renderer: Renderer::new(&run.world),
         seed: run.spec.seed,
         render,
-    }));
-    let mut features = FeatureStage::new(FeatureExtractor::new(run.features.clone()));
-    let mut aspects = AspectStage::new(AspectBank::new(run.aspects.clone()));
-    let mut learner = learner_stage(run)?;
-    let mut actuator = ActuatorStage::new(actuator_driver(run)?);
-    let mut monitor = monitor(run);
-    let mut header: FrameHeader = camera.format();
-    let mut payload = vec![0u8; header.layout().len()];
-    let mut feature_set = Box::<FeatureSet>::default();
-    let mut belief = Box::<Belief>::default();
-    let mut state = actuator.current();
-    let mut cpu = [0.0; 5];
-    let mut actions = 0;
+    });
+    let mut clock = CpuClock::default();
     let wall = Instant::now();
-    loop {
-        let t0 = thread_cpu();
-        camera.step(&state, &mut header, &mut payload)?;
-        let t1 = thread_cpu();
-        features.step(&header, &payload, &mut feature_set)?;
-        let t2 = thread_cpu();
-        aspects.step(&feature_set, &mut belief)?;
-        let t3 = thread_cpu();
-        let Some((command, _)) = learner.step(&belief)? else {
-            bail!("learner dropped cycle {}", belief.stamp.k);
-        };
-        let t4 = thread_cpu();
-        monitor.observe(&belief, &command);
-        actions += 1;
-        if command.stamp.has(flags::DONE) {
-            break;
-        }
-        match actuator.step(&command)? {
-            Some((next, _fault)) => state = next,
-            None => bail!("actuator dropped command {}", command.stamp.k),
-        }
-        let t5 = thread_cpu();
-        for (c, d) in cpu
-            .iter_mut()
-            .zip([t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4])
-        {
-            *c += d;
-        }
-    }
+    let result = run_inproc_hooked(run, camera, actuator_driver(run)?, &mut |_| {}, &mut clock)?;
     Ok(Measured {
-        cpu,
+        cpu: clock.cpu,
         wall: wall.elapsed().as_secs_f64(),
-        actions,
-        aspects: aspects.bank().len(),
+        actions: clock.actions,
+        aspects: result.bank.len(),
     })
 }
 

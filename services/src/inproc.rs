@@ -74,13 +74,73 @@ pub fn monitor(run: &Run) -> Monitor {
 ///
 /// `on_cycle` sees the progress after every cycle (for progress lines).
 pub fn run_inproc(run: &Run, on_cycle: &mut dyn FnMut(&Progress)) -> Result<RunResult> {
+    let (camera, actuator) = drivers(run)?;
+    run_inproc_with(run, camera, actuator, on_cycle)
+}
+
+/// The camera and actuator drivers of a run, a replay actuator built from the recording the
+/// run's guard loads.
+pub fn drivers(run: &Run) -> Result<(Box<dyn CameraDriver>, Box<dyn ActuatorDriver>)> {
     let guard = crate::replay::ReplayGuard::for_run(run)?;
-    run_inproc_with(
-        run,
-        camera_driver(run)?,
-        guard.actuator_driver(run, None)?,
-        on_cycle,
-    )
+    Ok((camera_driver(run)?, guard.actuator_driver(run, None)?))
+}
+
+/// The stages of one control cycle, as a [`StageHook`] sees them, in the order they run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Stage {
+    /// The camera driver's capture (the simulated render).
+    Camera,
+    /// Feature extraction (multi-scale LoG blobs, colour, 3D).
+    Features,
+    /// Aspect inference (generalized Hough scoring, new aspects).
+    Aspects,
+    /// The learner: belief update of counts and rewards, and the strategy's choice.
+    Learner,
+    /// The monitor's evaluation of the cycle (trace row, ground truth).
+    Monitor,
+    /// The actuator driver's move (not called on the learner's final DONE cycle).
+    Actuator,
+}
+
+impl Stage {
+    /// Every stage, in the order of a cycle.
+    pub const ALL: [Stage; 6] = [
+        Stage::Camera,
+        Stage::Features,
+        Stage::Aspects,
+        Stage::Learner,
+        Stage::Monitor,
+        Stage::Actuator,
+    ];
+
+    /// The stage's name in tables and files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Camera => "camera",
+            Stage::Features => "features",
+            Stage::Aspects => "aspects",
+            Stage::Learner => "learner",
+            Stage::Monitor => "monitor",
+            Stage::Actuator => "actuator",
+        }
+    }
+}
+
+/// Called around every stage call of the in-process loop (for example to time it). A hook sees
+/// the calls but not their data, so it cannot change a run.
+pub trait StageHook {
+    /// Runs `call`, the work of `stage`, and returns its result.
+    fn stage<R>(&mut self, stage: Stage, call: impl FnOnce() -> R) -> R;
+}
+
+/// The hook that only calls: the untimed loop compiles to the plain stage calls.
+pub struct NoHook;
+
+impl StageHook for NoHook {
+    #[inline(always)]
+    fn stage<R>(&mut self, _stage: Stage, call: impl FnOnce() -> R) -> R {
+        call()
+    }
 }
 
 /// [`run_inproc`] with the given drivers instead of the ones the run names (tests use it to
@@ -91,6 +151,19 @@ pub fn run_inproc_with(
     camera: Box<dyn CameraDriver>,
     actuator: Box<dyn ActuatorDriver>,
     on_cycle: &mut dyn FnMut(&Progress),
+) -> Result<RunResult> {
+    run_inproc_hooked(run, camera, actuator, on_cycle, &mut NoHook)
+}
+
+/// [`run_inproc_with`] calling `hook` around every stage call (the timed runs of
+/// `imsl experiment alpha` and the chain bench). Guard checks, recording and `on_cycle` run
+/// outside the hook.
+pub fn run_inproc_hooked<H: StageHook>(
+    run: &Run,
+    camera: Box<dyn CameraDriver>,
+    actuator: Box<dyn ActuatorDriver>,
+    on_cycle: &mut dyn FnMut(&Progress),
+    hook: &mut H,
 ) -> Result<RunResult> {
     let guard = crate::replay::ReplayGuard::for_run(run)?;
     let mut camera = CameraStage::new(camera);
@@ -111,24 +184,29 @@ pub fn run_inproc_with(
     let mut state = actuator.current();
     loop {
         guard.check_state(&state)?;
-        if let Some(fault) = camera.step(&state, &mut header, &mut payload)? {
+        let fault = hook.stage(Stage::Camera, || {
+            camera.step(&state, &mut header, &mut payload)
+        })?;
+        if let Some(fault) = fault {
             eprintln!("imsl: camera fault at cycle {}: {fault}", state.stamp.k);
         }
-        features.step(&header, &payload, &mut feature_set)?;
-        aspects.step(&feature_set, &mut belief)?;
-        let Some((command, _)) = learner.step(&belief)? else {
+        hook.stage(Stage::Features, || {
+            features.step(&header, &payload, &mut feature_set)
+        })?;
+        hook.stage(Stage::Aspects, || aspects.step(&feature_set, &mut belief))?;
+        let Some((command, _)) = hook.stage(Stage::Learner, || learner.step(&belief))? else {
             bail!("learner dropped cycle {} as a duplicate", belief.stamp.k);
         };
         if let Some(r) = &mut recorder {
             r.cycle(&state, &header, &payload, &feature_set, &belief, &command)?;
         }
-        monitor.observe(&belief, &command);
+        hook.stage(Stage::Monitor, || monitor.observe(&belief, &command));
         on_cycle(monitor.progress());
         if command.stamp.has(flags::DONE) {
             break;
         }
         guard.check_command(&command)?;
-        match actuator.step(&command)? {
+        match hook.stage(Stage::Actuator, || actuator.step(&command))? {
             Some((next, fault)) => {
                 if let Some(fault) = fault {
                     eprintln!(

@@ -2,16 +2,12 @@
 //! alpha experiment measures the compute time per control decision of the real chain.
 //!
 //! The clock lives here, in the services shell; the stages in `common`/`sim` never read one.
-//! The loop is the one of `run_inproc` (same stages, drivers, order and random streams), which
-//! the tests check by comparing the traces of both.
+//! The loop is the one of `run_inproc` itself (`run_inproc_hooked` with a clock as the stage
+//! hook), which the tests check by comparing the traces of both.
 
 use crate::config::Run;
-use crate::inproc::{RunResult, actuator_driver, camera_driver, learner_stage, monitor};
-use anyhow::{Result, bail};
-use imsl_common::msg::{Belief, FeatureSet, FrameHeader, flags};
-use imsl_common::perception::aspects::AspectBank;
-use imsl_common::perception::features::FeatureExtractor;
-use imsl_common::pipeline::{ActuatorStage, AspectStage, CameraStage, FeatureStage};
+use crate::inproc::{RunResult, Stage, StageHook, drivers, run_inproc_hooked};
+use anyhow::Result;
 use std::time::Instant;
 
 /// Wall-clock seconds of each stage call, one entry per control decision (cycle).
@@ -71,63 +67,39 @@ pub struct TimedRun {
     pub times: StageTimes,
 }
 
-/// Seconds since `start`.
-fn since(start: Instant) -> f64 {
-    start.elapsed().as_secs_f64()
+/// The hook that records the wall-clock seconds of the camera, features, aspects and learner
+/// calls (the monitor and the actuator run unclocked).
+struct StageClock {
+    times: StageTimes,
+}
+
+impl StageHook for StageClock {
+    fn stage<R>(&mut self, stage: Stage, call: impl FnOnce() -> R) -> R {
+        let times = match stage {
+            Stage::Camera => &mut self.times.camera,
+            Stage::Features => &mut self.times.features,
+            Stage::Aspects => &mut self.times.aspects,
+            Stage::Learner => &mut self.times.learner,
+            Stage::Monitor | Stage::Actuator => return call(),
+        };
+        let start = Instant::now();
+        let out = call();
+        times.push(start.elapsed().as_secs_f64());
+        out
+    }
 }
 
 /// Runs all five stages in this process until the learner is done, timing every stage call.
 /// The monitor (evaluation against ground truth) runs outside the clocks.
 pub fn run_timed(run: &Run) -> Result<TimedRun> {
-    let mut camera = CameraStage::new(camera_driver(run)?);
-    let mut features = FeatureStage::new(FeatureExtractor::new(run.features.clone()));
-    let mut aspects = AspectStage::new(AspectBank::new(run.aspects.clone()));
-    let mut learner = learner_stage(run)?;
-    let mut actuator = ActuatorStage::new(actuator_driver(run)?);
-    let mut monitor = monitor(run);
-    let mut times = StageTimes::default();
-
-    let mut header: FrameHeader = camera.format();
-    let mut payload = vec![0u8; header.layout().len()];
-    let mut feature_set = Box::<FeatureSet>::default();
-    let mut belief = Box::<Belief>::default();
-    let mut state = actuator.current();
-    loop {
-        let t = Instant::now();
-        camera.step(&state, &mut header, &mut payload)?;
-        times.camera.push(since(t));
-        let t = Instant::now();
-        features.step(&header, &payload, &mut feature_set)?;
-        times.features.push(since(t));
-        let t = Instant::now();
-        aspects.step(&feature_set, &mut belief)?;
-        times.aspects.push(since(t));
-        let t = Instant::now();
-        let stepped = learner.step(&belief)?;
-        times.learner.push(since(t));
-        let Some((command, _)) = stepped else {
-            bail!("learner dropped cycle {} as a duplicate", belief.stamp.k);
-        };
-        monitor.observe(&belief, &command);
-        if command.stamp.has(flags::DONE) {
-            break;
-        }
-        match actuator.step(&command)? {
-            // A sim actuator does not fault; a fault would reach the learner in the state.
-            Some((next, _fault)) => state = next,
-            None => bail!(
-                "actuator dropped command {} as a duplicate",
-                command.stamp.k
-            ),
-        }
-    }
+    let (camera, actuator) = drivers(run)?;
+    let mut clock = StageClock {
+        times: StageTimes::default(),
+    };
+    let result = run_inproc_hooked(run, camera, actuator, &mut |_| {}, &mut clock)?;
     Ok(TimedRun {
-        result: RunResult {
-            monitor,
-            learner: learner.learner().clone(),
-            bank: aspects.bank().clone(),
-        },
-        times,
+        result,
+        times: clock.times,
     })
 }
 
