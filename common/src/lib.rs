@@ -11,5 +11,6 @@ pub mod msg;
 pub mod perception;
 pub mod pipeline;
 pub mod rng;
+pub mod simd;
 pub mod snapshot;
 pub mod strategy;

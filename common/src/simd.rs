@@ -1,4 +1,5 @@
-//! Runtime selection of AVX-512 or AVX2 builds of hot loops.
+//! Runtime selection of AVX-512 or AVX2 builds of hot loops, shared by the blob filters here
+//! and the renderer of `imsl-sim`.
 //!
 //! [`dispatch!`] defines a function that calls its portable body compiled with AVX-512F or AVX2
 //! enabled when the CPU has them. The bodies apply the same IEEE operations to every element
@@ -6,8 +7,11 @@
 //! results are bit-identical on every CPU.
 
 /// `dispatch!(vis fn name / body(args))`: `name(args)` runs `body(args)` with the best
-/// instruction set available; `body` should be `#[inline(always)]`.
-macro_rules! dispatch {
+/// instruction set available; `body` should be `#[inline(always)]`. Used through
+/// [`crate::simd::dispatch`]; the exported name is an implementation detail.
+#[doc(hidden)]
+#[macro_export]
+macro_rules! __simd_dispatch {
     ($(#[$meta:meta])* $vis:vis fn $name:ident / $body:ident ( $($arg:ident : $ty:ty),* $(,)? )) => {
         $(#[$meta])*
         $vis fn $name($($arg: $ty),*) {
@@ -35,4 +39,5 @@ macro_rules! dispatch {
     };
 }
 
-pub(crate) use dispatch;
+#[doc(inline)]
+pub use crate::__simd_dispatch as dispatch;

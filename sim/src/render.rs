@@ -18,6 +18,7 @@ use crate::geom::{CameraPose, Vec3};
 use crate::world::{Cube, Marker, Scene, World};
 use imsl_common::msg::{FrameHeader, FrameLayout, Stamp};
 use imsl_common::rng::{Stream, standard_normal, stream_rng};
+use imsl_common::simd::dispatch;
 use rand::{Rng, RngExt};
 use rayon::prelude::*;
 use std::f64::consts::TAU;
@@ -554,7 +555,6 @@ impl Renderer {
         let room = world.room();
         let pose = &job.pose;
         let o = pose.origin;
-        let ji = j as i64;
         let w = self.ray_x.len();
         let row_dir = pose.down * self.ray_y[j] + pose.forward;
         let right = pose.right;
@@ -598,41 +598,9 @@ impl Renderer {
             sc.b[i] = albedo[2];
         }
 
-        // Pass 2: the objects, each over the columns of its bounding box (f64 geometry).
-        let columns = |b: &BBox| {
-            let lo = b.i0.max(0) as usize;
-            let hi = (b.i1 + 1).clamp(0, w as i64) as usize;
-            lo..hi.max(lo)
-        };
-        let dir = |i: usize| row_dir + right * self.ray_x[i];
-        for s in job.spheres.iter().filter(|s| s.bbox.overlaps_row(ji)) {
-            for i in columns(&s.bbox) {
-                let d = dir(i);
-                if let Some(t) = hit_sphere(s, d)
-                    && (t as f32) < sc.t[i]
-                {
-                    sc.put(i, t, (o + d * t - s.center) * s.inv_radius, s.color);
-                }
-            }
-        }
-        if let Some(c) = job.cube.as_ref().filter(|c| c.bbox.overlaps_row(ji)) {
-            for i in columns(&c.bbox) {
-                if let Some((t, surface)) = hit_cube(c, dir(i))
-                    && (t as f32) < sc.t[i]
-                {
-                    sc.put(i, t, surface.normal, surface.albedo);
-                }
-            }
-        }
-        if let Some(p) = job.platform.as_ref().filter(|p| p.bbox.overlaps_row(ji)) {
-            for i in columns(&p.bbox) {
-                if let Some((t, normal)) = hit_platform(p, o, dir(i))
-                    && (t as f32) < sc.t[i]
-                {
-                    sc.put(i, t, normal, p.color);
-                }
-            }
-        }
+        // Pass 2: the objects, each over the columns of its bounding box (f64 geometry; the
+        // same scalar code in both renderers).
+        self.objects_pass(job, j as i64, row_dir, sc);
 
         // Pass 3: Lambertian + ambient shading; the albedo arrays become the pixel values.
         let to_light = f(light.position - o);
@@ -690,38 +658,6 @@ impl Renderer {
             dz.copy_from_slice(&raw.to_le_bytes());
         }
     }
-}
-
-/// `dispatch!(fn name / body(args))`: `name(args)` runs `body(args)` compiled with AVX-512F or
-/// AVX2 enabled when the CPU has them. The bodies apply the same IEEE operations to every pixel
-/// whatever the vector width (Rust never contracts `a * b + c` into a fused multiply-add), so
-/// frames are bit-identical on every CPU.
-macro_rules! dispatch {
-    ($(#[$meta:meta])* fn $name:ident / $body:ident ( $($arg:ident : $ty:ty),* $(,)? )) => {
-        $(#[$meta])*
-        fn $name($($arg: $ty),*) {
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx512f")]
-                fn avx512($($arg: $ty),*) {
-                    $body($($arg),*)
-                }
-                #[target_feature(enable = "avx2")]
-                fn avx2($($arg: $ty),*) {
-                    $body($($arg),*)
-                }
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: the CPU supports AVX-512F, checked just above.
-                    return unsafe { avx512($($arg),*) };
-                }
-                if std::arch::is_x86_feature_detected!("avx2") {
-                    // SAFETY: the CPU supports AVX2, checked just above.
-                    return unsafe { avx2($($arg),*) };
-                }
-            }
-            $body($($arg),*)
-        }
-    };
 }
 
 /// The signature of a row renderer.

@@ -49,7 +49,6 @@ mod filters;
 mod gray;
 mod prune;
 mod reference;
-mod simd;
 
 #[cfg(test)]
 mod fixture_tests;

@@ -62,7 +62,7 @@ impl ScaleKernels {
     }
 }
 
-super::simd::dispatch! {
+crate::simd::dispatch! {
     /// Vertical pass at row `y`: for each column `c` in `cols`, the Gaussian (`t0`) and
     /// second-derivative (`t2`) filtered values of `img` at `(c, y)`.
     pub(crate) fn vertical_pair / vertical_pair_body(
@@ -322,7 +322,7 @@ impl<'a> ExactCache<'a> {
 /// Values computed together on a cache miss.
 const SEGMENT: usize = 4;
 
-super::simd::dispatch! {
+crate::simd::dispatch! {
     /// The responses at row offsets `c0..c0 + SEGMENT` from interior vertical results: the
     /// reference's horizontal pass, lane by lane.
     fn segment_values / segment_values_body(t0: &[f64], t2: &[f64], c0: usize, k: &ScaleKernels, out: &mut [f64; SEGMENT])

@@ -7,7 +7,7 @@
 //! them without reordering any single output's sum.
 
 use super::exact::reflect;
-use super::simd::dispatch;
+use crate::simd::dispatch;
 use rayon::prelude::*;
 use std::ops::Range;
 
