@@ -21,16 +21,14 @@
 //!   `(N_IM C_IM - N_random C_random) / (N_random - N_IM)`.
 
 use super::timing::{ComputeScope, StageTimes, run_timed};
-use super::{actions_to_threshold, median};
-use crate::cli::{AlphaArgs, Mode};
-use crate::config::RunSpec;
+use super::{actions_to_threshold, fan_out, median, strategy_runs, strategy_seeds};
+use crate::cli::AlphaArgs;
 use crate::monitor::TraceRow;
 use crate::outputs::write_text;
 use crate::plot::{Panel, Series, plot_panels_log_x};
 use anyhow::{Context, Result, bail};
 use imsl_sim::world::WorldKind;
 use plotters::style::RGBColor;
-use rayon::prelude::*;
 use std::fmt::Write as _;
 
 /// Default execution time of one pan-head move (room world), in milliseconds: a pan-tilt unit
@@ -146,42 +144,31 @@ pub fn run_alpha(args: &AlphaArgs) -> Result<Vec<AlphaRun>> {
     if args.seeds == 0 || args.jobs == 0 {
         bail!("alpha needs at least one seed and one job");
     }
-    let runs = STRATEGIES
-        .iter()
-        .flat_map(|s| (0..args.seeds).map(move |seed| (*s, seed)))
-        .map(|(s, seed)| {
-            let name = format!("alpha-{s}-{seed}");
-            RunSpec::from_args(&args.common, name, s, seed, Mode::Inproc, "sim", "sim")?.validate()
-        })
-        .collect::<Result<Vec<_>>>()?;
+    let runs = strategy_runs(
+        "alpha",
+        &args.common,
+        strategy_seeds(&STRATEGIES, args.seeds),
+        |_, _| {},
+    )?;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(args.jobs)
         .build()
         .context("starting the worker threads")?;
     let threshold = args.common.threshold;
-    let results: Vec<Result<AlphaRun>> = pool.install(|| {
-        runs.par_iter()
-            .map(|run| {
-                let timed = run_timed(run)?;
-                let trace = timed.result.monitor.rows().to_vec();
-                let habituated = timed.result.learner.habituated();
-                Ok(AlphaRun {
-                    strategy: run.spec.strategy.clone(),
-                    seed: run.spec.seed,
-                    actions: actions_to_threshold(&trace, threshold, habituated),
-                    trace,
-                    times: timed.times,
-                })
+    pool.install(|| {
+        fan_out(&runs, |run| {
+            let timed = run_timed(run)?;
+            let trace = timed.result.monitor.rows().to_vec();
+            let habituated = timed.result.learner.habituated();
+            Ok(AlphaRun {
+                strategy: run.spec.strategy.clone(),
+                seed: run.spec.seed,
+                actions: actions_to_threshold(&trace, threshold, habituated),
+                trace,
+                times: timed.times,
             })
-            .collect()
-    });
-    results
-        .into_iter()
-        .zip(&runs)
-        .map(|(r, run)| {
-            r.with_context(|| format!("strategy {}, seed {}", run.spec.strategy, run.spec.seed))
         })
-        .collect()
+    })
 }
 
 /// What the experiment concludes from its runs.

@@ -11,7 +11,53 @@ pub use alpha::alpha;
 pub use table1::table1;
 pub use table2::table2;
 
+use crate::cli::{LoopArgs, Mode};
+use crate::config::{Run, RunSpec};
 use crate::monitor::TraceRow;
+use anyhow::{Context, Result};
+use rayon::prelude::*;
+
+/// The validated in-process runs of `experiment`, one per (strategy, seed) of `jobs`, each
+/// named `<experiment>-<strategy>-<seed>`, with `common`'s parameters as `adjust` (given the
+/// job's index) leaves them. Every configuration is checked before any run starts.
+pub fn strategy_runs(
+    experiment: &str,
+    common: &LoopArgs,
+    jobs: impl IntoIterator<Item = (String, u64)>,
+    adjust: impl Fn(usize, &mut LoopArgs),
+) -> Result<Vec<Run>> {
+    jobs.into_iter()
+        .enumerate()
+        .map(|(i, (s, seed))| {
+            let name = format!("{experiment}-{s}-{seed}");
+            let mut c = common.clone();
+            adjust(i, &mut c);
+            RunSpec::from_args(&c, name, &s, seed, Mode::Inproc, "sim", "sim")?.validate()
+        })
+        .collect()
+}
+
+/// Every (strategy, seed) pair of `strategies` x `0..seeds`, strategies outer.
+pub fn strategy_seeds(strategies: &[&str], seeds: u64) -> Vec<(String, u64)> {
+    strategies
+        .iter()
+        .flat_map(|s| (0..seeds).map(move |seed| (s.to_string(), seed)))
+        .collect()
+}
+
+/// Runs `each` over `runs` in parallel on rayon's current pool. The results come in the order
+/// of `runs` whatever the scheduling; the first failed run (in that order) is the error, naming
+/// its strategy and seed.
+pub fn fan_out<T: Send>(runs: &[Run], each: impl Fn(&Run) -> Result<T> + Sync) -> Result<Vec<T>> {
+    let results: Vec<Result<T>> = runs.par_iter().map(&each).collect();
+    results
+        .into_iter()
+        .zip(runs)
+        .map(|(r, run)| {
+            r.with_context(|| format!("strategy {}, seed {}", run.spec.strategy, run.spec.seed))
+        })
+        .collect()
+}
 
 /// The median of `xs` (NaN when empty); sorts `xs`.
 pub fn median(xs: &mut [f64]) -> f64 {

@@ -6,16 +6,14 @@
 //! (strategy, seed) at the smallest threshold yields every larger threshold too: a run with
 //! threshold `T` is exactly the prefix of that run up to the first cycle whose M1 is below `T`.
 
-use crate::cli::{Mode, Table1Args};
-use crate::config::RunSpec;
-use crate::experiment::{band, median};
+use crate::cli::Table1Args;
+use crate::experiment::{band, fan_out, median, strategy_runs};
 use crate::inproc::run_inproc;
 use crate::monitor::TraceRow;
 use crate::outputs::write_text;
 use crate::plot::{PALETTE, Panel, Series, plot_panels};
 use anyhow::{Context, Result, bail};
 use plotters::style::RGBColor;
-use rayon::prelude::*;
 use std::fmt::Write as _;
 
 /// One cell of Table I: a (threshold, strategy, seed) run.
@@ -141,46 +139,36 @@ fn run_jobs(
     jobs: &[(String, u64, u64)],
     threshold: f64,
 ) -> Result<Vec<Table1Run>> {
-    let mut common = args.common.clone();
-    common.threshold = threshold;
     // Validate every job's configuration before spending time on any of them.
-    let runs = jobs
-        .iter()
-        .map(|(s, seed, cap)| {
-            let name = format!("table1-{s}-{seed}");
-            let mut c = common.clone();
-            c.max_actions = *cap;
-            RunSpec::from_args(&c, name, s, *seed, Mode::Inproc, "sim", "sim")?.validate()
+    let runs = strategy_runs(
+        "table1",
+        &args.common,
+        jobs.iter().map(|(s, seed, _)| (s.clone(), *seed)),
+        |i, c| {
+            c.threshold = threshold;
+            c.max_actions = jobs[i].2;
+        },
+    )?;
+    fan_out(&runs, |run| {
+        let result = run_inproc(run, &mut |_| {})?;
+        let progress = result.monitor.progress().clone();
+        let trace = result.monitor.rows().to_vec();
+        let rows = rows_for_thresholds(
+            &trace,
+            progress.actions,
+            result.bank.len() as u32,
+            result.learner.habituated(),
+            &args.thresholds,
+            &run.spec.strategy,
+            run.spec.seed,
+        );
+        Ok(Table1Run {
+            strategy: run.spec.strategy.clone(),
+            seed: run.spec.seed,
+            trace,
+            rows,
         })
-        .collect::<Result<Vec<_>>>()?;
-    let results: Vec<Result<Table1Run>> = runs
-        .par_iter()
-        .map(|run| {
-            let result = run_inproc(run, &mut |_| {})?;
-            let progress = result.monitor.progress().clone();
-            let trace = result.monitor.rows().to_vec();
-            let rows = rows_for_thresholds(
-                &trace,
-                progress.actions,
-                result.bank.len() as u32,
-                result.learner.habituated(),
-                &args.thresholds,
-                &run.spec.strategy,
-                run.spec.seed,
-            );
-            Ok(Table1Run {
-                strategy: run.spec.strategy.clone(),
-                seed: run.spec.seed,
-                trace,
-                rows,
-            })
-        })
-        .collect();
-    results
-        .into_iter()
-        .zip(jobs)
-        .map(|(r, (s, seed, _))| r.with_context(|| format!("strategy {s}, seed {seed}")))
-        .collect()
+    })
 }
 
 /// Runs every (strategy, seed) of Table I. Runs stop at habituation at the smallest threshold

@@ -2,15 +2,13 @@
 //! strategies stop at habituation (no `--same-actions` here, as in the paper); per seed, the
 //! actions to habituate and the number of aspects discovered.
 
-use super::median;
-use crate::cli::{Mode, Table2Args};
-use crate::config::RunSpec;
+use super::{fan_out, median, strategy_runs, strategy_seeds};
+use crate::cli::Table2Args;
 use crate::inproc::run_inproc;
 use crate::monitor::TraceRow;
 use crate::outputs::write_text;
 use crate::plot::{PALETTE, Panel, Series, plot_panels};
 use anyhow::{Context, Result, bail};
-use rayon::prelude::*;
 use std::fmt::Write as _;
 
 /// The strategies of Table II.
@@ -35,37 +33,25 @@ pub fn run_table2(args: &Table2Args) -> Result<Vec<Table2Run>> {
     if args.seeds == 0 {
         bail!("table2 needs at least one seed");
     }
-    let runs = STRATEGIES
-        .iter()
-        .flat_map(|s| (0..args.seeds).map(move |seed| (*s, seed)))
-        .map(|(s, seed)| {
-            let name = format!("table2-{s}-{seed}");
-            RunSpec::from_args(&args.common, name, s, seed, Mode::Inproc, "sim", "sim")?.validate()
+    let runs = strategy_runs(
+        "table2",
+        &args.common,
+        strategy_seeds(&STRATEGIES, args.seeds),
+        |_, _| {},
+    )?;
+    fan_out(&runs, |run| {
+        let result = run_inproc(run, &mut |_| {})?;
+        let progress = result.monitor.progress();
+        Ok(Table2Run {
+            strategy: run.spec.strategy.clone(),
+            seed: run.spec.seed,
+            actions: progress.actions,
+            aspects: result.bank.len() as u32,
+            habituated: result.learner.habituated(),
+            m1: progress.m1,
+            trace: result.monitor.rows().to_vec(),
         })
-        .collect::<Result<Vec<_>>>()?;
-    let results: Vec<Result<Table2Run>> = runs
-        .par_iter()
-        .map(|run| {
-            let result = run_inproc(run, &mut |_| {})?;
-            let progress = result.monitor.progress();
-            Ok(Table2Run {
-                strategy: run.spec.strategy.clone(),
-                seed: run.spec.seed,
-                actions: progress.actions,
-                aspects: result.bank.len() as u32,
-                habituated: result.learner.habituated(),
-                m1: progress.m1,
-                trace: result.monitor.rows().to_vec(),
-            })
-        })
-        .collect();
-    results
-        .into_iter()
-        .zip(&runs)
-        .map(|(r, run)| {
-            r.with_context(|| format!("strategy {}, seed {}", run.spec.strategy, run.spec.seed))
-        })
-        .collect()
+    })
 }
 
 /// `table2.csv`: one row per run.
