@@ -190,19 +190,50 @@ fn small<T: Message>(
     on: &mut dyn FnMut(Observation) -> bool,
 ) -> Result<ObserveEnd, TransportError> {
     let mut sub = transport.subscriber::<T>()?;
+    receive(idle, on, || {
+        Ok(sub
+            .recv(Some(RECV_POLL))?
+            .map(|sample| observation(stamp(&sample), || summarize(&sample))))
+    })
+}
+
+fn frames(
+    transport: &Transport,
+    idle: Option<Duration>,
+    on: &mut dyn FnMut(Observation) -> bool,
+) -> Result<ObserveEnd, TransportError> {
+    let mut sub = transport.frame_subscriber()?;
+    receive(idle, on, || {
+        Ok(sub.recv(Some(RECV_POLL))?.map(|sample| {
+            let h = *sample.header();
+            observation(h.stamp, || summarize_frame(&h, sample.payload().len()))
+        }))
+    })
+}
+
+/// The observation of a message with `stamp` arriving now, summarized by `line`.
+fn observation(stamp: Stamp, line: impl FnOnce() -> String) -> Observation {
+    let at = Instant::now();
+    Observation {
+        k: stamp.k,
+        done: stamp.has(flags::DONE),
+        line: line(),
+        at,
+    }
+}
+
+/// The receive loop of every topic: `recv` waits up to [`RECV_POLL`] for the next message and
+/// returns its observation (the sample is released before `on` sees it).
+fn receive(
+    idle: Option<Duration>,
+    on: &mut dyn FnMut(Observation) -> bool,
+    mut recv: impl FnMut() -> Result<Option<Observation>, TransportError>,
+) -> Result<ObserveEnd, TransportError> {
     let mut last = Instant::now();
     loop {
-        match sub.recv(Some(RECV_POLL)) {
-            Ok(Some(sample)) => {
-                last = Instant::now();
-                let s = stamp(&sample);
-                let obs = Observation {
-                    k: s.k,
-                    done: s.has(flags::DONE),
-                    line: summarize(&sample),
-                    at: last,
-                };
-                drop(sample);
+        match recv() {
+            Ok(Some(obs)) => {
+                last = obs.at;
                 if !on(obs) {
                     return Ok(ObserveEnd::Stopped);
                 }
@@ -229,43 +260,6 @@ fn on_tick(on: &mut dyn FnMut(Observation) -> bool) -> bool {
         line: String::new(),
         at: Instant::now(),
     })
-}
-
-fn frames(
-    transport: &Transport,
-    idle: Option<Duration>,
-    on: &mut dyn FnMut(Observation) -> bool,
-) -> Result<ObserveEnd, TransportError> {
-    let mut sub = transport.frame_subscriber()?;
-    let mut last = Instant::now();
-    loop {
-        match sub.recv(Some(RECV_POLL)) {
-            Ok(Some(sample)) => {
-                last = Instant::now();
-                let h = *sample.header();
-                let obs = Observation {
-                    k: h.stamp.k,
-                    done: h.stamp.has(flags::DONE),
-                    line: summarize_frame(&h, sample.payload().len()),
-                    at: last,
-                };
-                drop(sample);
-                if !on(obs) {
-                    return Ok(ObserveEnd::Stopped);
-                }
-            }
-            Ok(None) => {
-                if idle.is_some_and(|t| last.elapsed() >= t) {
-                    return Ok(ObserveEnd::Idle);
-                }
-                if !on_tick(on) {
-                    return Ok(ObserveEnd::Stopped);
-                }
-            }
-            Err(e) if e.is_interrupted() => return Ok(ObserveEnd::Interrupted),
-            Err(e) => return Err(e),
-        }
-    }
 }
 
 /// Observes `topic` of run `run` as node `node` on the calling thread until `on` returns false,
