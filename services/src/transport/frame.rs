@@ -2,12 +2,12 @@
 //! header. The camera loans a frame and renders straight into shared memory; the receiver reads
 //! the same memory.
 
-use super::link::{Attacher, Keeper, PublisherLink, SubscriberLink};
+use super::link::{Keeper, PublisherLink};
 use super::pubsub::{
-    lockstep_backpressure, open_events, publisher_events, publisher_link, send_error,
-    subscriber_link,
+    SubscriberPort, lockstep_backpressure, open_events, publisher_events, publisher_link,
+    send_error,
 };
-use super::wait::{self, Hub, Waitable};
+use super::wait::Waitable;
 use super::{FRAME_QOS, FrameDelivery, Transport, TransportError, Wire, retry_in_flux};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::update_connections::UpdateConnections;
@@ -272,39 +272,9 @@ impl std::fmt::Debug for FrameSample {
     }
 }
 
-struct FrameSubscriberInner {
-    port: iceoryx2::port::subscriber::Subscriber<ipc::Service, [u8], Wire<FrameHeader>>,
-    link: SubscriberLink,
-    service: FrameFactory,
-}
-
-impl FrameSubscriberInner {
-    fn acknowledge(&self) -> Result<(), TransportError> {
-        self.link.after_update(|each| {
-            self.service.dynamic_config().list_publishers(|p| {
-                each(p.publisher_id.value());
-                CallbackProgression::Continue
-            })
-        })
-    }
-}
-
-impl Attacher for FrameSubscriberInner {
-    fn attach(&self) -> Result<(), TransportError> {
-        self.port
-            .update_connections()
-            .map_err(|e| TransportError::ice("update connections", self.link.name(), e))?;
-        self.acknowledge()
-    }
-}
-
 /// Receives RGB-D frames.
 pub struct FrameSubscriber {
-    inner: Rc<FrameSubscriberInner>,
-    listener: Listener<ipc::Service>,
-    hub: Rc<Hub>,
-    name: String,
-    _events: (EventFactory<ipc::Service>, EventFactory<ipc::Service>),
+    port: SubscriberPort<[u8], Wire<FrameHeader>>,
 }
 
 impl FrameSubscriber {
@@ -314,46 +284,26 @@ impl FrameSubscriber {
     ) -> Result<Self, TransportError> {
         let name = transport.service_name(Topic::Frame);
         let service = open_service_as_subscriber(transport, &name, delivery)?;
-        let events = open_events(transport, &name)?;
-        let listener = events
-            .0
-            .listener_builder()
-            .create()
-            .map_err(|e| TransportError::ice("listener creation", &name, e))?;
-        let port = service
-            .subscriber_builder()
-            .buffer_size(delivery.buffer())
-            .history_request(FRAME_QOS.history)
-            .create()
-            .map_err(|e| TransportError::ice("frame subscriber creation", &name, e))?;
-        let link = subscriber_link(&events, &name)?;
-        let inner = Rc::new(FrameSubscriberInner {
-            port,
-            link,
-            service,
-        });
-        inner.attach()?;
-        inner.link.announce()?;
-        let attacher: Rc<dyn Attacher> = inner.clone();
-        transport.hub().register_attacher(Rc::downgrade(&attacher));
-        Ok(FrameSubscriber {
-            inner,
-            listener,
-            hub: transport.hub().clone(),
+        let port = SubscriberPort::create(
+            transport,
             name,
-            _events: events,
-        })
+            service,
+            delivery.buffer(),
+            FRAME_QOS.history,
+            "frame subscriber creation",
+        )?;
+        Ok(FrameSubscriber { port })
     }
 
     /// The iceoryx2 service name.
     pub fn service_name(&self) -> &str {
-        &self.name
+        self.port.name()
     }
 
     /// Publishers registered on the frame topic now (a killed one counts until it is cleaned
     /// up).
     pub fn publisher_count(&self) -> usize {
-        self.inner.service.dynamic_config().number_of_publishers()
+        self.port.publisher_count()
     }
 
     /// The next frame without blocking, if one is queued. A frame whose payload does not match
@@ -369,38 +319,28 @@ impl FrameSubscriber {
         timeout: Option<Duration>,
     ) -> Result<Option<FrameSample>, TransportError> {
         let this = &*self;
-        wait::wait_until(&this.hub, &[&this.listener], timeout, &this.name, || {
-            this.receive()
-        })
+        this.port.wait(timeout, || this.receive())
     }
 
     fn receive(&self) -> Result<Option<FrameSample>, TransportError> {
-        let received = self
-            .inner
-            .port
-            .receive()
-            .map_err(|e| TransportError::ice("receive", &self.name, e))?;
-        self.inner.acknowledge()?;
-        let Some(inner) = received else {
+        let Some(inner) = self.port.receive(|port| port.receive())? else {
             return Ok(None);
         };
-        check_frame(&self.name, &inner.user_header().0, inner.payload().len())?;
+        check_frame(
+            self.port.name(),
+            &inner.user_header().0,
+            inner.payload().len(),
+        )?;
         Ok(Some(FrameSample { inner }))
     }
 }
 
 impl Waitable for FrameSubscriber {
     fn data_listener(&self) -> &Listener<ipc::Service> {
-        &self.listener
+        self.port.data_listener()
     }
 
     fn has_data(&self) -> Result<bool, TransportError> {
-        let has = self
-            .inner
-            .port
-            .has_samples()
-            .map_err(|e| TransportError::ice("has samples", &self.name, e))?;
-        self.inner.acknowledge()?;
-        Ok(has)
+        self.port.has_data()
     }
 }

@@ -9,13 +9,14 @@ use super::{
 use iceoryx2::config::Config;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::update_connections::UpdateConnections;
-use iceoryx2::port::{BackpressureAction, BackpressureInfo, SendError};
+use iceoryx2::port::{BackpressureAction, BackpressureInfo, ReceiveError, SendError};
 use iceoryx2::prelude::*;
 use iceoryx2::sample_mut::SampleMut;
 use iceoryx2::sample_mut_uninit::SampleMutUninit;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use std::fmt::Debug;
 use std::mem::MaybeUninit;
 use std::ops::{Deref, DerefMut};
 use std::rc::Rc;
@@ -341,13 +342,17 @@ impl<T: Message> std::fmt::Debug for Sample<T> {
     }
 }
 
-struct SubscriberInner<T: Message> {
-    port: iceoryx2::port::subscriber::Subscriber<ipc::Service, Wire<T>, ()>,
+/// The iceoryx2 subscriber port of payload `P` and user header `H`.
+type IceSubscriber<P, H> = iceoryx2::port::subscriber::Subscriber<ipc::Service, P, H>;
+
+struct SubscriberInner<P: IceoryxSend + Debug + ?Sized + 'static, H: ZeroCopySend + Debug + 'static>
+{
+    port: IceSubscriber<P, H>,
     link: SubscriberLink,
-    service: PubSubFactory<ipc::Service, Wire<T>, ()>,
+    service: PubSubFactory<ipc::Service, P, H>,
 }
 
-impl<T: Message> SubscriberInner<T> {
+impl<P: IceoryxSend + Debug + ?Sized, H: ZeroCopySend + Debug> SubscriberInner<P, H> {
     /// Acknowledges attaching to publishers that joined (the port just updated its connections).
     fn acknowledge(&self) -> Result<(), TransportError> {
         self.link.after_update(|each| {
@@ -359,7 +364,7 @@ impl<T: Message> SubscriberInner<T> {
     }
 }
 
-impl<T: Message> Attacher for SubscriberInner<T> {
+impl<P: IceoryxSend + Debug + ?Sized, H: ZeroCopySend + Debug> Attacher for SubscriberInner<P, H> {
     fn attach(&self) -> Result<(), TransportError> {
         self.port
             .update_connections()
@@ -368,19 +373,30 @@ impl<T: Message> Attacher for SubscriberInner<T> {
     }
 }
 
-/// Receives `T` from its topic.
-pub struct Subscriber<T: Message> {
-    inner: Rc<SubscriberInner<T>>,
+/// What the message and frame subscribers share: the port, its link to the publishers (attach
+/// acknowledgements), the data listener it blocks on and the transport's hub.
+pub(crate) struct SubscriberPort<
+    P: IceoryxSend + Debug + ?Sized + 'static,
+    H: ZeroCopySend + Debug + 'static,
+> {
+    inner: Rc<SubscriberInner<P, H>>,
     listener: Listener<ipc::Service>,
     hub: Rc<Hub>,
     name: String,
     _events: (EventFactory<ipc::Service>, EventFactory<ipc::Service>),
 }
 
-impl<T: Message> Subscriber<T> {
-    pub(crate) fn create(transport: &Transport) -> Result<Self, TransportError> {
-        let name = transport.service_name(T::TOPIC);
-        let service = open_service::<T>(transport, &name)?;
+impl<P: IceoryxSend + Debug + ?Sized, H: ZeroCopySend + Debug> SubscriberPort<P, H> {
+    /// Subscribes to topic service `name` (opened as `service`) with a queue of `buffer` and a
+    /// history request of `history`; `what` names the port in errors.
+    pub(crate) fn create(
+        transport: &Transport,
+        name: String,
+        service: PubSubFactory<ipc::Service, P, H>,
+        buffer: usize,
+        history: usize,
+        what: &'static str,
+    ) -> Result<Self, TransportError> {
         let events = open_events(transport, &name)?;
         // The listener exists before the subscriber connects, so no notification is missed.
         let listener = events
@@ -390,10 +406,10 @@ impl<T: Message> Subscriber<T> {
             .map_err(|e| TransportError::ice("listener creation", &name, e))?;
         let port = service
             .subscriber_builder()
-            .buffer_size(SMALL_QOS.buffer)
-            .history_request(SMALL_QOS.history)
+            .buffer_size(buffer)
+            .history_request(history)
             .create()
-            .map_err(|e| TransportError::ice("subscriber creation", &name, e))?;
+            .map_err(|e| TransportError::ice(what, &name, e))?;
         let link = subscriber_link(&events, &name)?;
         let inner = Rc::new(SubscriberInner {
             port,
@@ -405,7 +421,7 @@ impl<T: Message> Subscriber<T> {
         inner.link.announce()?;
         let attacher: Rc<dyn Attacher> = inner.clone();
         transport.hub().register_attacher(Rc::downgrade(&attacher));
-        Ok(Subscriber {
+        Ok(SubscriberPort {
             inner,
             listener,
             hub: transport.hub().clone(),
@@ -415,42 +431,39 @@ impl<T: Message> Subscriber<T> {
     }
 
     /// The iceoryx2 service name.
-    pub fn service_name(&self) -> &str {
+    pub(crate) fn name(&self) -> &str {
         &self.name
     }
 
     /// Publishers registered on the topic now (a killed one counts until it is cleaned up).
-    pub fn publisher_count(&self) -> usize {
+    pub(crate) fn publisher_count(&self) -> usize {
         self.inner.service.dynamic_config().number_of_publishers()
     }
 
-    /// The next message without blocking, if one is queued.
-    pub fn try_recv(&mut self) -> Result<Option<Sample<T>>, TransportError> {
-        self.receive()
-    }
-
-    /// Blocks until a message arrives (`Ok(Some)`), `timeout` passes (`Ok(None)`; `None` waits
-    /// without limit) or SIGINT/SIGTERM arrives (`Err(Interrupted)`). Messages arrive in the
-    /// order they were sent; none is dropped.
-    pub fn recv(&mut self, timeout: Option<Duration>) -> Result<Option<Sample<T>>, TransportError> {
-        let this = &*self;
-        wait::wait_until(&this.hub, &[&this.listener], timeout, &this.name, || {
-            this.receive()
-        })
-    }
-
-    fn receive(&self) -> Result<Option<Sample<T>>, TransportError> {
-        let inner = self
-            .inner
-            .port
-            .receive()
-            .map_err(|e| TransportError::ice("receive", &self.name, e))?;
+    /// Receives with `take` (the port's `receive`, which iceoryx2 defines apart for sized and
+    /// slice payloads) and acknowledges publishers that joined meanwhile.
+    pub(crate) fn receive<S>(
+        &self,
+        take: impl FnOnce(&IceSubscriber<P, H>) -> Result<Option<S>, ReceiveError>,
+    ) -> Result<Option<S>, TransportError> {
+        let received =
+            take(&self.inner.port).map_err(|e| TransportError::ice("receive", &self.name, e))?;
         self.inner.acknowledge()?;
-        Ok(inner.map(|inner| Sample { inner }))
+        Ok(received)
+    }
+
+    /// Blocks until `ready` gives a value, `timeout` passes (`Ok(None)`; `None` waits without
+    /// limit) or SIGINT/SIGTERM arrives (`Err(Interrupted)`).
+    pub(crate) fn wait<R>(
+        &self,
+        timeout: Option<Duration>,
+        ready: impl FnMut() -> Result<Option<R>, TransportError>,
+    ) -> Result<Option<R>, TransportError> {
+        wait::wait_until(&self.hub, &[&self.listener], timeout, &self.name, ready)
     }
 }
 
-impl<T: Message> Waitable for Subscriber<T> {
+impl<P: IceoryxSend + Debug + ?Sized, H: ZeroCopySend + Debug> Waitable for SubscriberPort<P, H> {
     fn data_listener(&self) -> &Listener<ipc::Service> {
         &self.listener
     }
@@ -463,5 +476,64 @@ impl<T: Message> Waitable for Subscriber<T> {
             .map_err(|e| TransportError::ice("has samples", &self.name, e))?;
         self.inner.acknowledge()?;
         Ok(has)
+    }
+}
+
+/// Receives `T` from its topic.
+pub struct Subscriber<T: Message> {
+    port: SubscriberPort<Wire<T>, ()>,
+}
+
+impl<T: Message> Subscriber<T> {
+    pub(crate) fn create(transport: &Transport) -> Result<Self, TransportError> {
+        let name = transport.service_name(T::TOPIC);
+        let service = open_service::<T>(transport, &name)?;
+        let port = SubscriberPort::create(
+            transport,
+            name,
+            service,
+            SMALL_QOS.buffer,
+            SMALL_QOS.history,
+            "subscriber creation",
+        )?;
+        Ok(Subscriber { port })
+    }
+
+    /// The iceoryx2 service name.
+    pub fn service_name(&self) -> &str {
+        self.port.name()
+    }
+
+    /// Publishers registered on the topic now (a killed one counts until it is cleaned up).
+    pub fn publisher_count(&self) -> usize {
+        self.port.publisher_count()
+    }
+
+    /// The next message without blocking, if one is queued.
+    pub fn try_recv(&mut self) -> Result<Option<Sample<T>>, TransportError> {
+        self.receive()
+    }
+
+    /// Blocks until a message arrives (`Ok(Some)`), `timeout` passes (`Ok(None)`; `None` waits
+    /// without limit) or SIGINT/SIGTERM arrives (`Err(Interrupted)`). Messages arrive in the
+    /// order they were sent; none is dropped.
+    pub fn recv(&mut self, timeout: Option<Duration>) -> Result<Option<Sample<T>>, TransportError> {
+        let this = &*self;
+        this.port.wait(timeout, || this.receive())
+    }
+
+    fn receive(&self) -> Result<Option<Sample<T>>, TransportError> {
+        let inner = self.port.receive(|port| port.receive())?;
+        Ok(inner.map(|inner| Sample { inner }))
+    }
+}
+
+impl<T: Message> Waitable for Subscriber<T> {
+    fn data_listener(&self) -> &Listener<ipc::Service> {
+        self.port.data_listener()
+    }
+
+    fn has_data(&self) -> Result<bool, TransportError> {
+        self.port.has_data()
     }
 }
