@@ -21,7 +21,7 @@
 //!   `(N_IM C_IM - N_random C_random) / (N_random - N_IM)`.
 
 use super::timing::{ComputeScope, StageTimes, run_timed};
-use super::{actions_to_threshold, fan_out, median, strategy_runs, strategy_seeds};
+use super::{actions_to_threshold, fan_out, median, seed_runs};
 use crate::cli::AlphaArgs;
 use crate::monitor::TraceRow;
 use crate::outputs::write_text;
@@ -144,12 +144,7 @@ pub fn run_alpha(args: &AlphaArgs) -> Result<Vec<AlphaRun>> {
     if args.seeds == 0 || args.jobs == 0 {
         bail!("alpha needs at least one seed and one job");
     }
-    let runs = strategy_runs(
-        "alpha",
-        &args.common,
-        strategy_seeds(&STRATEGIES, args.seeds),
-        |_, _| {},
-    )?;
+    let runs = seed_runs("alpha", &args.common, &STRATEGIES, args.seeds)?;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(args.jobs)
         .build()

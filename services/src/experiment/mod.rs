@@ -37,12 +37,18 @@ pub fn strategy_runs(
         .collect()
 }
 
-/// Every (strategy, seed) pair of `strategies` x `0..seeds`, strategies outer.
-pub fn strategy_seeds(strategies: &[&str], seeds: u64) -> Vec<(String, u64)> {
-    strategies
+/// [`strategy_runs`] for every (strategy, seed) of `strategies` x `0..seeds`, strategies outer,
+/// all with `common`'s parameters.
+pub fn seed_runs(
+    experiment: &str,
+    common: &LoopArgs,
+    strategies: &[&str],
+    seeds: u64,
+) -> Result<Vec<Run>> {
+    let jobs = strategies
         .iter()
-        .flat_map(|s| (0..seeds).map(move |seed| (s.to_string(), seed)))
-        .collect()
+        .flat_map(|s| (0..seeds).map(move |seed| (s.to_string(), seed)));
+    strategy_runs(experiment, common, jobs, |_, _| {})
 }
 
 /// Runs `each` over `runs` in parallel on rayon's current pool. The results come in the order

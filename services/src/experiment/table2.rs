@@ -2,7 +2,7 @@
 //! strategies stop at habituation (no `--same-actions` here, as in the paper); per seed, the
 //! actions to habituate and the number of aspects discovered.
 
-use super::{fan_out, median, strategy_runs, strategy_seeds};
+use super::{fan_out, median, seed_runs};
 use crate::cli::Table2Args;
 use crate::inproc::run_inproc;
 use crate::monitor::TraceRow;
@@ -33,12 +33,7 @@ pub fn run_table2(args: &Table2Args) -> Result<Vec<Table2Run>> {
     if args.seeds == 0 {
         bail!("table2 needs at least one seed");
     }
-    let runs = strategy_runs(
-        "table2",
-        &args.common,
-        strategy_seeds(&STRATEGIES, args.seeds),
-        |_, _| {},
-    )?;
+    let runs = seed_runs("table2", &args.common, &STRATEGIES, args.seeds)?;
     fan_out(&runs, |run| {
         let result = run_inproc(run, &mut |_| {})?;
         let progress = result.monitor.progress();
