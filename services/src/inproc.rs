@@ -102,30 +102,6 @@ pub enum Stage {
     Actuator,
 }
 
-impl Stage {
-    /// Every stage, in the order of a cycle.
-    pub const ALL: [Stage; 6] = [
-        Stage::Camera,
-        Stage::Features,
-        Stage::Aspects,
-        Stage::Learner,
-        Stage::Monitor,
-        Stage::Actuator,
-    ];
-
-    /// The stage's name in tables and files.
-    pub fn name(self) -> &'static str {
-        match self {
-            Stage::Camera => "camera",
-            Stage::Features => "features",
-            Stage::Aspects => "aspects",
-            Stage::Learner => "learner",
-            Stage::Monitor => "monitor",
-            Stage::Actuator => "actuator",
-        }
-    }
-}
-
 /// Called around every stage call of the in-process loop (for example to time it). A hook sees
 /// the calls but not their data, so it cannot change a run.
 pub trait StageHook {
@@ -230,4 +206,64 @@ pub fn run_inproc_hooked<H: StageHook>(
         learner: learner.learner().clone(),
         bank: aspects.bank().clone(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cli::{LoopArgs, Mode};
+    use crate::config::RunSpec;
+
+    /// Records the stages it is called around.
+    struct Recorder(Vec<Stage>);
+
+    impl StageHook for Recorder {
+        fn stage<R>(&mut self, stage: Stage, call: impl FnOnce() -> R) -> R {
+            self.0.push(stage);
+            call()
+        }
+    }
+
+    /// The hook sees every stage call of every cycle in order (no actuator move on the final
+    /// DONE cycle) and changes nothing in the run.
+    #[test]
+    fn the_hook_sees_every_stage_call_in_order() {
+        let args = LoopArgs {
+            world: "room".into(),
+            threshold: 0.001,
+            max_actions: 6,
+            window: 10.0,
+            initial_reward: 1.0,
+            reading: "belief-weighted".into(),
+        };
+        let run = RunSpec::from_args(&args, "t".into(), "random", 3, Mode::Inproc, "sim", "sim")
+            .and_then(RunSpec::validate)
+            .expect("valid run");
+        let (camera, actuator) = drivers(&run).expect("drivers");
+        let mut hook = Recorder(Vec::new());
+        let hooked =
+            run_inproc_hooked(&run, camera, actuator, &mut |_| {}, &mut hook).expect("hooked run");
+        let plain = run_inproc(&run, &mut |_| {}).expect("plain run");
+        assert!(crate::experiment::same_trace(
+            hooked.monitor.rows(),
+            plain.monitor.rows()
+        ));
+        assert_eq!(hooked.learner, plain.learner);
+
+        let cycles = plain.monitor.rows().len() + 1;
+        let mut expected = Vec::new();
+        for k in 0..cycles {
+            expected.extend([
+                Stage::Camera,
+                Stage::Features,
+                Stage::Aspects,
+                Stage::Learner,
+                Stage::Monitor,
+            ]);
+            if k + 1 < cycles {
+                expected.push(Stage::Actuator);
+            }
+        }
+        assert_eq!(hook.0, expected);
+    }
 }
