@@ -1,13 +1,15 @@
 //! End-to-end tests of recording and replay through the `imsl` binary: a recorded run replayed
 //! with the replay camera and actuator reproduces trace.csv and atg.json exactly (in-process and
-//! across modes), and a learner that asks for other actions gets a divergence error.
+//! across modes), a learner that asks for other actions gets a divergence error that stops the
+//! process set at once (no restarts), and a paced replay camera ends the run at the end of its
+//! recording.
 
 mod support;
 
 use imsl_hw::mcap_io::{read_info, topics};
 use imsl_services::transport::leftover_files;
 use std::path::Path;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 use support::*;
 
 const WATCHDOG: Duration = Duration::from_secs(900);
@@ -167,6 +169,117 @@ fn processes_recording_replays_identically_in_both_modes() {
     );
     assert_same_run(&rec, &rep_proc);
     for r in [&r1, &r2] {
+        let files = leftover_files(r).expect("list leftovers");
+        assert!(files.is_empty(), "run {r} left files behind: {files:?}");
+    }
+}
+
+/// Asserts that a run failed with one error line naming the divergence (cycle, both actions)
+/// and that no service was restarted.
+fn assert_diverged(output: &std::process::Output) {
+    assert!(!output.status.success(), "a diverging replay must fail");
+    let err = String::from_utf8_lossy(&output.stderr);
+    let line = err
+        .lines()
+        .find(|l| l.starts_with("imsl: error:"))
+        .unwrap_or_else(|| panic!("no run error in: {err}"));
+    assert!(
+        line.contains("the actuator service stopped the run: replay of")
+            && line.contains("diverged at cycle 1:")
+            && line.contains("the learner asked for action")
+            && line.contains("the recording has action"),
+        "{err}"
+    );
+    assert!(
+        !err.contains("restarting it"),
+        "a divergence was restarted: {err}"
+    );
+}
+
+#[test]
+fn processes_divergence_and_paced_end_stop_the_run_at_once() {
+    let tmp = TempDir::new("replay-stop");
+    let file = tmp.path().join("run.mcap");
+    let record = vec!["--record".to_string(), file.display().to_string()];
+    ok(
+        &imsl_run(
+            &["--mode", "inproc", "--seed", "3", "--max-actions", "20"],
+            &tmp.path().join("rec"),
+            &record,
+        ),
+        "recording",
+    );
+    let cycles = read(&tmp.path().join("rec").join("trace.csv"))
+        .lines()
+        .count();
+
+    // Another seed: the learner asks for another action at cycle 1.
+    let run = run_name("div");
+    let started = Instant::now();
+    let div = imsl_run(
+        &["--mode", "processes", "--seed", "4", "--run", &run],
+        &tmp.path().join("div"),
+        &replay_args(&file),
+    );
+    assert_diverged(&div);
+    // The restart path took 80 s (20 restarts with backoff); stopping at once takes a few.
+    assert!(
+        started.elapsed() < Duration::from_secs(60),
+        "{:?}",
+        started.elapsed()
+    );
+    // The same run asked for more actions than recorded: the end of the recording also
+    // stops it at once.
+    let run2 = run_name("long");
+    let long = imsl_run(
+        &[
+            "--mode",
+            "processes",
+            "--seed",
+            "3",
+            "--max-actions",
+            "30",
+            "--run",
+            &run2,
+        ],
+        &tmp.path().join("long"),
+        &replay_args(&file),
+    );
+    assert!(!long.status.success(), "a replay past its end must fail");
+    let err = String::from_utf8_lossy(&long.stderr);
+    assert!(
+        err.contains(&format!(
+            "imsl: error: the actuator service stopped the run: {}: the recording has no \
+             command for cycle {} (it ends at cycle {})",
+            file.display(),
+            cycles - 1,
+            cycles - 2
+        )),
+        "{err}"
+    );
+    assert!(!err.contains("restarting it"), "{err}");
+
+    // A paced camera replay runs out of frames long before 1000 actions: in both modes the run
+    // ends there with the recording's end as its error, instead of retrying forever.
+    let paced = format!("replay:{}?pace=recorded", file.display());
+    let run3 = run_name("paced");
+    for (mode, extra) in [("inproc", vec![]), ("processes", vec!["--run", &run3])] {
+        let mut args = vec!["--mode", mode, "--max-actions", "1000", "--camera", &paced];
+        args.extend(extra);
+        let out = imsl_run(&args, &tmp.path().join(format!("paced-{mode}")), &[]);
+        assert!(
+            !out.status.success(),
+            "{mode}: a paced replay past its end must fail"
+        );
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains("the recording has no frame for cycle")
+                && err.contains(&format!("(it ends at cycle {})", cycles - 1)),
+            "{mode}: {err}"
+        );
+        assert!(!err.contains("restarting it"), "{mode}: {err}");
+    }
+    for r in [&run, &run2, &run3] {
         let files = leftover_files(r).expect("list leftovers");
         assert!(files.is_empty(), "run {r} left files behind: {files:?}");
     }

@@ -5,7 +5,9 @@
 //! cycle `k`. `replay:FILE?pace=recorded` plays the recording like a free-running camera: the
 //! recording starts at the first capture and runs in real time, and each capture returns the
 //! first frame recorded at or after the elapsed time (waiting for it), skipping the frames that
-//! went by meanwhile. The actuator always answers command `k` with the recorded pose of cycle
+//! went by meanwhile; once the stream has no more frames, every capture reports its end and
+//! [`ReplayCamera::end_signal`] says where (a run ends on it rather than retrying). The
+//! actuator always answers command `k` with the recorded pose of cycle
 //! `k + 1` and reports a divergence if the command differs from the recorded one.
 
 use crate::mcap_io::{
@@ -15,7 +17,7 @@ use imsl_common::driver::{ActuatorDriver, CameraDriver, DriverFault};
 use imsl_common::msg::{ActuatorState, Command, Fault, FrameHeader, NO_ACTION, Stamp, flags};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
 /// How a replayed camera paces its frames.
@@ -128,7 +130,21 @@ pub struct ReplayCamera {
     /// Wall time of the first capture and log time of the first frame (paced replay).
     clock: Option<(Instant, u64)>,
     first_log_time: u64,
+    /// Set when a paced stream has run out of frames.
+    end: EndSignal,
 }
+
+/// Where a paced replay ran out of frames: the first cycle without one, and the recorded
+/// cycle of the last frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct StreamEnd {
+    pub k: u64,
+    pub last: u64,
+}
+
+/// Shared with whoever must stop the run when a paced replay camera runs out of frames: empty
+/// until then.
+pub type EndSignal = Arc<OnceLock<StreamEnd>>;
 
 impl std::fmt::Debug for ReplayCamera {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -175,7 +191,14 @@ impl ReplayCamera {
             next: Some(first),
             pulled: None,
             clock: None,
+            end: EndSignal::default(),
         })
+    }
+
+    /// The signal a paced camera sets when its recording has no more frames (a lockstep
+    /// camera's end is known in advance from [`ReplayCamera::covers`] and does not set it).
+    pub fn end_signal(&self) -> EndSignal {
+        self.end.clone()
     }
 
     /// Frames in the recording.
@@ -263,6 +286,10 @@ impl ReplayCamera {
         let target = first.saturating_add(elapsed);
         loop {
             let Some(f) = self.pull()? else {
+                let _ = self.end.set(StreamEnd {
+                    k,
+                    last: self.last_k,
+                });
                 return Err(self.ended(k));
             };
             if f.log_time < target {

@@ -75,12 +75,9 @@ pub fn monitor(run: &Run) -> Monitor {
 /// `on_cycle` sees the progress after every cycle (for progress lines).
 pub fn run_inproc(run: &Run, on_cycle: &mut dyn FnMut(&Progress)) -> Result<RunResult> {
     let guard = crate::replay::ReplayGuard::for_run(run)?;
-    run_inproc_with(
-        run,
-        camera_driver(run)?,
-        guard.actuator_driver(run, None)?,
-        on_cycle,
-    )
+    let camera = guard.camera_driver(run)?;
+    let actuator = guard.actuator_driver(run, None)?;
+    run_guarded(run, &guard, camera, actuator, on_cycle)
 }
 
 /// [`run_inproc`] with the given drivers instead of the ones the run names (tests use it to
@@ -93,6 +90,18 @@ pub fn run_inproc_with(
     on_cycle: &mut dyn FnMut(&Progress),
 ) -> Result<RunResult> {
     let guard = crate::replay::ReplayGuard::for_run(run)?;
+    run_guarded(run, &guard, camera, actuator, on_cycle)
+}
+
+/// The loop of [`run_inproc_with`], checked by `guard` (which opened the camera, if it is a
+/// paced replay whose end it watches).
+fn run_guarded(
+    run: &Run,
+    guard: &crate::replay::ReplayGuard,
+    camera: Box<dyn CameraDriver>,
+    actuator: Box<dyn ActuatorDriver>,
+    on_cycle: &mut dyn FnMut(&Progress),
+) -> Result<RunResult> {
     let mut camera = CameraStage::new(camera);
     let mut features = FeatureStage::new(FeatureExtractor::new(run.features.clone()));
     let mut aspects = AspectStage::new(AspectBank::new(run.aspects.clone()));

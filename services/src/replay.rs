@@ -5,19 +5,23 @@
 //! alone would only make the learner skip a cycle. Both conditions are permanent, so the
 //! [`ReplayGuard`] checks each command and actuator state before the stage acts on it: the
 //! in-process loop stops with the error, and a service returns it from its receive (so it
-//! neither executes nor publishes anything for that cycle).
+//! neither executes nor publishes anything for that cycle). A paced replay camera's end is
+//! known only when it happens: the camera the guard opens ([`ReplayGuard::camera_driver`])
+//! signals it, and the guard's next check of an actuator state stops the run. The first such
+//! error is kept ([`ReplayGuard::fatal`]) so that a service can exit with it as a
+//! configuration error, which its supervisor does not restart.
 
 use crate::config::Run;
 use crate::ports::{Inbox, PortError};
 use anyhow::{Context, Result};
-use imsl_common::driver::{ActuatorDriver, DriverSpec};
+use imsl_common::driver::{ActuatorDriver, CameraDriver, DriverSpec};
 use imsl_common::msg::{ActuatorState, Command, PlainMessage, flags};
 use imsl_hw::mcap_io::{read_info, topics};
 use imsl_hw::replay::{
-    Pace, ReplayActuator, ReplayCamera, ReplayError, ReplayScript, ReplaySource,
+    EndSignal, Pace, ReplayActuator, ReplayCamera, ReplayError, ReplayScript, ReplaySource,
 };
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 /// Opens `--camera replay:FILE[?pace=...]`.
 pub fn open_camera(path: &Path) -> Result<ReplayCamera> {
@@ -32,6 +36,10 @@ pub struct ReplayGuard {
     frames: Option<(PathBuf, u64)>,
     /// A replay actuator's recorded commands.
     script: Option<Arc<ReplayScript>>,
+    /// A paced replay camera opened by [`ReplayGuard::camera_driver`]: its file and end signal.
+    paced: OnceLock<(PathBuf, EndSignal)>,
+    /// The first error a guarded inbox stopped on.
+    fatal: OnceLock<String>,
 }
 
 impl ReplayGuard {
@@ -63,9 +71,42 @@ impl ReplayGuard {
         }
     }
 
-    /// Whether the replay camera has a frame for the cycle of `state`.
+    /// The run's camera driver; a paced replay camera is watched for the end of its recording.
+    pub fn camera_driver(&self, run: &Run) -> Result<Box<dyn CameraDriver>> {
+        match &run.camera {
+            DriverSpec::Replay(path) => {
+                let camera = open_camera(path)?;
+                if camera.pace() == Pace::Recorded {
+                    let file = ReplaySource::parse(path)?.path;
+                    let _ = self.paced.set((file, camera.end_signal()));
+                }
+                Ok(Box::new(camera))
+            }
+            _ => crate::inproc::camera_driver(run),
+        }
+    }
+
+    /// The error a guarded inbox stopped on, if one did: the divergence or the end of a
+    /// recording, which no restart can cure.
+    pub fn fatal(&self) -> Option<&str> {
+        self.fatal.get().map(String::as_str)
+    }
+
+    /// Whether the replay camera has a frame for the cycle of `state` (for a paced camera:
+    /// whether its recording has not ended yet).
     pub fn check_state(&self, state: &ActuatorState) -> Result<(), ReplayError> {
         let k = state.stamp.k;
+        if let Some((path, signal)) = self.paced.get()
+            && let Some(end) = signal.get()
+            && !state.stamp.has(flags::DONE)
+        {
+            return Err(ReplayError::Ended {
+                path: path.clone(),
+                what: "frame",
+                k: end.k,
+                last: end.last,
+            });
+        }
         match &self.frames {
             Some((path, n)) if !state.stamp.has(flags::DONE) && k >= *n => {
                 Err(ReplayError::Ended {
@@ -115,6 +156,10 @@ impl<T: PlainMessage, I: Inbox<T>> Inbox<T> for GuardedInbox<'_, T, I> {
         let (guard, check) = (self.guard, self.check);
         self.inner
             .recv_with(|m| check(guard, m).map(|()| f(m)))?
-            .map_err(|e| PortError::Transport(e.to_string()))
+            .map_err(|e| {
+                let message = e.to_string();
+                let _ = guard.fatal.set(message.clone());
+                PortError::Transport(message)
+            })
     }
 }

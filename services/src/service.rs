@@ -6,7 +6,7 @@ use crate::cli::{NodeArgs, Service};
 use crate::clock::MonotonicClock;
 use crate::config::{Run, RunSpec};
 use crate::freerun::{Pacing, PollInbox, run_camera_free, run_features_free};
-use crate::inproc::{camera_driver, learner_stage};
+use crate::inproc::learner_stage;
 use crate::node::{
     Exit, NodeError, run_actuator, run_aspects, run_camera, run_features, run_learner,
 };
@@ -190,6 +190,19 @@ pub fn aspects_checkpoint(dir: &Path) -> Result<Option<AspectState>> {
     load_checkpoint(&dir.join(ASPECTS_CHECKPOINT), ASPECTS_KIND)
 }
 
+/// The file in a run folder where `service` leaves the error it exits with as a configuration
+/// error ([`crate::launch::EXIT_CONFIG`]), for its supervisor to report.
+pub fn fatal_file(dir: &Path, service: Service) -> PathBuf {
+    dir.join(format!("{}.fatal", service.name()))
+}
+
+/// Writes `message` (one line) to `service`'s [`fatal_file`]; the exit status says the rest
+/// if the folder is not writable.
+fn write_fatal(dir: &Path, service: Service, message: &str) {
+    let line = message.replace('\n', " ");
+    let _ = std::fs::write(fatal_file(dir, service), format!("{line}\n"));
+}
+
 /// Runs one service until the run is done or a signal stops it.
 pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
     let setup = crate::launch::NodeSetup::resolve(args)?;
@@ -197,6 +210,7 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
     // Before any thread or port exists, so everything the service creates inherits it.
     if let Err(e) = setup.apply_placement(&mut log) {
         log(&format!("error: {e}"));
+        write_fatal(&setup.dir, args.service, &format!("{e:#}"));
         return Ok(ExitCode::from(crate::launch::EXIT_CONFIG));
     }
     let mut run = setup.run;
@@ -227,7 +241,7 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
     let guard = crate::replay::ReplayGuard::for_run(&run)?;
     let result = match args.service {
         Service::Camera => {
-            let mut stage = CameraStage::new(camera_driver(&run)?);
+            let mut stage = CameraStage::new(guard.camera_driver(&run)?);
             let inbox = Timed::new(transport.subscriber::<ActuatorState>()?, &timing);
             let layout = stage.format().layout();
             let mut out = Timed::new(transport.frame_publisher_with(layout, frames)?, &timing);
@@ -318,6 +332,14 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
         Ok(Exit::Done) => Ok(ExitCode::SUCCESS),
         // A signal is a clean stop: the state of the last cycle is already checkpointed.
         Err(NodeError::Port(PortError::Interrupted)) => Ok(ExitCode::SUCCESS),
+        // A replay that diverged or ran out of its recording fails the same way on every
+        // restart: exit as a configuration error, leaving the message for the supervisor.
+        Err(_) if guard.fatal().is_some() => {
+            let message = guard.fatal().unwrap_or_default();
+            log(&format!("error: {message}"));
+            write_fatal(dir, args.service, message);
+            Ok(ExitCode::from(crate::launch::EXIT_CONFIG))
+        }
         Err(e) => Err(e).with_context(|| format!("service {}", args.service.name())),
     }
 }

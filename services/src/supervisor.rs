@@ -166,6 +166,14 @@ impl Children {
             let how = describe(status);
             slot.last_exit = Some(how.clone());
             if status.code() == Some(i32::from(EXIT_CONFIG)) {
+                // The service left its one-line error in the run folder (a replay divergence,
+                // the end of a recording, a placement that is not permitted).
+                let fatal = crate::service::fatal_file(&self.dir, slot.plan.service);
+                if let Ok(message) = std::fs::read_to_string(&fatal)
+                    && !message.trim().is_empty()
+                {
+                    bail!("the {name} service stopped the run: {}", message.trim());
+                }
                 bail!(
                     "the {name} service cannot run with its configuration ({how}; its error is above)"
                 );

@@ -189,6 +189,29 @@ fn paced_camera_follows_the_recorded_clock() {
 }
 
 #[test]
+fn paced_camera_signals_the_end_of_its_recording() {
+    let file = TempFile::new("paced-end");
+    record(&file.0, 3);
+    let spec = format!("{}?pace=recorded", file.0.display());
+    let mut cam = ReplayCamera::open(&ReplaySource::parse(Path::new(&spec)).unwrap()).unwrap();
+    let end = cam.end_signal();
+    let mut header = cam.format();
+    let mut payload = vec![0u8; header.layout().len()];
+    cam.capture(0, 0.0, &mut header, &mut payload).unwrap();
+    assert!(end.get().is_none());
+    // The three frames span 20 ms: after 50 ms the stream has none left.
+    std::thread::sleep(Duration::from_millis(50));
+    let e = cam.capture(1, 0.0, &mut header, &mut payload).unwrap_err();
+    assert_eq!(e.fault, Fault::Disconnected);
+    assert!(
+        e.message
+            .contains("no frame for cycle 1 (it ends at cycle 2)"),
+        "{e}"
+    );
+    assert_eq!(end.get(), Some(&StreamEnd { k: 1, last: 2 }));
+}
+
+#[test]
 fn replay_options_are_parsed_and_checked() {
     let p = ReplaySource::parse(Path::new("run.mcap")).unwrap();
     assert_eq!(
