@@ -182,3 +182,62 @@ fn a_ptu_unplugged_mid_run_is_reported_and_the_run_completes() {
     assert!(leftover_files(&run).expect("list leftovers").is_empty());
     sim.stop();
 }
+
+/// Debian's fakenect replay library (package libfreenect0.5).
+const FAKENECT: &str = "/usr/lib/x86_64-linux-gnu/fakenect/libfreenect.so.0.5";
+
+#[test]
+fn a_fakenect_dump_made_by_devsim_kinect_runs_through_the_five_processes() {
+    if !Path::new(FAKENECT).is_file() {
+        println!("skipped: {FAKENECT} is missing (apt-get install libfreenect0.5)");
+        return;
+    }
+    let tmp = TempDir::new("fakenect-run");
+    let dump = tmp.path().join("dump");
+    // Fakenect stops at the end of its dump, and each capture takes the next frame pair:
+    // enough frames for the actions and the cycles around them.
+    let made = run_to_end(
+        imsl()
+            .args(["devsim", "kinect"])
+            .arg(&dump)
+            .args(["--world", "room", "--frames", "24"]),
+        WATCHDOG,
+    );
+    assert!(
+        made.status.success(),
+        "devsim kinect: {}",
+        String::from_utf8_lossy(&made.stderr)
+    );
+    let said = String::from_utf8_lossy(&made.stdout);
+    assert!(
+        said.contains("fakenect dump of 24 frames of room"),
+        "{said}"
+    );
+    let index = read(&dump.join("INDEX.txt"));
+    assert_eq!(index.lines().count(), 48);
+
+    let out = tmp.path().join("out");
+    let run = run_name("fakenect");
+    let output = run_to_end(
+        imsl()
+            .args(["run", "--quiet", "--mode", "processes", "--run", &run])
+            .args(["--camera", "freenect", "--actuator", "sim"])
+            .args(["--max-actions", "12", "--out"])
+            .arg(&out)
+            .env("IMSL_FREENECT_LIBRARY", FAKENECT)
+            .env("FAKENECT_PATH", &dump),
+        WATCHDOG,
+    );
+    let err = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "fakenect run: {err}");
+    assert!(!err.contains("camera fault"), "{err}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&read(&out.join("summary.json"))).expect("summary.json");
+    // Every action was decided from beliefs of frames that came through the camera, features
+    // and aspect inference.
+    assert_eq!(summary["actions"], 12, "{summary}");
+    assert!(summary["aspects"].as_u64().unwrap_or(0) >= 1, "{summary}");
+    assert_eq!(summary["restarts"], 0, "{summary}");
+    let files = leftover_files(&run).expect("list leftovers");
+    assert!(files.is_empty(), "run {run} left files behind: {files:?}");
+}

@@ -174,6 +174,9 @@ pub enum DevsimDevice {
     Grbl,
     /// Dynamixel X-series servo (Protocol 2.0).
     Dynamixel,
+    /// Kinect v1: writes a fakenect dump of a rendered world into DIR (for Debian's fakenect
+    /// library and `--camera freenect`) and exits.
+    Kinect,
 }
 
 #[derive(Clone, Debug, Args)]
@@ -181,6 +184,17 @@ pub struct DevsimArgs {
     /// The device to simulate.
     #[arg(value_enum)]
     pub device: DevsimDevice,
+    /// The folder of the fakenect dump (kinect only).
+    pub dir: Option<PathBuf>,
+    /// The world the dump shows: room, turntable or a world file (kinect only).
+    #[arg(long, default_value = "room")]
+    pub world: String,
+    /// Frames in the dump, rendered at the world's actions in turn (kinect only).
+    #[arg(long, default_value_t = 60)]
+    pub frames: usize,
+    /// Seed of the rendering noise (kinect only).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
     /// Publish the port at this path (a symbolic link to the pseudo-terminal, kept across a
     /// simulated unplug); default a fresh temporary path.
     #[arg(long)]

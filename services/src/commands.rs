@@ -80,7 +80,21 @@ fn devsim(args: &DevsimArgs) -> Result<ExitCode> {
         DevsimDevice::Ptu => DeviceKind::Ptu,
         DevsimDevice::Grbl => DeviceKind::Grbl,
         DevsimDevice::Dynamixel => DeviceKind::Dynamixel,
+        DevsimDevice::Kinect => {
+            let Some(dir) = &args.dir else {
+                anyhow::bail!("imsl devsim kinect DIR: give the folder to write the dump to");
+            };
+            crate::devsim_kinect::command(dir, &args.world, args.frames, args.seed)?;
+            return Ok(ExitCode::SUCCESS);
+        }
     };
+    if let Some(dir) = &args.dir {
+        anyhow::bail!(
+            "imsl devsim {}: unexpected argument {} (a folder is for kinect only)",
+            kind.driver(),
+            dir.display()
+        );
+    }
     let mut schedule = Vec::new();
     for f in &args.faults {
         schedule.push((parse_timed_fault(f).context("--fault")?, f.clone()));

@@ -7,6 +7,7 @@ pub mod clock;
 pub mod commands;
 pub mod config;
 pub mod deploy;
+pub mod devsim_kinect;
 pub mod experiment;
 #[cfg(test)]
 mod fault_tests;

@@ -3,9 +3,14 @@
 //! its C library at run time, so every feature builds on any machine; a missing library or
 //! device is a clear error when the camera is opened.
 
+pub mod convert;
 #[cfg(feature = "freenect")]
 pub mod freenect;
 pub mod kinect;
+#[cfg(feature = "openni2")]
+pub mod openni2;
+#[cfg(feature = "realsense")]
+pub mod realsense;
 
 use imsl_common::driver::{CameraDriver, DriverFault, DriverSpec};
 use imsl_common::msg::Fault;
@@ -19,7 +24,15 @@ pub fn open_camera(spec: &DriverSpec) -> Result<Box<dyn CameraDriver>, DriverFau
         DriverSpec::Freenect { index } => Ok(Box::new(freenect::FreenectCamera::open(*index)?)),
         #[cfg(not(feature = "freenect"))]
         DriverSpec::Freenect { .. } => Err(not_built("freenect")),
+        #[cfg(feature = "openni2")]
+        DriverSpec::Openni2 { uri } => Ok(Box::new(openni2::Openni2Camera::open(uri.as_deref())?)),
+        #[cfg(not(feature = "openni2"))]
         DriverSpec::Openni2 { .. } => Err(not_built("openni2")),
+        #[cfg(feature = "realsense")]
+        DriverSpec::Realsense { serial } => Ok(Box::new(realsense::RealsenseCamera::open(
+            serial.as_deref(),
+        )?)),
+        #[cfg(not(feature = "realsense"))]
         DriverSpec::Realsense { .. } => Err(not_built("realsense")),
         other => Err(DriverFault::new(
             Fault::Device,
@@ -29,7 +42,7 @@ pub fn open_camera(spec: &DriverSpec) -> Result<Box<dyn CameraDriver>, DriverFau
 }
 
 /// The error for a camera whose cargo feature is not enabled in this build.
-#[allow(dead_code)]
+#[cfg(not(all(feature = "freenect", feature = "openni2", feature = "realsense")))]
 fn not_built(feature: &str) -> DriverFault {
     DriverFault::new(
         Fault::Device,
@@ -39,7 +52,7 @@ fn not_built(feature: &str) -> DriverFault {
 
 /// Loads the first shared library of `names` that loads; `env` names an environment variable
 /// that, when set, overrides the list with one path.
-#[allow(dead_code)]
+#[cfg(any(feature = "freenect", feature = "openni2", feature = "realsense"))]
 fn load_library(
     what: &str,
     env: &str,
