@@ -46,7 +46,10 @@ pub fn open_camera(spec: &DriverSpec) -> Result<Box<dyn CameraDriver>, DriverFau
 fn not_built(feature: &str) -> DriverFault {
     DriverFault::new(
         Fault::Device,
-        format!("this build has no {feature} support: rebuild with --features {feature}"),
+        format!(
+            "this build has no {feature} support: rebuild with --features imsl-hw/{feature} \
+             (on by default)"
+        ),
     )
 }
 
