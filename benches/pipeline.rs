@@ -54,6 +54,7 @@ fn loop_args() -> LoopArgs {
         window: 10.0,
         initial_reward: 1.0,
         reading: "belief-weighted".into(),
+        confirm_views: 3,
     }
 }
 

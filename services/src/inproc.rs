@@ -74,15 +74,18 @@ pub fn monitor(run: &Run) -> Monitor {
 ///
 /// `on_cycle` sees the progress after every cycle (for progress lines).
 pub fn run_inproc(run: &Run, on_cycle: &mut dyn FnMut(&Progress)) -> Result<RunResult> {
-    let (camera, actuator) = drivers(run)?;
-    run_inproc_with(run, camera, actuator, on_cycle)
+    let guard = crate::replay::ReplayGuard::for_run(run)?;
+    let camera = guard.camera_driver(run)?;
+    let actuator = guard.actuator_driver(run, None)?;
+    run_guarded(run, &guard, camera, actuator, on_cycle, &mut NoHook)
 }
 
-/// The camera and actuator drivers of a run, a replay actuator built from the recording the
-/// run's guard loads.
+/// The camera and actuator drivers of a run, opened through the run's replay guard (which
+/// loads the recording a replay actuator answers from). The timed loops use them; a paced
+/// replay's end is watched only by the guard [`run_inproc`] keeps.
 pub fn drivers(run: &Run) -> Result<(Box<dyn CameraDriver>, Box<dyn ActuatorDriver>)> {
     let guard = crate::replay::ReplayGuard::for_run(run)?;
-    Ok((camera_driver(run)?, guard.actuator_driver(run, None)?))
+    Ok((guard.camera_driver(run)?, guard.actuator_driver(run, None)?))
 }
 
 /// The stages of one control cycle, as a [`StageHook`] sees them, in the order they run.
@@ -142,6 +145,19 @@ pub fn run_inproc_hooked<H: StageHook>(
     hook: &mut H,
 ) -> Result<RunResult> {
     let guard = crate::replay::ReplayGuard::for_run(run)?;
+    run_guarded(run, &guard, camera, actuator, on_cycle, hook)
+}
+
+/// The loop of [`run_inproc_with`], checked by `guard` (which opened the camera, if it is a
+/// paced replay whose end it watches).
+fn run_guarded<H: StageHook>(
+    run: &Run,
+    guard: &crate::replay::ReplayGuard,
+    camera: Box<dyn CameraDriver>,
+    actuator: Box<dyn ActuatorDriver>,
+    on_cycle: &mut dyn FnMut(&Progress),
+    hook: &mut H,
+) -> Result<RunResult> {
     let mut camera = CameraStage::new(camera);
     let mut features = FeatureStage::new(FeatureExtractor::new(run.features.clone()));
     let mut aspects = AspectStage::new(AspectBank::new(run.aspects.clone()));
@@ -235,6 +251,7 @@ mod tests {
             window: 10.0,
             initial_reward: 1.0,
             reading: "belief-weighted".into(),
+            confirm_views: 3,
         };
         let run = RunSpec::from_args(&args, "t".into(), "random", 3, Mode::Inproc, "sim", "sim")
             .and_then(RunSpec::validate)
