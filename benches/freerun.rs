@@ -7,6 +7,11 @@
 //! capture time is feature extraction's input stamp of cycle k (the free camera stamps frames
 //! with their capture start) and the command time is the learner's publish stamp of cycle k,
 //! both on `CLOCK_MONOTONIC`. The goal checked and printed: p99 within 2x the median.
+//!
+//! The real-time cases start the same run from a launch file (`imsl launch`, `run.clock =
+//! "free"`) whose services run `SCHED_FIFO` at priority [`RT_PRIORITY`] (`[defaults]
+//! scheduling`), unpinned and pinned, under the same load; the load average is printed with
+//! each case, since other users of the machine load it too.
 
 use imsl_services::affinity::pin_to_cores;
 use imsl_services::timing::{Spread, TIMING_ENV, TimingLog, read_timing};
@@ -25,6 +30,8 @@ const WARMUP: u64 = 20;
 const FPS: &str = "30";
 /// Busy threads of the concurrent load.
 const LOAD_THREADS: usize = 2;
+/// `SCHED_FIFO` priority of the real-time cases.
+const RT_PRIORITY: u8 = 10;
 
 /// How the services are placed.
 #[derive(Clone, Copy)]
@@ -48,30 +55,56 @@ struct Case {
     label: &'static str,
     placement: Placement,
     load: Load,
+    /// The services run `SCHED_FIFO` (started from a launch file).
+    realtime: bool,
 }
 
-const CASES: [Case; 4] = [
+const CASES: [Case; 6] = [
     Case {
         label: "no load, unpinned (baseline)",
         placement: Placement::Unpinned,
         load: Load::None,
+        realtime: false,
     },
     Case {
         label: "load, unpinned",
         placement: Placement::Unpinned,
         load: Load::Anywhere,
+        realtime: false,
     },
     Case {
         label: "load, services pinned",
         placement: Placement::Pinned,
         load: Load::Anywhere,
+        realtime: false,
     },
     Case {
         label: "load on core 0, services pinned",
         placement: Placement::Pinned,
         load: Load::Core0,
+        realtime: false,
+    },
+    Case {
+        label: "load, unpinned, SCHED_FIFO",
+        placement: Placement::Unpinned,
+        load: Load::Anywhere,
+        realtime: true,
+    },
+    Case {
+        label: "load, pinned, SCHED_FIFO",
+        placement: Placement::Pinned,
+        load: Load::Anywhere,
+        realtime: true,
     },
 ];
+
+/// The 1-minute load average.
+fn loadavg() -> f64 {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse().ok())
+        .unwrap_or(f64::NAN)
+}
 
 /// Busy threads that spin until dropped.
 struct Busy {
@@ -120,11 +153,28 @@ fn run_case(root: &Path, i: usize, case: &Case, cores: usize) -> Res<(Vec<u64>, 
     let out = root.join(format!("case-{i}"));
     let run = format!("bench-free-{}-{i}", std::process::id());
     let mut cmd = Process::new(env!("CARGO_BIN_EXE_imsl"));
-    cmd.args(["run", "--quiet", "--world", "room", "--clock", "free"])
-        .args(["--fps", FPS, "--max-actions", &CYCLES.to_string()])
-        .args(["--run", &run, "--out"])
-        .arg(&out)
-        .env(TIMING_ENV, "1")
+    if case.realtime {
+        // The same run as `imsl run` below, from a launch file, every service SCHED_FIFO.
+        let file = root.join(format!("case-{i}.toml"));
+        std::fs::write(
+            &file,
+            format!(
+                "[run]\nworld = \"room\"\nmax_actions = {CYCLES}\nclock = \"free\"\n\
+                 fps = {FPS}\n[defaults]\n\
+                 scheduling = {{ policy = \"fifo\", priority = {RT_PRIORITY} }}\n"
+            ),
+        )?;
+        cmd.args(["launch", "--quiet"])
+            .arg(&file)
+            .args(["--run", &run, "--out"])
+            .arg(&out);
+    } else {
+        cmd.args(["run", "--quiet", "--world", "room", "--clock", "free"])
+            .args(["--fps", FPS, "--max-actions", &CYCLES.to_string()])
+            .args(["--run", &run, "--out"])
+            .arg(&out);
+    }
+    cmd.env(TIMING_ENV, "1")
         .stdin(Stdio::null())
         .stdout(Stdio::null());
     if matches!(case.placement, Placement::Pinned) {
@@ -143,7 +193,7 @@ fn run_case(root: &Path, i: usize, case: &Case, cores: usize) -> Res<(Vec<u64>, 
     let status = cmd.status()?;
     drop(busy);
     if !status.success() {
-        return Err(format!("imsl run --clock free failed: {status}").into());
+        return Err(format!("{}: the run failed: {status}", case.label).into());
     }
     let left = leftover_files(&run)?;
     if !left.is_empty() {
@@ -181,15 +231,17 @@ fn main() -> Res<()> {
     std::fs::create_dir_all(&root)?;
     let mut results = Vec::new();
     for (i, case) in CASES.iter().enumerate() {
+        let before = loadavg();
         let (latencies, cycle_ns) = run_case(&root, i, case, cores)?;
+        let load = (before + loadavg()) / 2.0;
         let s = Spread::of(&latencies).ok_or("no steady cycles")?;
         eprintln!(
-            "{:<34} median {:>7.2} ms  p99 {:>7.2} ms",
+            "{:<34} median {:>7.2} ms  p99 {:>7.2} ms  load average {load:.1}",
             case.label,
             ms(s.median_ns),
             ms(s.p99_ns)
         );
-        results.push((case.label, s, cycle_ns));
+        results.push((case.label, s, cycle_ns, load));
     }
     std::fs::remove_dir_all(&root)?;
     let base = results[0].1.median_ns.max(1) as f64;
@@ -200,20 +252,21 @@ fn main() -> Res<()> {
          {LOAD_THREADS} busy threads"
     );
     println!(
-        "{:<34} {:>10} {:>10} {:>9} {:>12} {:>10} {:>6}",
-        "case", "median ms", "p99 ms", "p99/med", "vs baseline", "cycle ms", "goal"
+        "{:<34} {:>10} {:>10} {:>9} {:>12} {:>10} {:>6} {:>9}",
+        "case", "median ms", "p99 ms", "p99/med", "vs baseline", "cycle ms", "goal", "load avg"
     );
-    for (label, s, cycle_ns) in &results {
+    for (label, s, cycle_ns, load) in &results {
         let ratio = s.p99_ns as f64 / s.median_ns.max(1) as f64;
         println!(
-            "{:<34} {:>10.2} {:>10.2} {:>8.1}x {:>11.2}x {:>10.1} {:>6}",
+            "{:<34} {:>10.2} {:>10.2} {:>8.1}x {:>11.2}x {:>10.1} {:>6} {:>9.1}",
             label,
             ms(s.median_ns),
             ms(s.p99_ns),
             ratio,
             s.median_ns as f64 / base,
             ms(*cycle_ns),
-            if ratio <= 2.0 { "met" } else { "missed" }
+            if ratio <= 2.0 { "met" } else { "missed" },
+            load
         );
     }
     Ok(())

@@ -5,6 +5,7 @@
 mod support;
 
 use imsl_services::transport::{cleanup_run, leftover_files};
+use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
@@ -330,32 +331,44 @@ fn a_stopped_service_misses_its_deadline_and_is_handled_by_its_policy() {
     live.stop();
 }
 
+/// The five services of launch file `file` started by hand, one by one, in pipeline order
+/// (any order works), with `env` in their environment.
+fn start_nodes(file: &Path, run: &str, env: &[(&str, &str)]) -> Vec<(String, Child)> {
+    SERVICES
+        .iter()
+        .map(|s| (s.to_string(), start_node(file, run, s, env)))
+        .collect()
+}
+
+const SERVICES: [&str; 5] = [
+    "camera",
+    "feature-extraction",
+    "aspect-inference",
+    "learner",
+    "actuator",
+];
+
+fn start_node(file: &Path, run: &str, service: &str, env: &[(&str, &str)]) -> Child {
+    let mut cmd = imsl();
+    cmd.args(["node", service, "--run", run, "--launch"])
+        .arg(file)
+        .envs(env.iter().copied())
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit());
+    cmd.spawn().expect("start a service")
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&read(&dir.join("summary.json"))).expect("summary.json is JSON")
+}
+
 #[test]
-fn services_started_on_their_own_join_one_run() {
+fn services_started_on_their_own_join_one_run_and_write_the_outputs() {
     let tmp = TempDir::new("own");
     let run = run_name("own");
-    let file = launch_file(tmp.path(), &run, 30, "");
-    // Started one by one, by hand, in pipeline order (any order works).
-    let mut children: Vec<(String, Child)> = [
-        "camera",
-        "feature-extraction",
-        "aspect-inference",
-        "learner",
-        "actuator",
-    ]
-    .iter()
-    .map(|s| {
-        let child = imsl()
-            .args(["node", s, "--run", &run, "--launch"])
-            .arg(&file)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("start a service");
-        (s.to_string(), child)
-    })
-    .collect();
+    let file = launch_file(tmp.path(), &run, 30, "seed = 3\n");
+    let mut children = start_nodes(&file, &run, &[]);
     // Without a supervisor, status lists the live processes of the run.
     let (ok, out, err) = stdout_of(&["status", "--run", &run]);
     let finished_already = !ok && err.contains("no live process");
@@ -375,6 +388,202 @@ fn services_started_on_their_own_join_one_run() {
     cleanup_run(&run).expect("clean up the run");
     let files = leftover_files(&run).expect("list leftovers");
     assert!(files.is_empty(), "run {run} left {files:?}");
+
+    // The learner wrote the run's outputs, the same as the in-process run with that seed.
+    let out = tmp.path().join("out");
+    let inproc = tmp.path().join("inproc");
+    let (ok, _, err) = stdout_of(&[
+        "run",
+        "--mode",
+        "inproc",
+        "--world",
+        "room",
+        "--seed",
+        "3",
+        "--threshold",
+        "1e-9",
+        "--max-actions",
+        "30",
+        "--out",
+        inproc.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let (got, want) = (summary(&out), summary(&inproc));
+    for field in [
+        "strategy",
+        "world",
+        "seed",
+        "threshold",
+        "actions",
+        "habituated",
+        "aspects",
+        "m1",
+        "tv_mean",
+        "tv_max",
+    ] {
+        assert!(
+            got.get(field).is_some(),
+            "summary.json lacks {field}: {got}"
+        );
+        assert_eq!(got[field], want[field], "summary.json {field}");
+    }
+    assert_eq!(got["actions"], 30);
+    assert_eq!(got["mode"], "processes");
+    for file in ["trace.csv", "atg.json", "atg.dot"] {
+        assert_eq!(
+            read(&out.join(file)),
+            read(&inproc.join(file)),
+            "{file} differs from the in-process run"
+        );
+    }
+    let header = read(&out.join("trace.csv"));
+    assert!(header.starts_with("k,action,theta,aspects,m1,"), "{header}");
+    let png = std::fs::read(out.join("metrics.png")).expect("metrics.png");
+    assert!(png.starts_with(b"\x89PNG"), "metrics.png is a PNG");
+    // Each file was renamed into place: no temporary is left.
+    let names: Vec<String> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(
+        names.iter().all(|n| !n.contains("tmp")),
+        "temporary files left: {names:?}"
+    );
+}
+
+/// The trace rows' cycles and the summary's action count.
+fn trace_ks(out: &Path) -> (Vec<u64>, u64) {
+    let trace = read(&out.join("trace.csv"));
+    let ks = trace
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect();
+    (ks, summary(out)["actions"].as_u64().unwrap())
+}
+
+/// The datagrams a fake service manager receives on `socket` within `patience`, until `enough`
+/// holds for them.
+fn notifications(
+    socket: &UnixDatagram,
+    got: &mut Vec<String>,
+    what: &str,
+    enough: impl Fn(&[String]) -> bool,
+) {
+    let start = Instant::now();
+    let mut buf = vec![0u8; 4096];
+    socket
+        .set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    while !enough(got) {
+        assert!(
+            start.elapsed() < PATIENCE,
+            "no {what} among the notifications {got:#?}"
+        );
+        if let Ok(n) = socket.recv(&mut buf) {
+            got.push(String::from_utf8_lossy(&buf[..n]).into_owned());
+        }
+    }
+}
+
+/// A fake service manager's notification socket for run `run`: its `$NOTIFY_SOCKET` name
+/// (abstract) and the bound socket.
+fn notify_socket(run: &str) -> (String, UnixDatagram) {
+    use std::os::linux::net::SocketAddrExt as _;
+    let name = format!("@imsl-test-notify-{run}");
+    let addr = std::os::unix::net::SocketAddr::from_abstract_name(&name.as_bytes()[1..])
+        .expect("an abstract name");
+    let socket = UnixDatagram::bind_addr(&addr).expect("bind the notification socket");
+    (name, socket)
+}
+
+fn from<'a>(got: &'a [String], service: &str, state: &str) -> Vec<&'a String> {
+    let status = format!("STATUS={service}:");
+    got.iter()
+        .filter(|m| m.lines().any(|l| l == state) && m.contains(&status))
+        .collect()
+}
+
+#[test]
+fn a_stopped_learner_writes_everything_it_learned_and_a_restarted_one_continues() {
+    let tmp = TempDir::new("term");
+    let run = run_name("term");
+    let file = launch_file(tmp.path(), &run, 1_000_000, "");
+    // A fake service manager: the services notify it as systemd's would be (abstract socket,
+    // a 400 ms watchdog).
+    let (name, socket) = notify_socket(&run);
+    let env = [
+        ("NOTIFY_SOCKET", name.as_str()),
+        ("WATCHDOG_USEC", "400000"),
+    ];
+    let mut children = start_nodes(&file, &run, &env);
+    let mut got = Vec::new();
+    notifications(&socket, &mut got, "READY=1 from every service", |got| {
+        SERVICES.iter().all(|s| !from(got, s, "READY=1").is_empty())
+    });
+    notifications(&socket, &mut got, "learner keep-alives", |got| {
+        from(got, "learner", "WATCHDOG=1").len() >= 3
+    });
+    let alive = from(&got, "learner", "WATCHDOG=1");
+    assert!(
+        alive.iter().any(|m| m.contains(" aspects, M1 ")),
+        "the learner's status names aspects and M1: {alive:#?}"
+    );
+    let dir = tmp.path().join("out/.imsl");
+    let out = tmp.path().join("out");
+    let actions = || {
+        imsl_services::service::learner_checkpoint(&dir)
+            .ok()
+            .flatten()
+            .map_or(0, |s| s.learner.actions_taken())
+    };
+    let wait_actions = |n: u64| {
+        let start = Instant::now();
+        while actions() < n {
+            assert!(
+                start.elapsed() < PATIENCE,
+                "the run did not reach {n} actions"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    };
+    wait_actions(10);
+    // systemd stops the learner's unit with SIGTERM: the outputs hold every action taken.
+    let learner = children.iter().position(|(n, _)| n == "learner").unwrap();
+    signal(children[learner].1.id(), "TERM");
+    let status = wait_with_watchdog(&mut children[learner].1, WATCHDOG);
+    assert!(status.success(), "the learner ended with {status}");
+    notifications(&socket, &mut got, "STOPPING=1 from the learner", |got| {
+        !from(got, "learner", "STOPPING=1").is_empty()
+    });
+    let taken = actions();
+    let (ks, n) = trace_ks(&out);
+    assert_eq!(n, taken, "summary.json after SIGTERM");
+    assert_eq!(
+        ks,
+        (0..taken).collect::<Vec<_>>(),
+        "trace.csv after SIGTERM"
+    );
+
+    // Restarted, it resumes the trace from its journal; stopped again, nothing is missing.
+    children[learner].1 = start_node(&file, &run, "learner", &[]);
+    wait_actions(taken + 10);
+    for (_, child) in &mut children {
+        signal(child.id(), "TERM");
+    }
+    for (name, child) in &mut children {
+        let status = wait_with_watchdog(child, WATCHDOG);
+        assert!(status.success(), "{name} ended with {status}");
+    }
+    let taken = actions();
+    let (ks, n) = trace_ks(&out);
+    assert_eq!(n, taken);
+    assert_eq!(
+        ks,
+        (0..taken).collect::<Vec<_>>(),
+        "trace.csv after the restart"
+    );
+    cleanup_run(&run).expect("clean up the run");
 }
 
 #[test]
@@ -428,4 +637,95 @@ fn invalid_launch_files_fail_with_the_key_and_the_file() {
     std::fs::write(&file, "[run]\nworld = \"room\"\n").unwrap();
     let (ok, _, err) = stdout_of(&["node", "camera", "--launch", file.to_str().unwrap()]);
     assert!(!ok && err.contains("--run NAME"), "{err}");
+}
+
+/// `imsl node learner` of a run in `dir` with `sched`, started without the right to real-time
+/// priority (CAP_SYS_NICE dropped from the bounding set, RLIMIT_RTPRIO 0), stderr piped.
+fn start_unprivileged(file: &Path, run: &str, sched: &str, notify: &str) -> Child {
+    use std::os::unix::process::CommandExt as _;
+    let mut cmd = imsl();
+    cmd.args([
+        "node", "learner", "--run", run, "--sched", sched, "--launch",
+    ])
+    .arg(file)
+    .env("NOTIFY_SOCKET", notify)
+    .stdin(Stdio::null())
+    .stdout(Stdio::null())
+    .stderr(Stdio::piped());
+    // SAFETY: between fork and exec, only setrlimit and prctl (async-signal-safe) are called.
+    unsafe {
+        cmd.pre_exec(|| {
+            let none = libc::rlimit {
+                rlim_cur: 0,
+                rlim_max: 0,
+            };
+            if libc::setrlimit(libc::RLIMIT_RTPRIO, &none) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            // Fails without CAP_SETPCAP, where CAP_SYS_NICE is not held anyway.
+            const CAP_SYS_NICE: libc::c_ulong = 23;
+            libc::prctl(libc::PR_CAPBSET_DROP, CAP_SYS_NICE, 0, 0, 0);
+            Ok(())
+        });
+    }
+    cmd.spawn().expect("start the learner")
+}
+
+/// The scheduling policy of process `pid` (field 41 of /proc/PID/stat).
+fn policy_of(pid: u32) -> u32 {
+    let stat = read(Path::new(&format!("/proc/{pid}/stat")));
+    let after = stat.rsplit_once(')').expect("a stat line").1;
+    // Fields after the command name start at field 3.
+    after
+        .split_whitespace()
+        .nth(41 - 3)
+        .unwrap()
+        .parse()
+        .unwrap()
+}
+
+#[test]
+fn a_refused_real_time_priority_is_one_line_and_the_service_runs_on() {
+    use std::io::BufRead as _;
+    let tmp = TempDir::new("rt");
+    let run = run_name("rt");
+    let file = launch_file(tmp.path(), &run, 10, "");
+    let (name, socket) = notify_socket(&run);
+    let mut child = start_unprivileged(&file, &run, "fifo:10", &name);
+    let mut lines = std::io::BufReader::new(child.stderr.take().unwrap()).lines();
+    let line = lines
+        .next()
+        .expect("a line on stderr")
+        .expect("readable stderr");
+    assert!(
+        line.starts_with("imsl learner: SCHED_FIFO priority 10 not permitted")
+            && line.contains("continuing with the default scheduler"),
+        "{line}"
+    );
+    // It goes on to build its ports and runs at normal priority.
+    notifications(&socket, &mut Vec::new(), "READY=1", |got| {
+        !from(got, "learner", "READY=1").is_empty()
+    });
+    assert!(child.try_wait().unwrap().is_none(), "the learner stopped");
+    assert_eq!(policy_of(child.id()), libc::SCHED_OTHER as u32);
+    signal(child.id(), "TERM");
+    let status = wait_with_watchdog(&mut child, WATCHDOG);
+    assert!(status.success(), "the learner ended with {status}");
+    let rest: Vec<String> = lines.map_while(Result::ok).collect();
+    assert!(
+        rest.iter().all(|l| !l.contains("SCHED_FIFO")),
+        "the refusal is said once: {rest:?}"
+    );
+
+    // Required: the service refuses to run, with the configuration exit status.
+    let mut child = start_unprivileged(&file, &run, "fifo:10:required", &name);
+    let status = wait_with_watchdog(&mut child, WATCHDOG);
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    assert_eq!(status.code(), Some(78), "{err}");
+    assert!(
+        err.trim().lines().count() == 1 && err.contains("required but not permitted"),
+        "{err}"
+    );
+    let _ = cleanup_run(&run);
 }

@@ -475,6 +475,11 @@ pub struct NodeArgs {
     /// Real-time scheduling (`fifo:20`, `rr:5:required`), overriding the launch file.
     #[arg(long)]
     pub sched: Option<String>,
+    /// Where the learner writes the run's outputs (summary.json, trace.csv, atg.json, atg.dot,
+    /// metrics.png), overriding the launch file's `run.out`. With --dir and no --launch the
+    /// learner writes none unless this is given (a supervisor writes them).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
 }
 
 #[derive(Clone, Debug, Args)]

@@ -3,7 +3,10 @@
 //! from the launch file) plus `imsl-<run>.target` that pulls them all in.
 
 use crate::cli::Service;
+use crate::freerun::ClockSpec;
+use crate::health::producer;
 use crate::launch::{EXIT_CONFIG, Launch, Restart};
+use imsl_common::msg::Topic;
 use std::fmt::Write;
 use std::path::Path;
 
@@ -22,6 +25,14 @@ pub fn target_name(run: &str) -> String {
 /// The unit name of `service` in run `run`.
 pub fn unit_name(run: &str, service: Service) -> String {
     format!("imsl-{run}-{}.service", service.name())
+}
+
+/// The topic `service` publishes.
+pub fn output_topic(service: Service) -> Topic {
+    Topic::ALL
+        .into_iter()
+        .find(|&t| producer(t) == service)
+        .unwrap_or(Topic::Command)
 }
 
 /// Formats a duration for systemd (`250ms`).
@@ -51,6 +62,12 @@ pub fn systemd_units(
         let plan = launch.plan(service);
         let name = unit_name(run, service);
         let mut t = header(&name);
+        // The service reads its clock from the launch file; stated here for the reader.
+        let clock = match launch.clock {
+            ClockSpec::Lockstep => "lockstep".to_string(),
+            ClockSpec::Free { fps } => format!("free-running camera at {fps} fps"),
+        };
+        let _ = writeln!(t, "# Clock (run.clock, run.fps): {clock}.");
         let _ = writeln!(t, "[Unit]");
         let _ = writeln!(t, "Description=imsl run {run}: {} service", service.name());
         let _ = writeln!(t, "PartOf={target}");
@@ -61,7 +78,15 @@ pub fn systemd_units(
             let _ = writeln!(t, "StartLimitBurst={}", b.max_restarts + 1);
         }
         let _ = writeln!(t, "\n[Service]");
-        let _ = writeln!(t, "Type=exec");
+        // The service sends READY=1 once its ports exist and WATCHDOG=1 from its receive loop
+        // (see sd_notify.rs); a loop silent for its output topic's deadline is hung.
+        let _ = writeln!(t, "Type=notify");
+        let _ = writeln!(t, "NotifyAccess=main");
+        let _ = writeln!(
+            t,
+            "WatchdogSec={}",
+            span(launch.health.deadline(output_topic(service)))
+        );
         let _ = writeln!(
             t,
             "ExecStart={} node {} --run {run} --launch {}",
@@ -213,6 +238,8 @@ mod tests {
             "CPUSchedulingPolicy=rr",
             "CPUSchedulingPriority=7",
             "RestartPreventExitStatus=78",
+            "Type=notify",
+            "WatchdogSec=10000ms",
         ] {
             assert!(
                 learner.lines().any(|l| l == line),

@@ -105,6 +105,27 @@ struct RunToml {
     window: Option<f64>,
     initial_reward: Option<f64>,
     out: Option<PathBuf>,
+    clock: Option<ClockToml>,
+    fps: Option<f64>,
+}
+
+/// `run.clock`: as `imsl run --clock`.
+#[derive(Clone, Copy, Debug, Deserialize)]
+#[serde(rename_all = "lowercase")]
+enum ClockToml {
+    Auto,
+    Lockstep,
+    Free,
+}
+
+impl From<ClockToml> for ClockArg {
+    fn from(c: ClockToml) -> ClockArg {
+        match c {
+            ClockToml::Auto => ClockArg::Auto,
+            ClockToml::Lockstep => ClockArg::Lockstep,
+            ClockToml::Free => ClockArg::Free,
+        }
+    }
 }
 
 /// Settings every service may have (`[defaults]` and each `[services.X]`).
@@ -372,14 +393,14 @@ pub struct Launch {
     /// Indexed like [`Service::ALL`].
     pub services: [ServicePlan; 5],
     pub health: Health,
-    /// Lockstep, or free-running for a hardware camera (`imsl run --clock`; a launch file
-    /// always uses `auto` at [`FILE_FPS`]).
+    /// Lockstep, or free-running (`imsl run --clock/--fps`, a launch file's `run.clock` and
+    /// `run.fps`; default `auto` at [`FILE_FPS`]).
     pub clock: ClockSpec,
     /// `imsl run --record FILE.mcap`: where the supervisor records every topic, if anywhere.
     pub record: Option<PathBuf>,
 }
 
-/// The frame rate of a free-running camera started from a launch file.
+/// The frame rate of a free-running camera started from a launch file without `run.fps`.
 pub const FILE_FPS: f64 = 30.0;
 
 /// The clock `auto` picks for camera driver `camera` in the process set.
@@ -530,10 +551,13 @@ impl Launch {
     }
 }
 
-/// What `imsl node` runs: the validated run, its run folder, and the placement of the service.
+/// What `imsl node` runs: the validated run, its run folder, where the learner writes the run's
+/// outputs (if it does), and the placement of the service.
 pub struct NodeSetup {
     pub run: Run,
     pub dir: PathBuf,
+    /// `--out`, else the launch file's `run.out`; `None` for a supervised service.
+    pub out: Option<PathBuf>,
     pub affinity: Option<CpuSet>,
     pub scheduling: Option<Scheduling>,
 }
@@ -544,7 +568,7 @@ impl NodeSetup {
     /// without, from `--dir DIR/run.json` (whose name `--run` must match if given).
     pub fn resolve(args: &crate::cli::NodeArgs) -> anyhow::Result<NodeSetup> {
         use anyhow::{Context, bail};
-        let (run, dir, mut affinity, mut scheduling) = match &args.launch {
+        let (run, dir, out, mut affinity, mut scheduling) = match &args.launch {
             Some(file) => {
                 let launch = Launch::load(file)?;
                 let Some(name) = launch.run_name(args.run.as_deref()) else {
@@ -558,7 +582,8 @@ impl NodeSetup {
                 std::fs::create_dir_all(&dir)
                     .with_context(|| format!("creating the run folder {}", dir.display()))?;
                 let plan = launch.plan(args.service);
-                (run, dir, plan.affinity.clone(), plan.scheduling)
+                let out = args.out.clone().unwrap_or_else(|| launch.out.clone());
+                (run, dir, Some(out), plan.affinity.clone(), plan.scheduling)
             }
             None => {
                 let Some(dir) = args.dir.clone() else {
@@ -574,7 +599,7 @@ impl NodeSetup {
                         run.spec.run
                     );
                 }
-                (run, dir, None, None)
+                (run, dir, args.out.clone(), None, None)
             }
         };
         if let Some(cpus) = &args.cpus {
@@ -586,6 +611,7 @@ impl NodeSetup {
         Ok(NodeSetup {
             run,
             dir,
+            out,
             affinity,
             scheduling,
         })
@@ -738,7 +764,22 @@ impl Validator<'_> {
             Err(_) => unreachable!("one plan per service"),
         };
         let health = self.health(file.health)?;
-        let clock = auto_clock(&camera, FILE_FPS, ClockArg::Auto);
+        let fps = match run.fps {
+            None => FILE_FPS,
+            Some(fps) if fps.is_finite() && fps > 0.0 && fps <= crate::freerun::MAX_FPS => fps,
+            Some(fps) => {
+                return Err(self.invalid(
+                    "run.fps",
+                    fps,
+                    &format!(
+                        "a frame rate in (0, {}] frames per second",
+                        crate::freerun::MAX_FPS
+                    ),
+                ));
+            }
+        };
+        let clock_arg = run.clock.map_or(ClockArg::Auto, ClockArg::from);
+        let clock = auto_clock(&camera, fps, clock_arg);
         Ok(Launch {
             origin: self.origin.to_string(),
             name,
@@ -1103,6 +1144,12 @@ mod tests {
                 "health.deadlines.frames",
             ),
             ("[health.deadlines]\nframe = 0", "health.deadlines.frame"),
+            ("[run]\nclock = \"fast\"", "run.clock"),
+            ("[run]\nclock = 1", "run.clock"),
+            ("[run]\nfps = 0.0", "run.fps"),
+            ("[run]\nfps = -3.0", "run.fps"),
+            ("[run]\nfps = 5000.0", "run.fps"),
+            ("[run]\nfps = \"fast\"", "run.fps"),
         ];
         let wrong: Vec<String> = cases
             .iter()
@@ -1112,6 +1159,39 @@ mod tests {
             })
             .collect();
         assert!(wrong.is_empty(), "{wrong:#?}");
+    }
+
+    #[test]
+    fn clock_and_fps_mean_what_imsl_run_clock_and_fps_mean() {
+        let clock = |text: &str| parse(text).unwrap().clock;
+        assert_eq!(clock(""), ClockSpec::Lockstep);
+        assert_eq!(clock("[run]\nclock = \"auto\""), ClockSpec::Lockstep);
+        assert_eq!(
+            clock("[run]\nclock = \"lockstep\"\nfps = 60.0"),
+            ClockSpec::Lockstep
+        );
+        assert_eq!(
+            clock("[run]\nclock = \"free\""),
+            ClockSpec::Free { fps: FILE_FPS }
+        );
+        assert_eq!(
+            clock("[run]\nclock = \"free\"\nfps = 60"),
+            ClockSpec::Free { fps: 60.0 }
+        );
+        // `auto` is free-running with a hardware camera, as with `imsl run`.
+        assert_eq!(
+            clock("[run]\nfps = 15\n[services.camera]\ndriver = \"freenect\""),
+            ClockSpec::Free { fps: 15.0 }
+        );
+        // The clock reaches the run every service of the file validates (`imsl node`).
+        let l = parse("[run]\nclock = \"free\"\nfps = 20").unwrap();
+        let run = l.run("clock-test").unwrap();
+        assert_eq!(
+            run.pacing,
+            crate::freerun::Pacing::Free {
+                period_ns: 50_000_000
+            }
+        );
     }
 
     #[test]

@@ -145,12 +145,14 @@ pub fn run_aspects(
     }
 }
 
-/// Learner: belief in, command out; checkpoints its state after every new cycle.
+/// Learner: belief in, command out; after every new cycle, before the command is published,
+/// `save` gets the learner's state with the belief and the command decided from it (to
+/// checkpoint them).
 pub fn run_learner(
     stage: &mut LearnerStage,
     inbox: &mut impl Inbox<Belief>,
     out: &mut impl Outbox<Command>,
-    save: &mut dyn FnMut(&LearnerState) -> Result<(), String>,
+    save: &mut dyn FnMut(&LearnerState, &Belief, &Command) -> Result<(), String>,
 ) -> Result<Exit, NodeError> {
     if let Some(last) = stage.last_command() {
         out.publish_with(|c| *c = last)?;
@@ -162,7 +164,7 @@ pub fn run_learner(
             }
             match stage.step(b)? {
                 Some((command, _)) => {
-                    save(stage.state()).map_err(NodeError::Checkpoint)?;
+                    save(stage.state(), b, &command).map_err(NodeError::Checkpoint)?;
                     Ok(Some(Some(command)))
                 }
                 // A duplicate of a belief already answered is dropped.
@@ -286,9 +288,12 @@ mod tests {
                 )
                 .unwrap()
             });
-            run_learner(&mut learner, &mut belief_in, &mut command_out, &mut |_| {
-                Ok(())
-            })
+            run_learner(
+                &mut learner,
+                &mut belief_in,
+                &mut command_out,
+                &mut |_, _, _| Ok(()),
+            )
             .unwrap();
             command_out.sent.clone()
         });

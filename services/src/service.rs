@@ -10,6 +10,7 @@ use crate::inproc::{camera_driver, learner_stage};
 use crate::node::{
     Exit, NodeError, run_actuator, run_aspects, run_camera, run_features, run_learner,
 };
+use crate::node_outputs::NodeOutputs;
 use crate::ports::{FrameInbox, FrameOutbox, Inbox, Outbox, PortError};
 use crate::timing::{Timing, TimingLog};
 use crate::transport::{
@@ -77,10 +78,14 @@ impl<P> Timed<P> {
 impl<T: Message> Inbox<T> for Timed<Subscriber<T>> {
     fn recv_with<R>(&mut self, f: impl FnOnce(&T) -> R) -> Result<R, PortError> {
         loop {
-            if let Some(sample) = self.port.recv(None).map_err(port_error)? {
+            // Under a systemd watchdog the wait wakes in time for the next keep-alive.
+            let wake = crate::sd_notify::wake_interval();
+            if let Some(sample) = self.port.recv(wake).map_err(port_error)? {
                 self.timing.received(sample.stamp());
+                crate::sd_notify::tick(Some(sample.stamp().k));
                 return Ok(f(&sample));
             }
+            crate::sd_notify::tick(None);
         }
     }
 }
@@ -97,6 +102,7 @@ impl<T: Message> PollInbox<T> for Timed<Subscriber<T>> {
             self.port.recv(Some(timeout))
         }
         .map_err(port_error)?;
+        crate::sd_notify::tick(sample.as_ref().map(|s| s.stamp().k));
         Ok(sample.map(|sample| {
             self.timing.received(sample.stamp());
             f(&sample)
@@ -119,10 +125,13 @@ impl<T: Message + Default> Outbox<T> for Timed<Publisher<T>> {
 impl FrameInbox for Timed<FrameSubscriber> {
     fn recv_frame<R>(&mut self, f: impl FnOnce(&FrameHeader, &[u8]) -> R) -> Result<R, PortError> {
         loop {
-            if let Some(sample) = self.port.recv(None).map_err(port_error)? {
+            let wake = crate::sd_notify::wake_interval();
+            if let Some(sample) = self.port.recv(wake).map_err(port_error)? {
                 self.timing.received(&sample.header().stamp);
+                crate::sd_notify::tick(Some(sample.header().stamp.k));
                 return Ok(f(sample.header(), sample.payload()));
             }
+            crate::sd_notify::tick(None);
         }
     }
 }
@@ -199,6 +208,10 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
         log(&format!("error: {e}"));
         return Ok(ExitCode::from(crate::launch::EXIT_CONFIG));
     }
+    // A bad NOTIFY_SOCKET costs the notifications, not the service.
+    if let Err(e) = crate::sd_notify::init(args.service.name()) {
+        log(&format!("sd_notify disabled: {e}"));
+    }
     let mut run = setup.run;
     if let Some(driver) = &args.driver {
         let spec = imsl_common::driver::DriverSpec::parse(driver).context("--driver")?;
@@ -231,6 +244,7 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
             let inbox = Timed::new(transport.subscriber::<ActuatorState>()?, &timing);
             let layout = stage.format().layout();
             let mut out = Timed::new(transport.frame_publisher_with(layout, frames)?, &timing);
+            crate::sd_notify::ready();
             match run.pacing {
                 Pacing::Lockstep => {
                     let mut inbox =
@@ -256,6 +270,7 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
             let mut stage = FeatureStage::new(FeatureExtractor::new(run.features.clone()));
             let mut inbox = Timed::new(transport.frame_subscriber_with(frames)?, &timing);
             let mut out = Timed::new(transport.publisher::<FeatureSet>()?, &timing);
+            crate::sd_notify::ready();
             match run.pacing {
                 Pacing::Lockstep => run_features(&mut stage, &mut inbox, &mut out),
                 Pacing::Free { .. } => {
@@ -271,6 +286,7 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
             };
             let mut inbox = Timed::new(transport.subscriber::<FeatureSet>()?, &timing);
             let mut out = Timed::new(transport.publisher::<Belief>()?, &timing);
+            crate::sd_notify::ready();
             run_aspects(
                 &mut stage,
                 &mut inbox,
@@ -280,18 +296,58 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
         }
         Service::Learner => {
             let path = dir.join(LEARNER_CHECKPOINT);
-            let mut stage = match learner_checkpoint(dir)? {
+            let resumed = learner_checkpoint(dir)?;
+            // Without a supervisor the learner writes the run's outputs itself.
+            let mut outputs = match &setup.out {
+                Some(out) => Some(NodeOutputs::open(&run, dir, out, resumed.as_ref())?),
+                None => None,
+            };
+            let mut stage = match resumed {
                 Some(state) => LearnerStage::from_state(state),
                 None => learner_stage(&run)?,
             };
             let mut inbox = Timed::new(transport.subscriber::<Belief>()?, &timing);
             let mut out = Timed::new(transport.publisher::<Command>()?, &timing);
-            run_learner(
+            crate::sd_notify::ready();
+            let mut checkpoint = saver(path, LEARNER_KIND);
+            let result = run_learner(
                 &mut stage,
                 &mut inbox,
                 &mut out,
-                &mut saver(path, LEARNER_KIND),
-            )
+                &mut |state, belief, command| {
+                    crate::sd_notify::set_learner_progress(command.aspects, command.m1);
+                    let Some(outputs) = outputs.as_mut() else {
+                        return checkpoint(state);
+                    };
+                    // The journal first: a checkpoint never holds a cycle the journal lacks.
+                    outputs
+                        .record(belief, command)
+                        .map_err(|e| format!("{e:#}"))?;
+                    checkpoint(state)?;
+                    if outputs.due(command) {
+                        outputs
+                            .write(&state.learner)
+                            .map_err(|e| format!("writing the outputs: {e:#}"))?;
+                    }
+                    Ok(())
+                },
+            );
+            // Finished, stopped by a signal or failed: the outputs hold everything learned.
+            if let Some(outputs) = outputs.as_mut() {
+                match outputs.finish(stage.learner()) {
+                    Ok(Some(summary)) => log(&format!(
+                        "wrote the outputs of {} actions ({} aspects, M1 {:.3e}) to {}",
+                        summary.actions,
+                        summary.aspects,
+                        summary.m1,
+                        outputs.out().display()
+                    )),
+                    Ok(None) => {}
+                    Err(e) if result.is_ok() => return Err(e),
+                    Err(e) => log(&format!("error: {e:#}")),
+                }
+            }
+            result
         }
         Service::Actuator => {
             let path = dir.join(ACTUATOR_CHECKPOINT);
@@ -305,6 +361,7 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
                 crate::replay::ReplayGuard::check_command,
             );
             let mut out = Timed::new(transport.publisher::<ActuatorState>()?, &timing);
+            crate::sd_notify::ready();
             run_actuator(
                 &mut stage,
                 &mut inbox,
@@ -314,6 +371,7 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
             )
         }
     };
+    crate::sd_notify::stopping();
     match result {
         Ok(Exit::Done) => Ok(ExitCode::SUCCESS),
         // A signal is a clean stop: the state of the last cycle is already checkpointed.
