@@ -13,3 +13,4 @@ pub mod pipeline;
 pub mod rng;
 pub mod snapshot;
 pub mod strategy;
+pub mod toml_keys;

@@ -453,26 +453,12 @@ impl Launch {
     /// Parses a launch file's text; errors name `origin`; relative paths are resolved against
     /// `base`.
     pub fn parse(text: &str, origin: &str, base: &Path) -> Result<Launch, LaunchError> {
-        let syntax = |key: String, e: &toml::de::Error| {
-            let line = e
-                .span()
-                .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
-            let message = match line {
-                Some(l) => format!("{} (line {l})", e.message()),
-                None => e.message().to_string(),
-            };
-            LaunchError::Syntax {
+        let file: LaunchToml =
+            imsl_common::toml_keys::parse(text).map_err(|e| LaunchError::Syntax {
                 origin: origin.to_string(),
-                key,
-                message,
-            }
-        };
-        let de = toml::Deserializer::parse(text).map_err(|e| syntax("(file)".into(), &e))?;
-        let file: LaunchToml = serde_path_to_error::deserialize(de).map_err(|e| {
-            let key = e.path().to_string();
-            let key = if key == "." { "(file)".into() } else { key };
-            syntax(key, e.inner())
-        })?;
+                key: e.key,
+                message: e.message,
+            })?;
         Validator { origin, base }.launch(file)
     }
 

@@ -365,30 +365,12 @@ impl World {
     }
 
     fn parse(text: &str, origin: &str) -> Result<World, WorldError> {
-        let syntax = |key: String, e: &toml::de::Error| {
-            let line = e
-                .span()
-                .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
-            let message = match line {
-                Some(l) => format!("{} (line {l})", e.message()),
-                None => e.message().to_string(),
-            };
-            WorldError::Syntax {
+        let file: WorldFile =
+            imsl_common::toml_keys::parse(text).map_err(|e| WorldError::Syntax {
                 origin: origin.to_string(),
-                key,
-                message,
-            }
-        };
-        let de = toml::Deserializer::parse(text).map_err(|e| syntax("(file)".into(), &e))?;
-        let file: WorldFile = serde_path_to_error::deserialize(de).map_err(|e| {
-            let key = e.path().to_string();
-            let key = if key == "." {
-                "(file)".to_string()
-            } else {
-                key
-            };
-            syntax(key, e.inner())
-        })?;
+                key: e.key,
+                message: e.message,
+            })?;
         Validator { origin }.world(file)
     }
 
