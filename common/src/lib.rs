@@ -14,3 +14,4 @@ pub mod rng;
 pub mod simd;
 pub mod snapshot;
 pub mod strategy;
+pub mod toml_keys;
