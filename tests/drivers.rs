@@ -194,8 +194,9 @@ fn a_fakenect_dump_made_by_devsim_kinect_runs_through_the_five_processes() {
     }
     let tmp = TempDir::new("fakenect-run");
     let dump = tmp.path().join("dump");
-    // Fakenect stops at the end of its dump, and each capture takes the next frame pair:
-    // enough frames for the actions and the cycles around them.
+    // Fakenect stops at the end of its dump, and each capture takes the next frame pair. The
+    // run is lockstep (one capture per cycle): free-running at 30 fps would use the dump up at
+    // a rate set by the machine's load, not by the cycles.
     let made = run_to_end(
         imsl()
             .args(["devsim", "kinect"])
@@ -221,7 +222,7 @@ fn a_fakenect_dump_made_by_devsim_kinect_runs_through_the_five_processes() {
     let output = run_to_end(
         imsl()
             .args(["run", "--quiet", "--mode", "processes", "--run", &run])
-            .args(["--camera", "freenect", "--actuator", "sim"])
+            .args(["--camera", "freenect", "--actuator", "sim", "--clock", "lockstep"])
             .args(["--max-actions", "12", "--out"])
             .arg(&out)
             .env("IMSL_FREENECT_LIBRARY", FAKENECT)
