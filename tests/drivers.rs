@@ -222,7 +222,8 @@ fn a_fakenect_dump_made_by_devsim_kinect_runs_through_the_five_processes() {
     let output = run_to_end(
         imsl()
             .args(["run", "--quiet", "--mode", "processes", "--run", &run])
-            .args(["--camera", "freenect", "--actuator", "sim", "--clock", "lockstep"])
+            .args(["--camera", "freenect", "--actuator", "sim"])
+            .args(["--clock", "lockstep"])
             .args(["--max-actions", "12", "--out"])
             .arg(&out)
             .env("IMSL_FREENECT_LIBRARY", FAKENECT)
