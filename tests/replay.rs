@@ -258,6 +258,21 @@ fn processes_divergence_and_paced_end_stop_the_run_at_once() {
         "{err}"
     );
     assert!(!err.contains("restarting it"), "{err}");
+    // The status file says which service stopped the run, and why.
+    let status = imsl_services::status::read_status(&tmp.path().join("long").join(".imsl"))
+        .expect("the status of the stopped run");
+    assert_eq!(status.state, "failed");
+    let fatal = status
+        .fatal
+        .expect("the status names the service that stopped the run");
+    assert_eq!(fatal.service, "actuator");
+    assert!(
+        fatal
+            .message
+            .contains("the recording has no command for cycle"),
+        "{}",
+        fatal.message
+    );
 
     // A paced camera replay runs out of frames long before 1000 actions: in both modes the run
     // ends there with the recording's end as its error, instead of retrying forever.

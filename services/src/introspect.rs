@@ -671,8 +671,20 @@ pub fn status_text(s: &RunStatus, age: Duration, supervisor_alive: bool) -> Stri
         s.supervisor_pid,
         age.as_secs_f64()
     ));
-    if let Some(reason) = &s.reason {
+    // The supervisor's reason quotes a service's fatal error; it is shown once.
+    if let Some(reason) = &s.reason
+        && !s
+            .fatal
+            .as_ref()
+            .is_some_and(|f| reason.contains(&f.message))
+    {
         t.push_str(&format!("  reason: {reason}\n"));
+    }
+    if let Some(fatal) = &s.fatal {
+        t.push_str(&format!(
+            "  stopped by the {} service: {}\n",
+            fatal.service, fatal.message
+        ));
     }
     t.push_str(&format!(
         "  {:<20} {:>8} {:<11} {:>8}  {:<11} {:<9} {:<10} {}\n",

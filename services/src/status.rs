@@ -41,6 +41,14 @@ pub struct TopicStatus {
     pub stalled: bool,
 }
 
+/// The one-line error a service left when it stopped the run by exiting with `EXIT_CONFIG` (a
+/// replay divergence, the end of a recording, a placement that is not permitted).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FatalStatus {
+    pub service: String,
+    pub message: String,
+}
+
 /// A supervised run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunStatus {
@@ -49,6 +57,9 @@ pub struct RunStatus {
     pub state: String,
     /// Why the run is stalled or failed, if it is.
     pub reason: Option<String>,
+    /// The error of the service that stopped the run, if one did (absent in older files).
+    #[serde(default)]
+    pub fatal: Option<FatalStatus>,
     pub supervisor_pid: u32,
     pub started_unix_ms: u64,
     pub updated_unix_ms: u64,
@@ -121,14 +132,12 @@ pub fn pid_alive(pid: u32) -> bool {
 mod tests {
     use super::*;
 
-    #[test]
-    fn status_round_trips_through_its_file() {
-        let dir = std::env::temp_dir().join(format!("imsl-status-test-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let status = RunStatus {
+    fn sample_status() -> RunStatus {
+        RunStatus {
             run: "r".into(),
             state: "running".into(),
             reason: None,
+            fatal: None,
             supervisor_pid: 1,
             started_unix_ms: 2,
             updated_unix_ms: 3,
@@ -154,9 +163,40 @@ mod tests {
                 misses: 1,
                 stalled: false,
             }],
-        };
+        }
+    }
+
+    #[test]
+    fn status_round_trips_through_its_file() {
+        let dir = std::env::temp_dir().join(format!("imsl-status-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let status = sample_status();
         write_status(&dir, &status).unwrap();
         assert_eq!(read_status(&dir).unwrap(), status);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_fatal_error_of_a_service_is_serialized() {
+        let mut status = sample_status();
+        status.state = "failed".into();
+        status.fatal = Some(FatalStatus {
+            service: "camera".into(),
+            message: "replay diverged at cycle 3".into(),
+        });
+        let text = serde_json::to_string(&status).unwrap();
+        let value: serde_json::Value = serde_json::from_str(&text).unwrap();
+        assert_eq!(value["fatal"]["service"], "camera");
+        assert_eq!(value["fatal"]["message"], "replay diverged at cycle 3");
+        assert_eq!(serde_json::from_str::<RunStatus>(&text).unwrap(), status);
+    }
+
+    #[test]
+    fn a_run_without_a_fatal_error_has_none_also_in_older_files() {
+        let status = sample_status();
+        let mut value = serde_json::to_value(&status).unwrap();
+        assert!(value["fatal"].is_null());
+        value.as_object_mut().unwrap().remove("fatal");
+        assert_eq!(serde_json::from_value::<RunStatus>(value).unwrap(), status);
     }
 }

@@ -15,7 +15,7 @@ use crate::inproc::{RunResult, monitor};
 use crate::launch::{EXIT_CONFIG, Launch, Restart, ServicePlan};
 use crate::monitor::{Monitor, Progress};
 use crate::service::{RUN_FILE, aspects_checkpoint, learner_checkpoint};
-use crate::status::{self, RunStatus, ServiceStatus, TopicStatus};
+use crate::status::{self, FatalStatus, RunStatus, ServiceStatus, TopicStatus};
 use crate::transport::{Subscriber, Transport, TransportError, cleanup_run};
 use anyhow::{Context, Result, bail};
 use imsl_common::msg::{Belief, Command};
@@ -82,6 +82,8 @@ struct Children {
     exe: PathBuf,
     dir: PathBuf,
     slots: Vec<Slot>,
+    /// The error of the service that stopped the run, once one did.
+    fatal: Option<FatalStatus>,
 }
 
 impl Children {
@@ -172,7 +174,12 @@ impl Children {
                 if let Ok(message) = std::fs::read_to_string(&fatal)
                     && !message.trim().is_empty()
                 {
-                    bail!("the {name} service stopped the run: {}", message.trim());
+                    let message = message.trim().to_string();
+                    self.fatal = Some(FatalStatus {
+                        service: name.to_string(),
+                        message: message.clone(),
+                    });
+                    bail!("the {name} service stopped the run: {message}");
                 }
                 bail!(
                     "the {name} service cannot run with its configuration ({how}; its error is above)"
@@ -400,6 +407,7 @@ impl RunState {
             run: self.name.clone(),
             state: state.to_string(),
             reason,
+            fatal: children.fatal.clone(),
             supervisor_pid: std::process::id(),
             started_unix_ms: self.started_unix_ms,
             updated_unix_ms: status::unix_ms(),
@@ -473,6 +481,7 @@ fn supervise(
                 last_exit: None,
             })
             .collect(),
+        fatal: None,
     };
     // A recorder subscribes before any service starts, so it sees every message.
     let mut recorder = match &run.record {
