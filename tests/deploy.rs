@@ -521,13 +521,16 @@ fn a_stopped_learner_writes_everything_it_learned_and_a_restarted_one_continues(
     notifications(&socket, &mut got, "READY=1 from every service", |got| {
         SERVICES.iter().all(|s| !from(got, s, "READY=1").is_empty())
     });
-    notifications(&socket, &mut got, "learner keep-alives", |got| {
-        from(got, "learner", "WATCHDOG=1").len() >= 3
-    });
-    let alive = from(&got, "learner", "WATCHDOG=1");
-    assert!(
-        alive.iter().any(|m| m.contains(" aspects, M1 ")),
-        "the learner's status names aspects and M1: {alive:#?}"
+    // Keep-alives start before the first cycle ("waiting for cycle 0"); once the set cycles,
+    // the learner's status names its aspects and M1.
+    notifications(
+        &socket,
+        &mut got,
+        "learner keep-alives naming aspects and M1",
+        |got| {
+            let alive = from(got, "learner", "WATCHDOG=1");
+            alive.len() >= 3 && alive.iter().any(|m| m.contains(" aspects, M1 "))
+        },
     );
     let dir = tmp.path().join("out/.imsl");
     let out = tmp.path().join("out");
