@@ -333,11 +333,50 @@ fn a_stopped_service_misses_its_deadline_and_is_handled_by_its_policy() {
 
 /// The five services of launch file `file` started by hand, one by one, in pipeline order
 /// (any order works), with `env` in their environment.
-fn start_nodes(file: &Path, run: &str, env: &[(&str, &str)]) -> Vec<(String, Child)> {
-    SERVICES
-        .iter()
-        .map(|s| (s.to_string(), start_node(file, run, s, env)))
-        .collect()
+/// Services started by hand; a test that fails part-way still kills them and removes the run's
+/// shared-memory files when this is dropped.
+struct Nodes {
+    run: String,
+    children: Vec<(String, Child)>,
+}
+
+impl std::ops::Deref for Nodes {
+    type Target = Vec<(String, Child)>;
+    fn deref(&self) -> &Self::Target {
+        &self.children
+    }
+}
+
+impl std::ops::DerefMut for Nodes {
+    fn deref_mut(&mut self) -> &mut Self::Target {
+        &mut self.children
+    }
+}
+
+impl Drop for Nodes {
+    fn drop(&mut self) {
+        let mut killed = false;
+        for (_, child) in &mut self.children {
+            if matches!(child.try_wait(), Ok(None)) {
+                let _ = child.kill();
+                killed = true;
+            }
+            let _ = child.wait();
+        }
+        if killed {
+            let _ = cleanup_run(&self.run);
+        }
+    }
+}
+
+fn start_nodes(file: &Path, run: &str, env: &[(&str, &str)]) -> Nodes {
+    Nodes {
+        run: run.to_string(),
+        children: SERVICES
+            .iter()
+            .map(|s| (s.to_string(), start_node(file, run, s, env)))
+            .collect(),
+    }
 }
 
 const SERVICES: [&str; 5] = [
@@ -376,7 +415,7 @@ fn services_started_on_their_own_join_one_run_and_write_the_outputs() {
         finished_already || out.contains("no supervisor; live processes"),
         "{out}{err}"
     );
-    for (name, child) in &mut children {
+    for (name, child) in children.iter_mut() {
         let status = wait_with_watchdog(child, WATCHDOG);
         assert!(status.success(), "{name} ended with {status}");
     }
@@ -571,10 +610,10 @@ fn a_stopped_learner_writes_everything_it_learned_and_a_restarted_one_continues(
     // Restarted, it resumes the trace from its journal; stopped again, nothing is missing.
     children[learner].1 = start_node(&file, &run, "learner", &[]);
     wait_actions(taken + 10);
-    for (_, child) in &mut children {
+    for (_, child) in children.iter_mut() {
         signal(child.id(), "TERM");
     }
-    for (name, child) in &mut children {
+    for (name, child) in children.iter_mut() {
         let status = wait_with_watchdog(child, WATCHDOG);
         assert!(status.success(), "{name} ended with {status}");
     }
