@@ -2,13 +2,18 @@
 //! header. The camera loans a frame and renders straight into shared memory; the receiver reads
 //! the same memory.
 
-use super::link::Keeper;
-use super::pubsub::{PublisherPort, SubscriberPort};
+use super::link::{Keeper, PublisherLink};
+use super::pubsub::{
+    SubscriberPort, lockstep_backpressure, open_events, publisher_events, publisher_link,
+    send_error,
+};
 use super::wait::Waitable;
 use super::{FRAME_QOS, FrameDelivery, Transport, TransportError, Wire, retry_in_flux};
 use iceoryx2::port::listener::Listener;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
+use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use imsl_common::msg::{FrameHeader, FrameLayout, FrameRef, Topic};
 use std::rc::Rc;
@@ -87,10 +92,29 @@ fn open_service_as_subscriber(
     }
 }
 
+struct FramePublisherInner {
+    port: iceoryx2::port::publisher::Publisher<ipc::Service, [u8], Wire<FrameHeader>>,
+    link: PublisherLink,
+    max_payload: usize,
+    _service: FrameFactory,
+    _events: (EventFactory<ipc::Service>, EventFactory<ipc::Service>),
+}
+
+impl Keeper for FramePublisherInner {
+    fn link(&self) -> &PublisherLink {
+        &self.link
+    }
+
+    fn update_connections(&self) -> Result<(), TransportError> {
+        self.port
+            .update_connections()
+            .map_err(|e| TransportError::ice("update connections", self.link.name(), e))
+    }
+}
+
 /// Publishes RGB-D frames written in place into shared memory.
 pub struct FramePublisher {
-    port: Rc<PublisherPort<[u8], Wire<FrameHeader>>>,
-    max_payload: usize,
+    inner: Rc<FramePublisherInner>,
 }
 
 impl FramePublisher {
@@ -102,64 +126,86 @@ impl FramePublisher {
         let name = transport.service_name(Topic::Frame);
         let max_payload = layout.len();
         let service = open_service(transport, &name, delivery)?;
-        let port = PublisherPort::create(
+        let events = open_events(transport, &name)?;
+        let event_ports = publisher_events(&events, &name)?;
+        let port = service
+            .publisher_builder()
+            .initial_max_slice_len(max_payload)
+            .allocation_strategy(AllocationStrategy::Static)
+            .max_loaned_samples(FRAME_QOS.loaned)
+            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .set_backpressure_handler(lockstep_backpressure(transport.node.config().clone()))
+            .create()
+            .map_err(|e| TransportError::ice("frame publisher creation", &name, e))?;
+        let subscribers = service.dynamic_config().number_of_subscribers();
+        let link = publisher_link(
             transport,
-            name,
-            service,
+            event_ports,
+            &name,
             delivery.buffer(),
-            "frame publisher creation",
-            |builder| {
-                builder
-                    .initial_max_slice_len(max_payload)
-                    .allocation_strategy(AllocationStrategy::Static)
-                    .max_loaned_samples(FRAME_QOS.loaned)
+            subscribers,
+            || {
+                port.update_connections()
+                    .map_err(|e| TransportError::ice("update connections", &name, e))
             },
         )?;
-        Ok(FramePublisher { port, max_payload })
+        let inner = Rc::new(FramePublisherInner {
+            port,
+            link,
+            max_payload,
+            _service: service,
+            _events: events,
+        });
+        let keeper: Rc<dyn Keeper> = inner.clone();
+        transport.hub().register_keeper(Rc::downgrade(&keeper));
+        Ok(FramePublisher { inner })
     }
 
     /// The iceoryx2 service name.
     pub fn service_name(&self) -> &str {
-        self.port.name()
+        self.inner.link.name()
     }
 
     /// The largest payload a loan may have (fixed at creation).
     pub fn max_payload(&self) -> usize {
-        self.max_payload
+        self.inner.max_payload
     }
 
     /// Loans a frame with a payload of `len` bytes in shared memory, with a default header.
     /// The payload holds whatever an earlier frame left there: write every byte.
     pub fn loan(&self, len: usize) -> Result<FrameLoan<'_>, TransportError> {
-        if len > self.max_payload {
+        let inner = &*self.inner;
+        if len > inner.max_payload {
             return Err(TransportError::FrameTooLarge {
                 len,
-                max: self.max_payload,
+                max: inner.max_payload,
             });
         }
-        let uninit = self
+        inner.link.before_send(inner)?;
+        let uninit = inner
             .port
-            .loan("frame loan", |port| port.loan_slice_uninit(len))?;
+            .loan_slice_uninit(len)
+            .map_err(|e| TransportError::ice("frame loan", inner.link.name(), e))?;
         // SAFETY: the payload lies in a mapped shared-memory file, whose bytes always have a
         // defined value (zero since the segment was created, or what an earlier frame wrote);
         // every byte is a valid `u8`.
         let sample = unsafe { uninit.assume_init() };
         Ok(FrameLoan {
             sample,
-            publisher: &self.port,
+            publisher: inner,
         })
     }
 
     /// Serves subscribers that connected since the last send (delivers the history frame).
     pub fn serve_connections(&self) -> Result<(), TransportError> {
-        self.port.serve()
+        self.inner.serve()
     }
 }
 
 /// A frame loaned in shared memory: write the header and the payload, then [`FrameLoan::send`].
 pub struct FrameLoan<'a> {
     sample: FrameSampleMut,
-    publisher: &'a PublisherPort<[u8], Wire<FrameHeader>>,
+    publisher: &'a FramePublisherInner,
 }
 
 impl FrameLoan<'_> {
@@ -184,12 +230,14 @@ impl FrameLoan<'_> {
 
     /// Checks that the header describes the payload, sends the frame and notifies subscribers.
     pub fn send(self) -> Result<(), TransportError> {
+        let link = &self.publisher.link;
         check_frame(
-            self.publisher.name(),
+            link.name(),
             &self.sample.user_header().0,
             self.sample.payload().len(),
         )?;
-        self.publisher.send(self.sample)
+        self.sample.send().map_err(|e| send_error(link.name(), e))?;
+        link.after_send()
     }
 }
 

@@ -8,16 +8,16 @@ use super::{
 };
 use iceoryx2::config::Config;
 use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::update_connections::UpdateConnections;
-use iceoryx2::port::{BackpressureAction, BackpressureInfo, LoanError, ReceiveError, SendError};
+use iceoryx2::port::{BackpressureAction, BackpressureInfo, ReceiveError, SendError};
 use iceoryx2::prelude::*;
 use iceoryx2::sample_mut::SampleMut;
+use iceoryx2::sample_mut_uninit::SampleMutUninit;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
-use iceoryx2::service::port_factory::publisher::PortFactoryPublisher;
 use std::fmt::Debug;
+use std::mem::MaybeUninit;
 use std::ops::{Deref, DerefMut};
 use std::rc::Rc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -100,11 +100,40 @@ fn open_service<T: Message>(
     .map_err(|e| TransportError::ice("publish/subscribe service open", name, e))
 }
 
-/// The iceoryx2 publisher port of payload `P` and user header `H`.
-type IcePublisher<P, H> = iceoryx2::port::publisher::Publisher<ipc::Service, P, H>;
+struct PublisherInner<T: Message> {
+    port: iceoryx2::port::publisher::Publisher<ipc::Service, Wire<T>, ()>,
+    link: PublisherLink,
+    _service: PubSubFactory<ipc::Service, Wire<T>, ()>,
+    _events: (EventFactory<ipc::Service>, EventFactory<ipc::Service>),
+}
 
-/// The iceoryx2 builder of a publisher port of payload `P` and user header `H`.
-type PublisherBuilder<'a, P, H> = PortFactoryPublisher<'a, ipc::Service, P, H>;
+impl<T: Message> Keeper for PublisherInner<T> {
+    fn link(&self) -> &PublisherLink {
+        &self.link
+    }
+
+    fn update_connections(&self) -> Result<(), TransportError> {
+        self.port
+            .update_connections()
+            .map_err(|e| TransportError::ice("update connections", self.link.name(), e))
+    }
+}
+
+impl<T: Message> PublisherInner<T> {
+    fn loan_uninit(&self) -> Result<UninitSample<T>, TransportError> {
+        self.link.before_send(self)?;
+        self.port
+            .loan_uninit()
+            .map_err(|e| TransportError::ice("loan", self.link.name(), e))
+    }
+
+    fn send(&self, sample: SampleMut<ipc::Service, Wire<T>, ()>) -> Result<(), TransportError> {
+        sample.send().map_err(|e| send_error(self.link.name(), e))?;
+        self.link.after_send()
+    }
+}
+
+type UninitSample<T> = SampleMutUninit<ipc::Service, MaybeUninit<Wire<T>>, ()>;
 
 /// Opens the data and control event services of topic service `name`.
 pub(crate) fn open_events(
@@ -117,166 +146,132 @@ pub(crate) fn open_events(
     ))
 }
 
-/// What the message and frame publishers share: the port, its link to the subscribers (data
-/// notifications, attach bookkeeping, history on connect) and the services it keeps open. It
-/// is registered with the transport's hub as a [`Keeper`], so waits serve its subscribers.
-pub(crate) struct PublisherPort<
-    P: IceoryxSend + Debug + ?Sized + 'static,
-    H: ZeroCopySend + Debug + 'static,
-> {
-    port: IcePublisher<P, H>,
-    link: PublisherLink,
-    _service: PubSubFactory<ipc::Service, P, H>,
-    _events: (EventFactory<ipc::Service>, EventFactory<ipc::Service>),
+/// The event ports of a publisher that is about to be created. They must exist before the
+/// publisher port: a subscriber may see the new port and acknowledge attaching to it at once,
+/// and an acknowledgement sent before the control listener exists would be lost (the publisher
+/// would then wait [`super::link::ATTACH_TIMEOUT`] for it).
+pub(crate) struct PublisherEvents {
+    notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
+    control: iceoryx2::port::listener::Listener<ipc::Service>,
 }
 
-impl<P: IceoryxSend + Debug + ?Sized, H: ZeroCopySend + Debug> Keeper for PublisherPort<P, H> {
-    fn link(&self) -> &PublisherLink {
-        &self.link
-    }
-
-    fn update_connections(&self) -> Result<(), TransportError> {
-        self.port
-            .update_connections()
-            .map_err(|e| TransportError::ice("update connections", self.link.name(), e))
-    }
-}
-
-impl<P: IceoryxSend + Debug + ?Sized, H: ZeroCopySend + Debug> PublisherPort<P, H> {
-    /// Publishes on topic service `name` (opened as `service`) to subscriber queues of
-    /// `buffer`, with a port that `configure` sets up past the lockstep backpressure every imsl
-    /// publisher has; `what` names the port in errors.
-    pub(crate) fn create(
-        transport: &Transport,
-        name: String,
-        service: PubSubFactory<ipc::Service, P, H>,
-        buffer: usize,
-        what: &'static str,
-        configure: impl FnOnce(PublisherBuilder<'_, P, H>) -> PublisherBuilder<'_, P, H>,
-    ) -> Result<Rc<Self>, TransportError> {
-        let events = open_events(transport, &name)?;
-        // The event ports must exist before the publisher port: a subscriber may see the new
-        // port and acknowledge attaching to it at once, and an acknowledgement sent before the
-        // control listener exists would be lost (the publisher would then wait
-        // [`super::link::ATTACH_TIMEOUT`] for it).
-        let notifier = notifier(&events.0, &name)?;
-        let control = listener(&events.1, &name)?;
-        let port = configure(service.publisher_builder())
-            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-            .set_backpressure_handler(lockstep_backpressure(transport.node.config().clone()))
-            .create()
-            .map_err(|e| TransportError::ice(what, &name, e))?;
-        let subscribers = service.dynamic_config().number_of_subscribers();
-        // Connect to the present subscribers and wake them so that they attach.
-        port.update_connections()
-            .map_err(|e| TransportError::ice("update connections", &name, e))?;
-        let link = PublisherLink::new(
-            notifier,
-            control,
-            name,
-            buffer,
-            subscribers,
-            transport.hub().clone(),
-        );
-        link.notify_data()?;
-        let port = Rc::new(PublisherPort {
-            port,
-            link,
-            _service: service,
-            _events: events,
-        });
-        let keeper: Rc<dyn Keeper> = port.clone();
-        transport.hub().register_keeper(Rc::downgrade(&keeper));
-        Ok(port)
-    }
-
-    /// The iceoryx2 service name.
-    pub(crate) fn name(&self) -> &str {
-        self.link.name()
-    }
-
-    /// Loans a sample with `take` (the port's loan, which iceoryx2 defines apart for sized and
-    /// slice payloads) once the subscribers may take one more; `what` names the loan in errors.
-    pub(crate) fn loan<S>(
-        &self,
-        what: &'static str,
-        take: impl FnOnce(&IcePublisher<P, H>) -> Result<S, LoanError>,
-    ) -> Result<S, TransportError> {
-        self.link.before_send(self)?;
-        take(&self.port).map_err(|e| TransportError::ice(what, self.link.name(), e))
-    }
-
-    /// Sends a loaned sample and notifies the subscribers.
-    pub(crate) fn send(&self, sample: SampleMut<ipc::Service, P, H>) -> Result<(), TransportError> {
-        sample.send().map_err(|e| send_error(self.link.name(), e))?;
-        self.link.after_send()
-    }
-}
-
-/// A notifier port of event service `events` (of topic service `name`).
-fn notifier(
-    events: &EventFactory<ipc::Service>,
+/// Creates the event ports of a publisher of topic service `name`.
+pub(crate) fn publisher_events(
+    events: &(EventFactory<ipc::Service>, EventFactory<ipc::Service>),
     name: &str,
-) -> Result<Notifier<ipc::Service>, TransportError> {
-    events
+) -> Result<PublisherEvents, TransportError> {
+    let notifier = events
+        .0
         .notifier_builder()
         .create()
-        .map_err(|e| TransportError::ice("notifier creation", name, e))
-}
-
-/// A listener port of event service `events` (of topic service `name`).
-fn listener(
-    events: &EventFactory<ipc::Service>,
-    name: &str,
-) -> Result<Listener<ipc::Service>, TransportError> {
-    events
+        .map_err(|e| TransportError::ice("notifier creation", name, e))?;
+    let control = events
+        .1
         .listener_builder()
         .create()
-        .map_err(|e| TransportError::ice("listener creation", name, e))
+        .map_err(|e| TransportError::ice("listener creation", name, e))?;
+    Ok(PublisherEvents { notifier, control })
+}
+
+/// The publisher-side link of a new publisher port, with its subscribers woken to attach.
+pub(crate) fn publisher_link(
+    transport: &Transport,
+    ports: PublisherEvents,
+    name: &str,
+    buffer: usize,
+    subscribers: usize,
+    update_connections: impl FnOnce() -> Result<(), TransportError>,
+) -> Result<PublisherLink, TransportError> {
+    // Connect to the present subscribers and wake them so that they attach.
+    update_connections()?;
+    let link = PublisherLink::new(
+        ports.notifier,
+        ports.control,
+        name.to_string(),
+        buffer,
+        subscribers,
+        transport.hub().clone(),
+    );
+    link.notify_data()?;
+    Ok(link)
+}
+
+/// The subscriber-side link of a new subscriber port.
+pub(crate) fn subscriber_link(
+    events: &(EventFactory<ipc::Service>, EventFactory<ipc::Service>),
+    name: &str,
+) -> Result<SubscriberLink, TransportError> {
+    let control = events
+        .1
+        .notifier_builder()
+        .create()
+        .map_err(|e| TransportError::ice("notifier creation", name, e))?;
+    Ok(SubscriberLink::new(control, name.to_string()))
 }
 
 /// Publishes `T` on its topic. Sends block while a subscriber's queue is full (lockstep: no
 /// sample is lost) and return [`TransportError::Interrupted`] after SIGINT/SIGTERM.
 pub struct Publisher<T: Message> {
-    port: Rc<PublisherPort<Wire<T>, ()>>,
+    inner: Rc<PublisherInner<T>>,
 }
 
 impl<T: Message> Publisher<T> {
     pub(crate) fn create(transport: &Transport) -> Result<Self, TransportError> {
         let name = transport.service_name(T::TOPIC);
         let service = open_service::<T>(transport, &name)?;
-        let port = PublisherPort::create(
+        let events = open_events(transport, &name)?;
+        let event_ports = publisher_events(&events, &name)?;
+        let port = service
+            .publisher_builder()
+            .max_loaned_samples(SMALL_QOS.loaned)
+            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .set_backpressure_handler(lockstep_backpressure(transport.node.config().clone()))
+            .create()
+            .map_err(|e| TransportError::ice("publisher creation", &name, e))?;
+        let subscribers = service.dynamic_config().number_of_subscribers();
+        let link = publisher_link(
             transport,
-            name,
-            service,
+            event_ports,
+            &name,
             SMALL_QOS.buffer,
-            "publisher creation",
-            |builder| builder.max_loaned_samples(SMALL_QOS.loaned),
+            subscribers,
+            || {
+                port.update_connections()
+                    .map_err(|e| TransportError::ice("update connections", &name, e))
+            },
         )?;
-        Ok(Publisher { port })
+        let inner = Rc::new(PublisherInner {
+            port,
+            link,
+            _service: service,
+            _events: events,
+        });
+        let keeper: Rc<dyn Keeper> = inner.clone();
+        transport.hub().register_keeper(Rc::downgrade(&keeper));
+        Ok(Publisher { inner })
     }
 
     /// The iceoryx2 service name.
     pub fn service_name(&self) -> &str {
-        self.port.name()
+        self.inner.link.name()
     }
 
     /// Copies `msg` into a loaned shared-memory sample (no temporary on the stack) and sends it.
     pub fn send(&self, msg: &T) -> Result<(), TransportError> {
-        let mut uninit = self.port.loan("loan", |port| port.loan_uninit())?;
+        let mut uninit = self.inner.loan_uninit()?;
         // SAFETY: copies one `T` into the loaned, properly aligned payload; `Wire<T>` is
         // `repr(transparent)` over `T`, so the payload is then initialised.
         let sample = unsafe {
             std::ptr::copy_nonoverlapping(msg, uninit.payload_mut().as_mut_ptr().cast::<T>(), 1);
             uninit.assume_init()
         };
-        self.port.send(sample)
+        self.inner.send(sample)
     }
 
     /// Loans a sample, zero-initialised in shared memory, to be written in place and then sent
     /// with [`MessageLoan::send`]. Dropping the loan without sending discards it.
     pub fn loan(&self) -> Result<MessageLoan<'_, T>, TransportError> {
-        let mut uninit = self.port.loan("loan", |port| port.loan_uninit())?;
+        let mut uninit = self.inner.loan_uninit()?;
         // SAFETY: zeroes the payload in place; the all-zero pattern is a valid `T` (a contract of
         // `WireType`).
         let sample = unsafe {
@@ -285,7 +280,7 @@ impl<T: Message> Publisher<T> {
         };
         Ok(MessageLoan {
             sample,
-            publisher: &self.port,
+            publisher: &self.inner,
         })
     }
 
@@ -299,14 +294,14 @@ impl<T: Message> Publisher<T> {
     /// Serves subscribers that connected since the last send (delivers the history sample);
     /// waits on this transport do this on their own.
     pub fn serve_connections(&self) -> Result<(), TransportError> {
-        self.port.serve()
+        self.inner.serve()
     }
 }
 
 /// A sample loaned from a [`Publisher`], written in place in shared memory.
 pub struct MessageLoan<'a, T: Message> {
     sample: SampleMut<ipc::Service, Wire<T>, ()>,
-    publisher: &'a PublisherPort<Wire<T>, ()>,
+    publisher: &'a PublisherInner<T>,
 }
 
 impl<T: Message> MessageLoan<'_, T> {
@@ -404,14 +399,18 @@ impl<P: IceoryxSend + Debug + ?Sized, H: ZeroCopySend + Debug> SubscriberPort<P,
     ) -> Result<Self, TransportError> {
         let events = open_events(transport, &name)?;
         // The listener exists before the subscriber connects, so no notification is missed.
-        let listener = listener(&events.0, &name)?;
+        let listener = events
+            .0
+            .listener_builder()
+            .create()
+            .map_err(|e| TransportError::ice("listener creation", &name, e))?;
         let port = service
             .subscriber_builder()
             .buffer_size(buffer)
             .history_request(history)
             .create()
             .map_err(|e| TransportError::ice(what, &name, e))?;
-        let link = SubscriberLink::new(notifier(&events.1, &name)?, name.clone());
+        let link = subscriber_link(&events, &name)?;
         let inner = Rc::new(SubscriberInner {
             port,
             link,
