@@ -117,12 +117,8 @@ struct Measured {
 fn run_spec(world: &str, actions: u64, seed: u64) -> Result<Run> {
     let args = LoopArgs {
         world: world.to_string(),
-        threshold: 0.001,
         max_actions: actions,
-        window: 10.0,
-        initial_reward: 1.0,
-        reading: "belief-weighted".to_string(),
-        confirm_views: 3,
+        ..LoopArgs::default()
     };
     RunSpec::from_args(
         &args,

@@ -48,13 +48,8 @@ const HOPS: [&str; 5] = [
 
 fn loop_args() -> LoopArgs {
     LoopArgs {
-        world: "room".into(),
-        threshold: 0.001,
         max_actions: CYCLES,
-        window: 10.0,
-        initial_reward: 1.0,
-        reading: "belief-weighted".into(),
-        confirm_views: 3,
+        ..LoopArgs::default()
     }
 }
 

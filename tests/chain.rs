@@ -10,12 +10,8 @@ use rayon::prelude::*;
 fn args(world: &str, actions: u64) -> LoopArgs {
     LoopArgs {
         world: world.to_string(),
-        threshold: 0.001,
         max_actions: actions,
-        window: 10.0,
-        initial_reward: 1.0,
-        reading: "belief-weighted".to_string(),
-        confirm_views: 3,
+        ..LoopArgs::default()
     }
 }
 

@@ -257,6 +257,18 @@ pub struct LoopArgs {
     pub confirm_views: u32,
 }
 
+impl Default for LoopArgs {
+    /// The command line's defaults (tests and experiments override the fields they vary).
+    fn default() -> Self {
+        #[derive(clap::Parser)]
+        struct Defaults {
+            #[command(flatten)]
+            common: LoopArgs,
+        }
+        <Defaults as clap::Parser>::parse_from(["imsl"]).common
+    }
+}
+
 #[derive(Clone, Debug, Args)]
 pub struct RunArgs {
     #[command(flatten)]
@@ -508,4 +520,22 @@ pub struct LatencyArgs {
     /// How long to observe, in seconds; 0 observes until Ctrl-C or the end of the run.
     #[arg(long, default_value_t = 10.0)]
     pub seconds: f64,
+}
+
+#[cfg(test)]
+mod loop_args_tests {
+    use super::LoopArgs;
+
+    /// The defaults tests and experiments build on are the command line's.
+    #[test]
+    fn loop_args_default_is_the_command_lines() {
+        let d = LoopArgs::default();
+        assert_eq!(d.world, "room");
+        assert_eq!(d.threshold, 0.001);
+        assert_eq!(d.max_actions, 100_000);
+        assert_eq!(d.window, 10.0);
+        assert_eq!(d.initial_reward, 1.0);
+        assert_eq!(d.reading, "belief-weighted");
+        assert_eq!(d.confirm_views, 3);
+    }
 }

@@ -13,13 +13,8 @@ use std::collections::BTreeSet;
 /// pose, so a faulted run that retries can be compared with an unfaulted one exactly.
 fn quiet_room(actions: u64, seed: u64) -> Run {
     let args = LoopArgs {
-        world: "room".into(),
-        threshold: 0.001,
         max_actions: actions,
-        window: 10.0,
-        initial_reward: 1.0,
-        reading: "belief-weighted".into(),
-        confirm_views: 3,
+        ..LoopArgs::default()
     };
     let mut spec = RunSpec::from_args(
         &args,

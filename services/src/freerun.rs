@@ -403,13 +403,8 @@ mod tests {
 
     fn room_camera() -> CameraStage {
         let args = crate::cli::LoopArgs {
-            world: "room".into(),
-            threshold: 0.001,
             max_actions: 5,
-            window: 10.0,
-            initial_reward: 1.0,
-            reading: "belief-weighted".into(),
-            confirm_views: 3,
+            ..crate::cli::LoopArgs::default()
         };
         let run = RunSpec::from_args(
             &args,

@@ -245,13 +245,8 @@ mod tests {
     #[test]
     fn the_hook_sees_every_stage_call_in_order() {
         let args = LoopArgs {
-            world: "room".into(),
-            threshold: 0.001,
             max_actions: 6,
-            window: 10.0,
-            initial_reward: 1.0,
-            reading: "belief-weighted".into(),
-            confirm_views: 3,
+            ..LoopArgs::default()
         };
         let run = RunSpec::from_args(&args, "t".into(), "random", 3, Mode::Inproc, "sim", "sim")
             .and_then(RunSpec::validate)

@@ -224,13 +224,8 @@ mod tests {
 
     fn room(actions: u64, seed: u64) -> Run {
         let args = LoopArgs {
-            world: "room".into(),
-            threshold: 0.001,
             max_actions: actions,
-            window: 10.0,
-            initial_reward: 1.0,
-            reading: "belief-weighted".into(),
-            confirm_views: 3,
+            ..LoopArgs::default()
         };
         RunSpec::from_args(
             &args,

@@ -2,7 +2,23 @@
 //! in device units into a frame payload (RGB8, depth in millimetres), and pinhole intrinsics
 //! from fields of view.
 
-use imsl_common::msg::FrameLayout;
+use imsl_common::driver::DriverFault;
+use imsl_common::msg::{Fault, FrameLayout};
+
+/// A device fault of camera `driver` unless `payload` has room for a frame of `layout`.
+pub fn check_payload(driver: &str, payload: &[u8], layout: FrameLayout) -> Result<(), DriverFault> {
+    if payload.len() < layout.len() {
+        return Err(DriverFault::new(
+            Fault::Device,
+            format!(
+                "{driver}: frame buffer of {} bytes, need {}",
+                payload.len(),
+                layout.len()
+            ),
+        ));
+    }
+    Ok(())
+}
 
 /// Intrinsics of an ideal pinhole camera of `width` x `height` pixels with horizontal and
 /// vertical fields of view `hfov`, `vfov` (radians): `(fx, fy, cx, cy)`, the centre in the
@@ -109,6 +125,21 @@ mod tests {
     use super::*;
     use imsl_common::msg::{FrameHeader, FrameRef};
     use proptest::prelude::*;
+
+    #[test]
+    fn a_short_payload_is_a_device_fault_naming_the_driver_and_sizes() {
+        let layout = FrameLayout {
+            width: 4,
+            height: 2,
+        };
+        assert!(check_payload("openni2", &vec![0; layout.len()], layout).is_ok());
+        let err = check_payload("openni2", &[0; 3], layout).expect_err("too short");
+        assert_eq!(err.fault, Fault::Device);
+        assert_eq!(
+            err.message,
+            format!("openni2: frame buffer of 3 bytes, need {}", layout.len())
+        );
+    }
 
     #[test]
     fn fov_gives_the_pinhole_focal_length() {

@@ -329,16 +329,7 @@ impl CameraDriver for FreenectCamera {
         header: &mut FrameHeader,
         payload: &mut [u8],
     ) -> Result<(), DriverFault> {
-        let need = kinect::format().layout().len();
-        if payload.len() < need {
-            return Err(fault(
-                Fault::Device,
-                format!(
-                    "freenect: frame buffer of {} bytes, need {need}",
-                    payload.len()
-                ),
-            ));
-        }
+        super::convert::check_payload("freenect", payload, kinect::format().layout())?;
         self.buffers.rgb_new = false;
         self.buffers.depth_new = false;
         let buffers: *mut Buffers = &mut *self.buffers;

@@ -506,16 +506,7 @@ impl CameraDriver for Openni2Camera {
         payload: &mut [u8],
     ) -> Result<(), DriverFault> {
         let layout: FrameLayout = self.format.layout();
-        if payload.len() < layout.len() {
-            return Err(fault(
-                Fault::Device,
-                format!(
-                    "openni2: frame buffer of {} bytes, need {}",
-                    payload.len(),
-                    layout.len()
-                ),
-            ));
-        }
+        convert::check_payload("openni2", payload, layout)?;
         let size_fault = |e: convert::FrameSizeError| fault(Fault::Device, format!("openni2: {e}"));
         self.with_frame(0, |fr, data| {
             convert::copy_depth(data, fr.stride as usize, 0.001, layout, payload)

@@ -565,16 +565,7 @@ impl CameraDriver for RealsenseCamera {
         payload: &mut [u8],
     ) -> Result<(), DriverFault> {
         let layout: FrameLayout = self.format.layout();
-        if payload.len() < layout.len() {
-            return Err(fault(
-                Fault::Device,
-                format!(
-                    "realsense: frame buffer of {} bytes, need {}",
-                    payload.len(),
-                    layout.len()
-                ),
-            ));
-        }
+        convert::check_payload("realsense", payload, layout)?;
         let frames = self.aligned_frames()?;
         self.with_frames(frames, |cam, depth, color| {
             let size = |e: convert::FrameSizeError| fault(Fault::Device, format!("realsense: {e}"));

@@ -651,14 +651,11 @@ mod tests {
         let out = std::env::temp_dir().join(format!("imsl-alpha-test-{}", std::process::id()));
         let args = AlphaArgs {
             common: LoopArgs {
-                world: "room".into(),
                 // M1 falls below 1 once every (aspect, action) pair has been tried.
                 threshold: 1.0,
                 max_actions: 90,
                 window: 2.0,
-                initial_reward: 1.0,
-                reading: "belief-weighted".into(),
-                confirm_views: 3,
+                ..LoopArgs::default()
             },
             seeds: 1,
             execute_ms: None,

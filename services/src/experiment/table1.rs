@@ -521,14 +521,10 @@ mod tests {
     fn small_args(out: &std::path::Path, same_actions: bool, cap: u64) -> Table1Args {
         Table1Args {
             common: crate::cli::LoopArgs {
-                world: "room".into(),
-                threshold: 0.001,
                 max_actions: cap,
                 // With a short window M1 falls below 1 soon after every pair was tried.
                 window: 2.0,
-                initial_reward: 1.0,
-                reading: "belief-weighted".into(),
-                confirm_views: 3,
+                ..crate::cli::LoopArgs::default()
             },
             seeds: 1,
             thresholds: vec![1.0],

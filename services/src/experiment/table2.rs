@@ -210,12 +210,8 @@ mod tests {
         let args = Table2Args {
             common: LoopArgs {
                 world: "turntable".into(),
-                threshold: 0.001,
                 max_actions: 12,
-                window: 10.0,
-                initial_reward: 1.0,
-                reading: "belief-weighted".into(),
-                confirm_views: 3,
+                ..LoopArgs::default()
             },
             seeds: 2,
             out: out.clone(),

@@ -112,13 +112,8 @@ mod tests {
 
     pub(crate) fn small_run(strategy: &str, actions: u64) -> Run {
         let args = LoopArgs {
-            world: "room".into(),
-            threshold: 0.001,
             max_actions: actions,
-            window: 10.0,
-            initial_reward: 1.0,
-            reading: "belief-weighted".into(),
-            confirm_views: 3,
+            ..LoopArgs::default()
         };
         RunSpec::from_args(&args, "t".into(), strategy, 1, Mode::Inproc, "sim", "sim")
             .and_then(RunSpec::validate)
