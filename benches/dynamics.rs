@@ -8,10 +8,15 @@
 //!
 //! `cargo bench -p imsl-sim --bench dynamics -- [--world room] [--seeds 20]
 //! [--thresholds 0.007,0.003,0.001] [--max-actions 100000] [--reading R] [--window W]
-//! [--initial-reward X] [--noise-std S] [--p-stuck P] [--sweep]`
+//! [--initial-reward X] [--noise-std S] [--p-stuck P] [--belief-floor F] [--blame] [--sweep]`
 //!
 //! Prints, per configuration, the median number of actions to reach each threshold for IM and
 //! random and their ratio. `--sweep` runs the grid behind the README's findings.
+//! `--belief-floor F` gives every other known aspect probability `F` before normalizing (the
+//! real chain's Hough beliefs leave about 0.01 in all on the other aspects, see `belief_max` in
+//! trace.csv). `--blame` also prints, summed over IM's runs, what held M1 while it was between
+//! the two smallest thresholds: the share of those actions in which the largest reward was on a
+//! row of the current aspect, and the mean belief mass that row had received so far.
 
 use imsl_common::driver::ActuatorDriver as _;
 use imsl_common::learner::{Learner, LearnerParams, Reading};
@@ -88,6 +93,28 @@ struct Reached {
     tv_mean: f64,
 }
 
+/// What held M1 while it was between the two smallest thresholds, summed over actions.
+#[derive(Clone, Copy, Debug, Default)]
+struct Blame {
+    /// Actions with M1 in that range.
+    actions: u64,
+    /// Of those, actions whose largest reward was on a row of the aspect just observed.
+    on_current: u64,
+    /// Sum over those actions of the belief mass the M1 row had received.
+    mass: f64,
+    /// Sum over those actions of the real visits (argmax observations) of the M1 row.
+    visits: f64,
+}
+
+impl Blame {
+    fn add(&mut self, o: &Blame) {
+        self.actions += o.actions;
+        self.on_current += o.on_current;
+        self.mass += o.mass;
+        self.visits += o.visits;
+    }
+}
+
 /// M1's first fall below each threshold (None: not within the budget).
 fn run(
     world: &World,
@@ -97,7 +124,7 @@ fn run(
     seed: u64,
     thresholds: &[f64],
     max_actions: u64,
-) -> Vec<Option<Reached>> {
+) -> (Vec<Option<Reached>>, Blame) {
     let params = LearnerParams {
         window: setup.window,
         initial_reward: setup.initial_reward,
@@ -111,6 +138,13 @@ fn run(
     let mut ids: HashMap<Option<usize>, usize> = HashMap::new();
     let mut reached: Vec<Option<Reached>> = vec![None; thresholds.len()];
     let mut map = AspectMap::new(truth.aspects().len());
+    let mut sorted = thresholds.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let band = (sorted[0], sorted.get(1).copied().unwrap_or(f64::INFINITY));
+    let mut blame = Blame::default();
+    // Real visits per (aspect, action): the aspect observed before the action was taken.
+    let mut visits: HashMap<(usize, usize), u64> = HashMap::new();
+    let mut last: Option<(usize, usize)> = None;
     let mut k = 0u64;
     loop {
         let pose = actuator.pose();
@@ -129,6 +163,24 @@ fn run(
             .observe(k, &belief, false, &mut rng)
             .expect("observe");
         let taken = learner.actions_taken();
+        if d.aspects > 0 && d.m1 >= band.0 && d.m1 < band.1 {
+            let atg = learner.atg();
+            let mut best = (0, 0, f64::NEG_INFINITY);
+            for s in 0..atg.n_aspects() {
+                for a in 0..atg.n_actions() {
+                    if atg.reward(s, a) > best.2 {
+                        best = (s, a, atg.reward(s, a));
+                    }
+                }
+            }
+            blame.actions += 1;
+            blame.on_current += u64::from(best.0 == id);
+            blame.mass += atg.total(best.0, best.1);
+            blame.visits += visits.get(&(best.0, best.1)).copied().unwrap_or(0) as f64;
+        }
+        if let Some(prev) = last.take() {
+            *visits.entry(prev).or_default() += 1;
+        }
         for (r, &t) in reached.iter_mut().zip(thresholds) {
             if r.is_none() && d.aspects > 0 && d.m1 < t {
                 let atg = learner.atg();
@@ -146,12 +198,13 @@ fn run(
             }
         }
         let Some(a) = d.action else { break };
+        last = Some((id, a));
         k += 1;
         actuator
             .execute(k, a as u32, world.actions()[a])
             .expect("sim execute");
     }
-    reached
+    (reached, blame)
 }
 
 fn median(mut v: Vec<u64>) -> f64 {
@@ -202,13 +255,20 @@ fn tv_median(runs: &[Vec<Option<Reached>>], i: usize) -> f64 {
     }
 }
 
-fn evaluate(setup: &Setup, seeds: u64, thresholds: &[f64], max_actions: u64) -> Result<(), String> {
+fn evaluate(
+    setup: &Setup,
+    seeds: u64,
+    thresholds: &[f64],
+    max_actions: u64,
+    show_blame: bool,
+) -> Result<(), String> {
     let world = setup.world()?;
     let truth = Truth::new(&world);
     let mut cols = Vec::new();
     let mut medians = Vec::new();
+    let mut blame = Blame::default();
     for strategy in ["im", "random"] {
-        let runs: Vec<Vec<Option<Reached>>> = (0..seeds)
+        let results: Vec<(Vec<Option<Reached>>, Blame)> = (0..seeds)
             .into_par_iter()
             .map(|seed| {
                 run(
@@ -222,6 +282,10 @@ fn evaluate(setup: &Setup, seeds: u64, thresholds: &[f64], max_actions: u64) -> 
                 )
             })
             .collect();
+        if strategy == "im" {
+            results.iter().for_each(|(_, b)| blame.add(b));
+        }
+        let runs: Vec<Vec<Option<Reached>>> = results.into_iter().map(|(r, _)| r).collect();
         cols.push(
             (0..thresholds.len())
                 .map(|i| {
@@ -246,6 +310,18 @@ fn evaluate(setup: &Setup, seeds: u64, thresholds: &[f64], max_actions: u64) -> 
             cols[0][i],
             cols[1][i],
             medians[0][i] / medians[1][i]
+        );
+    }
+    if show_blame && blame.actions > 0 {
+        let n = blame.actions as f64;
+        println!(
+            "  im, M1 between the two smallest thresholds: {} actions over all seeds; the M1 row \
+             was of the current aspect in {:.1}% of them, and had received {:.1} units of belief \
+             mass from {:.1} real visits (means)",
+            blame.actions,
+            100.0 * blame.on_current as f64 / n,
+            blame.mass / n,
+            blame.visits / n
         );
     }
     Ok(())
@@ -288,6 +364,7 @@ fn main_inner() -> Result<(), String> {
         initial_reward: value(&args, "--initial-reward")?.unwrap_or(1.0),
         floor: value(&args, "--belief-floor")?.unwrap_or(0.0),
     };
+    let blame = args.iter().any(|a| a == "--blame");
     let setups: Vec<Setup> = if args.iter().any(|a| a == "--sweep") {
         let mut v = Vec::new();
         for reading in Reading::ALL {
@@ -315,7 +392,7 @@ fn main_inner() -> Result<(), String> {
          reach each threshold (budget {max_actions})"
     );
     for s in &setups {
-        evaluate(s, seeds, &thresholds, max_actions)?;
+        evaluate(s, seeds, &thresholds, max_actions, blame)?;
     }
     Ok(())
 }

@@ -285,7 +285,7 @@ pub fn read(path: &Path) -> Result<Vec<u8>, SnapshotError> {
         return Ok(bytes);
     }
     latest_slot(&bytes)
-        .map(|(_, snapshot)| snapshot.to_vec())
+        .map(|(_, _, snapshot)| snapshot.to_vec())
         .map_err(|e| e.with_path(path))
 }
 
@@ -313,8 +313,9 @@ fn is_whole_snapshot(bytes: &[u8]) -> bool {
     framed.unwrap_or(false)
 }
 
-/// The sequence number and bytes of the newest valid snapshot of a slot file's bytes.
-fn latest_slot(bytes: &[u8]) -> Result<(u64, &[u8]), SnapshotError> {
+/// The slot size, and the sequence number and bytes of the newest valid snapshot, of a slot
+/// file's bytes.
+fn latest_slot(bytes: &[u8]) -> Result<(u64, u64, &[u8]), SnapshotError> {
     let mut r = Reader {
         rest: &bytes[SLOT_MAGIC.len()..],
     };
@@ -340,9 +341,10 @@ fn latest_slot(bytes: &[u8]) -> Result<(u64, &[u8]), SnapshotError> {
             best = Some((seq, snapshot));
         }
     }
-    best.ok_or_else(|| SnapshotError::Corrupt {
-        detail: "neither slot of the checkpoint holds a whole snapshot".into(),
-    })
+    best.map(|(seq, snapshot)| (cap, seq, snapshot))
+        .ok_or_else(|| SnapshotError::Corrupt {
+            detail: "neither slot of the checkpoint holds a whole snapshot".into(),
+        })
 }
 
 /// A checkpoint file written in place by turns into two slots (see the module docs): each
@@ -369,13 +371,9 @@ impl SlotFile {
             return Self::create(path, Self::cap_for(plain.len().max(initial)), 1, plain);
         }
         if let Some(bytes) = existing.filter(|b| b.starts_with(&SLOT_MAGIC)) {
-            let cap = bytes
-                .get(8..16)
-                .and_then(|c| c.try_into().ok())
-                .map_or(0, u64::from_le_bytes);
             // The next write goes to the slot after the newest valid one, so the valid one
             // survives it even when the other slot held a torn, higher-numbered write.
-            if let Ok((seq, _)) = latest_slot(&bytes) {
+            if let Ok((cap, seq, _)) = latest_slot(&bytes) {
                 let file = fs::OpenOptions::new()
                     .write(true)
                     .open(path)

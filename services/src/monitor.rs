@@ -31,6 +31,9 @@ pub struct TraceRow {
     pub pose: f64,
     /// Aspect the belief of cycle `k` favours.
     pub belief_argmax: u32,
+    /// That aspect's probability `P(s|z)`: how much of the belief the learner's update gives
+    /// the favoured row (the rest is spread over the other aspects' rows).
+    pub belief_max: f64,
     /// The true aspect of that pose (-1 without ground truth or out of every aspect).
     pub true_aspect: i64,
     /// Whether a fault (a failed action or a frame without image) came between the previous
@@ -134,6 +137,7 @@ impl Monitor {
             tv_max: tv.max,
             pose: belief.theta,
             belief_argmax: argmax as u32,
+            belief_max: probs.get(argmax).copied().unwrap_or(f64::NAN),
             true_aspect: true_aspect.map_or(-1, |t| t as i64),
             fault,
         });

@@ -50,7 +50,7 @@ fn num(x: f64) -> String {
 }
 
 /// The header of `trace.csv`.
-pub const TRACE_HEADER: &str = "k,action,theta,aspects,m1,m2_min,m2_median,m2_max,tv_mean,tv_max,pose,belief_argmax,true_aspect,fault";
+pub const TRACE_HEADER: &str = "k,action,theta,aspects,m1,m2_min,m2_median,m2_max,tv_mean,tv_max,pose,belief_argmax,belief_max,true_aspect,fault";
 
 /// The CSV text of a trace.
 pub fn trace_csv(rows: &[TraceRow]) -> String {
@@ -60,7 +60,7 @@ pub fn trace_csv(rows: &[TraceRow]) -> String {
     for r in rows {
         let _ = writeln!(
             out,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             r.k,
             r.action,
             num(r.theta),
@@ -73,6 +73,7 @@ pub fn trace_csv(rows: &[TraceRow]) -> String {
             num(r.tv_max),
             num(r.pose),
             r.belief_argmax,
+            num(r.belief_max),
             r.true_aspect,
             u8::from(r.fault)
         );

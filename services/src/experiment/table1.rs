@@ -456,6 +456,7 @@ mod tests {
             tv_max: k as f64,
             pose: 0.0,
             belief_argmax: 0,
+            belief_max: 1.0,
             true_aspect: 0,
             fault: false,
         }
