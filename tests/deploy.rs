@@ -329,6 +329,15 @@ fn a_stopped_service_misses_its_deadline_and_is_handled_by_its_policy() {
         s["state"] == "running" && s["cycle"].as_u64() > Some(cycle + 5)
     });
     live.stop();
+    // The supervisor's count and the services' start records agree: one restart, the camera's
+    // (the SIGSTOP of the never-restart learner is none).
+    let out = tmp.path().join("out");
+    assert_eq!(summary(&out)["restarts"], 1, "{}", summary(&out));
+    let dir = out.join(".imsl");
+    assert_eq!(imsl_services::status::run_restarts(&dir).unwrap(), 1);
+    let camera =
+        imsl_services::status::read_starts(&dir, imsl_services::cli::Service::Camera).unwrap();
+    assert_eq!((camera.starts, camera.restarts), (2, 1));
 }
 
 /// The five services of launch file `file` started by hand, one by one, in pipeline order
@@ -606,10 +615,18 @@ fn a_stopped_learner_writes_everything_it_learned_and_a_restarted_one_continues(
         (0..taken).collect::<Vec<_>>(),
         "trace.csv after SIGTERM"
     );
+    assert_eq!(summary(&out)["restarts"], 0, "nothing was restarted yet");
 
     // Restarted, it resumes the trace from its journal; stopped again, nothing is missing.
     children[learner].1 = start_node(&file, &run, "learner", &[]);
     wait_actions(taken + 10);
+    // kill -9 of the camera is a failure: started again by hand, it is the run's one restart
+    // (the learner's stop by SIGTERM was clean, so its second start counts none).
+    let camera = children.iter().position(|(n, _)| n == "camera").unwrap();
+    signal(children[camera].1.id(), "KILL");
+    let _ = children[camera].1.wait();
+    children[camera].1 = start_node(&file, &run, "camera", &[]);
+    wait_actions(actions() + 10);
     for (_, child) in children.iter_mut() {
         signal(child.id(), "TERM");
     }
@@ -623,8 +640,20 @@ fn a_stopped_learner_writes_everything_it_learned_and_a_restarted_one_continues(
     assert_eq!(
         ks,
         (0..taken).collect::<Vec<_>>(),
-        "trace.csv after the restart"
+        "trace.csv after the restarts"
     );
+    assert_eq!(summary(&out)["restarts"], 1, "{}", summary(&out));
+    let starts = |s| imsl_services::status::read_starts(&dir, s).expect("a start record");
+    use imsl_services::cli::Service;
+    use imsl_services::status::StartRecord;
+    let record = |starts, restarts| StartRecord {
+        starts,
+        restarts,
+        running: false,
+    };
+    assert_eq!(starts(Service::Camera), record(2, 1));
+    assert_eq!(starts(Service::Learner), record(2, 0));
+    assert_eq!(starts(Service::Actuator), record(1, 0));
     cleanup_run(&run).expect("clean up the run");
 }
 

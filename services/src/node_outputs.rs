@@ -244,7 +244,9 @@ impl<'a> NodeOutputs<'a> {
             Some(state) => state.bank,
             None => AspectBank::new(self.run.aspects.clone()),
         };
-        let summary = write_outputs(&self.out, self.run, &self.monitor, learner, &bank, 0)?;
+        // Without a supervisor the services' start records count the restarts.
+        let restarts = crate::status::run_restarts(&self.dir)?;
+        let summary = write_outputs(&self.out, self.run, &self.monitor, learner, &bank, restarts)?;
         self.last_write = Some(Instant::now());
         self.unwritten = false;
         Ok(summary)

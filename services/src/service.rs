@@ -222,6 +222,14 @@ fn write_fatal(dir: &Path, service: Service, message: &str) {
 pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
     let setup = crate::launch::NodeSetup::resolve(args)?;
     let mut log = |m: &str| eprintln!("imsl {}: {m}", args.service.name());
+    // Counted as a restart if the service's previous process did not end cleanly.
+    let (started, restart) = crate::status::record_start(&setup.dir, args.service)?;
+    if restart {
+        log(&format!(
+            "its previous process did not end cleanly: restart {} of this service in the run",
+            started.restarts
+        ));
+    }
     // Before any thread or port exists, so everything the service creates inherits it.
     if let Err(e) = setup.apply_placement(&mut log) {
         log(&format!("error: {e}"));
@@ -392,6 +400,13 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
         }
     };
     crate::sd_notify::stopping();
+    // A clean end: the next start of this service is no restart.
+    if matches!(
+        result,
+        Ok(Exit::Done) | Err(NodeError::Port(PortError::Interrupted))
+    ) {
+        crate::status::record_clean_stop(dir, args.service)?;
+    }
     match result {
         Ok(Exit::Done) => Ok(ExitCode::SUCCESS),
         // A signal is a clean stop: the state of the last cycle is already checkpointed.

@@ -1,7 +1,10 @@
 //! The status of a supervised run: what the supervisor writes to `status.json` in the run folder
-//! (atomically replaced several times a second) and `imsl status` reads, plus the registry that
-//! maps a run name to its run folder while the supervisor lives.
+//! (atomically replaced several times a second) and `imsl status` reads, the registry that maps
+//! a run name to its run folder while the supervisor lives, and the start records each service
+//! keeps in the run folder (`<service>.starts`), from which a run's restarts are counted with
+//! or without a supervisor.
 
+use crate::cli::Service;
 use anyhow::{Context, Result};
 use imsl_common::snapshot::{Durability, write_replace};
 use serde::{Deserialize, Serialize};
@@ -128,6 +131,81 @@ pub fn pid_alive(pid: u32) -> bool {
     Path::new("/proc").join(pid.to_string()).exists()
 }
 
+/// What a service records in its run folder each time one of its processes starts and when
+/// one ends cleanly (`<service>.starts`, replaced atomically).
+///
+/// A restart is a start that follows a process of the service which did not end cleanly
+/// (killed, crashed, failed, or stopped for not producing): what a supervisor, systemd's
+/// `Restart=on-failure` or a person does after a failure. A start after a clean end (the run
+/// finished, or SIGTERM stopped the service after its state was saved) is no restart, so a
+/// deployed set that is stopped and started again, or rebooted into, counts none. This is the
+/// supervisor's own rule: it restarts only failed services.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StartRecord {
+    /// Processes of the service started with this run folder.
+    pub starts: u64,
+    /// Starts that followed a process which did not end cleanly.
+    pub restarts: u64,
+    /// Whether the latest process is running, or ended without a clean stop.
+    pub running: bool,
+}
+
+/// The start record of `service` in run folder `dir`.
+pub fn starts_file(dir: &Path, service: Service) -> PathBuf {
+    dir.join(format!("{}.starts", service.name()))
+}
+
+/// Reads the start record of `service` (an empty record if the service never started here).
+pub fn read_starts(dir: &Path, service: Service) -> Result<StartRecord> {
+    let path = starts_file(dir, service);
+    let text = match std::fs::read_to_string(&path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(StartRecord::default()),
+        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    };
+    serde_json::from_str(&text).with_context(|| {
+        format!(
+            "parsing {}: expected a start record {{\"starts\", \"restarts\", \"running\"}}",
+            path.display()
+        )
+    })
+}
+
+fn write_starts(dir: &Path, service: Service, record: &StartRecord) -> Result<()> {
+    let path = starts_file(dir, service);
+    let text = serde_json::to_string(record).context("encoding a start record")?;
+    write_replace(&path, text.as_bytes(), Durability::Process)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+/// Records that a process of `service` starts; counts a restart if the previous one did not
+/// end cleanly. Returns the new record and whether this start is a restart.
+pub fn record_start(dir: &Path, service: Service) -> Result<(StartRecord, bool)> {
+    let mut record = read_starts(dir, service)?;
+    let restart = record.starts > 0 && record.running;
+    if restart {
+        record.restarts += 1;
+    }
+    record.starts += 1;
+    record.running = true;
+    write_starts(dir, service, &record)?;
+    Ok((record, restart))
+}
+
+/// Records that the process of `service` ends cleanly (its state is saved).
+pub fn record_clean_stop(dir: &Path, service: Service) -> Result<()> {
+    let mut record = read_starts(dir, service)?;
+    record.running = false;
+    write_starts(dir, service, &record)
+}
+
+/// The restarts of the run in folder `dir`: those of its five services, summed.
+pub fn run_restarts(dir: &Path) -> Result<u64> {
+    Service::ALL
+        .iter()
+        .try_fold(0, |sum, &s| Ok(sum + read_starts(dir, s)?.restarts))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -198,5 +276,46 @@ mod tests {
         assert!(value["fatal"].is_null());
         value.as_object_mut().unwrap().remove("fatal");
         assert_eq!(serde_json::from_value::<RunStatus>(value).unwrap(), status);
+    }
+
+    #[test]
+    fn only_a_start_after_an_unclean_end_is_a_restart() {
+        let dir = std::env::temp_dir().join(format!("imsl-starts-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let cam = Service::Camera;
+        assert_eq!(read_starts(&dir, cam).unwrap(), StartRecord::default());
+        assert_eq!(run_restarts(&dir).unwrap(), 0);
+        // First start, then killed (no clean stop) and started again: one restart.
+        assert_eq!(
+            record_start(&dir, cam).unwrap(),
+            (
+                StartRecord {
+                    starts: 1,
+                    restarts: 0,
+                    running: true
+                },
+                false
+            )
+        );
+        let (r, restart) = record_start(&dir, cam).unwrap();
+        assert_eq!(
+            (r.starts, r.restarts, r.running, restart),
+            (2, 1, true, true)
+        );
+        // Stopped cleanly and started again (systemctl restart, a reboot): no restart.
+        record_clean_stop(&dir, cam).unwrap();
+        assert!(!read_starts(&dir, cam).unwrap().running);
+        let (r, restart) = record_start(&dir, cam).unwrap();
+        assert_eq!((r.starts, r.restarts, restart), (3, 1, false));
+        // Restarts of several services add up.
+        record_start(&dir, Service::Learner).unwrap();
+        record_start(&dir, Service::Learner).unwrap();
+        record_start(&dir, Service::Learner).unwrap();
+        assert_eq!(run_restarts(&dir).unwrap(), 3);
+        // A damaged record is an error naming the file.
+        std::fs::write(starts_file(&dir, cam), "{").unwrap();
+        let e = format!("{:#}", run_restarts(&dir).unwrap_err());
+        assert!(e.contains("camera.starts"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
