@@ -1,6 +1,7 @@
 //! End-to-end tests of hardware drivers in the real five-process set, each against a device
 //! simulator started with `imsl devsim` (its own process, as a user runs it): a fault is
-//! reported and the run completes; the fakenect camera delivers frames through the chain.
+//! reported and the run completes; the fakenect camera delivers frames through the chain, and
+//! the end of its dump ends the run.
 
 mod support;
 
@@ -242,4 +243,57 @@ fn a_fakenect_dump_made_by_devsim_kinect_runs_through_the_five_processes() {
     assert_eq!(summary["restarts"], 0, "{summary}");
     let files = leftover_files(&run).expect("list leftovers");
     assert!(files.is_empty(), "run {run} left files behind: {files:?}");
+
+    // More actions than the dump has frames: once fakenect has played its last entry the run
+    // ends with the end of the dump as its error (lockstep, free-running as `auto` picks for
+    // freenect, and in-process), instead of retrying the capture forever.
+    let end = format!(
+        "the fakenect dump {} has ended: fakenect played all 48 entries of its INDEX.txt",
+        dump.display()
+    );
+    for (mode, clock) in [
+        ("processes", "lockstep"),
+        ("processes", "auto"),
+        ("inproc", "auto"),
+    ] {
+        let what = format!("{mode}, --clock {clock}");
+        let out = tmp.path().join(format!("long-{mode}-{clock}"));
+        let run = run_name("fakenect-end");
+        let output = run_to_end(
+            imsl()
+                .args(["run", "--quiet", "--mode", mode, "--run", &run])
+                .args(["--camera", "freenect", "--actuator", "sim"])
+                .args(["--clock", clock, "--max-actions", "1000", "--out"])
+                .arg(&out)
+                .env("IMSL_FREENECT_LIBRARY", FAKENECT)
+                .env("FAKENECT_PATH", &dump),
+            WATCHDOG,
+        );
+        let err = String::from_utf8_lossy(&output.stderr);
+        assert!(!output.status.success(), "{what}: ran past the dump: {err}");
+        let line = err
+            .lines()
+            .find(|l| l.starts_with("imsl: error:"))
+            .unwrap_or_else(|| panic!("{what}: no run error in: {err}"));
+        assert!(
+            line.contains("camera freenect:0 (") && line.contains(&end),
+            "{what}: {line}"
+        );
+        if mode == "processes" {
+            assert!(
+                line.contains("the camera service stopped the run"),
+                "{what}: {line}"
+            );
+            assert!(!err.contains("restarting it"), "{what}: {err}");
+            let status = imsl_services::status::read_status(&out.join(".imsl"))
+                .expect("the status of the stopped run");
+            let fatal = status.fatal.expect("the camera stopped the run");
+            assert_eq!(fatal.service, "camera", "{what}");
+            assert!(fatal.message.contains(&end), "{what}: {}", fatal.message);
+            assert!(
+                leftover_files(&run).expect("list leftovers").is_empty(),
+                "{what}: run {run} left files behind"
+            );
+        }
+    }
 }

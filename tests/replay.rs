@@ -2,7 +2,7 @@
 //! with the replay camera and actuator reproduces trace.csv and atg.json exactly (in-process and
 //! across modes), a learner that asks for other actions gets a divergence error that stops the
 //! process set at once (no restarts), and a paced replay camera ends the run at the end of its
-//! recording.
+//! recording (also when the camera runs free).
 
 mod support;
 
@@ -274,27 +274,40 @@ fn processes_divergence_and_paced_end_stop_the_run_at_once() {
         fatal.message
     );
 
-    // A paced camera replay runs out of frames long before 1000 actions: in both modes the run
-    // ends there with the recording's end as its error, instead of retrying forever.
+    // A paced camera replay runs out of frames long before 1000 actions: in both modes, and
+    // with the camera forced to run free (`--clock free`), the run ends there with the
+    // recording's end as its error, instead of retrying forever.
     let paced = format!("replay:{}?pace=recorded", file.display());
-    let run3 = run_name("paced");
-    for (mode, extra) in [("inproc", vec![]), ("processes", vec!["--run", &run3])] {
+    let (run3, run4) = (run_name("paced"), run_name("paced-free"));
+    for (mode, extra) in [
+        ("inproc", vec![]),
+        ("processes", vec!["--run", &run3]),
+        ("processes", vec!["--run", &run4, "--clock", "free"]),
+    ] {
+        let what = format!("{mode} {extra:?}");
         let mut args = vec!["--mode", mode, "--max-actions", "1000", "--camera", &paced];
         args.extend(extra);
-        let out = imsl_run(&args, &tmp.path().join(format!("paced-{mode}")), &[]);
+        let out_dir = tmp.path().join(format!("paced-{mode}-{}", args.len()));
+        let out = imsl_run(&args, &out_dir, &[]);
         assert!(
             !out.status.success(),
-            "{mode}: a paced replay past its end must fail"
+            "{what}: a paced replay past its end must fail"
         );
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(
             err.contains("the recording has no frame for cycle")
                 && err.contains(&format!("(it ends at cycle {})", cycles - 1)),
-            "{mode}: {err}"
+            "{what}: {err}"
         );
-        assert!(!err.contains("restarting it"), "{mode}: {err}");
+        assert!(!err.contains("restarting it"), "{what}: {err}");
+        if mode == "processes" {
+            let status = imsl_services::status::read_status(&out_dir.join(".imsl"))
+                .expect("the status of the stopped run");
+            let fatal = status.fatal.expect("the camera stopped the run");
+            assert_eq!(fatal.service, "camera", "{what}");
+        }
     }
-    for r in [&run, &run2, &run3] {
+    for r in [&run, &run2, &run3, &run4] {
         let files = leftover_files(r).expect("list leftovers");
         assert!(files.is_empty(), "run {r} left files behind: {files:?}");
     }

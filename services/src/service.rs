@@ -279,10 +279,11 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
                         guard.guard_inbox(inbox, crate::replay::ReplayGuard::check_state);
                     run_camera(&mut stage, &mut inbox, &mut out, &mut log)
                 }
-                // A free-running camera has no replay to guard (`auto` picks lockstep for
-                // replay drivers).
+                // `auto` picks lockstep for replay drivers, but a replay forced to `--clock
+                // free`, or a fakenect dump, still ends the run at its end.
                 Pacing::Free { period_ns } => {
-                    let mut inbox = inbox;
+                    let mut inbox =
+                        guard.guard_inbox(inbox, crate::replay::ReplayGuard::check_state);
                     run_camera_free(
                         &mut stage,
                         &mut inbox,

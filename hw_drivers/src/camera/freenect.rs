@@ -11,13 +11,23 @@
 //! thread; the callbacks copy the frame into this driver's buffers before returning (the
 //! library reuses its buffers). A capture waits for a colour and a depth frame that both arrive after the call
 //! started (the free-running camera's first frames taken at the reported pose).
+//!
+//! The end of a fakenect dump: fakenect (0.5.3, Debian's) plays one line of `INDEX.txt` per
+//! `freenect_process_events` call (`_timeout` is the same call) and, once the index is
+//! exhausted, prints "No more lines" and returns -1 on every call; it does not loop. A -1 also
+//! comes from a frame file it could not read whole, which uses up that line, so the driver
+//! counts its calls: a -1 after every line of the index was handed out is the end. The dump
+//! then cannot deliver again (its position is global to the process), so the camera reports the
+//! end as its fault and sets [`FreenectCamera::end_signal`], which a run uses to stop with that
+//! message rather than retrying the capture forever.
 
 use super::kinect::{self, HEIGHT, WIDTH};
 use imsl_common::driver::{CameraDriver, DriverFault};
 use imsl_common::msg::{Fault, FrameHeader};
 use libloading::Library;
 use std::ffi::{c_int, c_void};
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, OnceLock};
 
 /// `freenect_frame_mode` of libfreenect 0.5.
 #[repr(C)]
@@ -168,6 +178,20 @@ unsafe fn with_buffers(_dev: *mut Dev, f: impl FnOnce(&mut Buffers)) {
     }
 }
 
+/// Set once a fakenect dump has been played to its end: why the camera can deliver no more
+/// frames (one line, without the `freenect: ` prefix of the driver's fault).
+pub type DumpEnd = Arc<OnceLock<String>>;
+
+/// The fakenect dump being replayed, and how far.
+struct Dump {
+    path: PathBuf,
+    /// Lines of its `INDEX.txt`, as fakenect reads them (one per event call).
+    entries: u64,
+    /// Event calls made so far.
+    calls: u64,
+    end: DumpEnd,
+}
+
 /// A Kinect v1 camera.
 pub struct FreenectCamera {
     api: Api,
@@ -176,6 +200,8 @@ pub struct FreenectCamera {
     buffers: Box<Buffers>,
     index: u32,
     describe: String,
+    /// With fakenect: the dump it replays.
+    dump: Option<Dump>,
     // Keeps the library loaded while its functions are in use; dropped last.
     _lib: Library,
 }
@@ -193,9 +219,11 @@ impl FreenectCamera {
             "the Debian package libfreenect0.5",
         )?;
         let api = Api::load(&lib, &name)?;
-        if api.fake {
-            check_fakenect_path()?;
-        }
+        let dump = if api.fake {
+            Some(check_fakenect_path()?)
+        } else {
+            None
+        };
         let mut ctx = std::ptr::null_mut();
         // SAFETY: libfreenect initialisation with the default USB context.
         if unsafe { (api.init)(&mut ctx, std::ptr::null_mut()) } < 0 || ctx.is_null() {
@@ -243,10 +271,20 @@ impl FreenectCamera {
             }),
             index,
             describe: format!("freenect:{index} ({name})"),
+            dump,
             _lib: lib,
         };
         cam.start()?;
         Ok(cam)
+    }
+
+    /// The signal set when the fakenect dump this camera replays has ended (never set for a
+    /// device). Every capture after that fails with the same message.
+    pub fn end_signal(&self) -> DumpEnd {
+        match &self.dump {
+            Some(dump) => dump.end.clone(),
+            None => DumpEnd::default(),
+        }
     }
 
     fn start(&mut self) -> Result<(), DriverFault> {
@@ -292,8 +330,16 @@ fn check_mode(mode: &FrameMode, bytes_per_pixel: i32, what: &str) -> Result<(), 
     Ok(())
 }
 
-/// Fakenect exits the process when `FAKENECT_PATH` or its index is missing: check first.
-fn check_fakenect_path() -> Result<(), DriverFault> {
+/// The number of lines fakenect reads from an index: one per `\n`, plus a last line without
+/// one.
+fn index_entries(text: &[u8]) -> u64 {
+    let newlines = text.iter().filter(|&&b| b == b'\n').count() as u64;
+    newlines + u64::from(text.last().is_some_and(|&b| b != b'\n'))
+}
+
+/// Fakenect exits the process when `FAKENECT_PATH` or its index is missing: check first, and
+/// count the index's entries.
+fn check_fakenect_path() -> Result<Dump, DriverFault> {
     let path = std::env::var_os("FAKENECT_PATH").ok_or_else(|| {
         fault(
             Fault::Disconnected,
@@ -310,7 +356,18 @@ fn check_fakenect_path() -> Result<(), DriverFault> {
             ),
         ));
     }
-    Ok(())
+    let text = std::fs::read(&index).map_err(|e| {
+        fault(
+            Fault::Disconnected,
+            format!("freenect: cannot read {}: {e}", index.display()),
+        )
+    })?;
+    Ok(Dump {
+        path: PathBuf::from(path),
+        entries: index_entries(&text),
+        calls: 0,
+        end: DumpEnd::default(),
+    })
 }
 
 impl CameraDriver for FreenectCamera {
@@ -348,6 +405,9 @@ impl FreenectCamera {
     /// Processes events until a new colour and a new depth frame have arrived in `buffers`
     /// (this camera's buffers, written by the callbacks, so read through the pointer).
     fn pump(&mut self, buffers: *mut Buffers) -> Result<(), DriverFault> {
+        if let Some(end) = self.dump.as_ref().and_then(|d| d.end.get()) {
+            return Err(fault(Fault::Disconnected, format!("freenect: {end}")));
+        }
         let mut rounds = 0;
         loop {
             // SAFETY: `buffers` points at this camera's boxed buffers, alive for the whole
@@ -372,17 +432,47 @@ impl FreenectCamera {
             };
             // SAFETY: the context is live; the callbacks run inside and write the buffers
             // `CURRENT` points at.
-            if unsafe { (self.api.process_events_timeout)(self.ctx, &mut tv) } < 0 {
-                return Err(fault(
-                    Fault::Disconnected,
-                    format!(
-                        "freenect: Kinect {} stopped streaming (unplugged?)",
-                        self.index
-                    ),
-                ));
+            let status = unsafe { (self.api.process_events_timeout)(self.ctx, &mut tv) };
+            if let Some(dump) = &mut self.dump {
+                dump.calls += 1;
+            }
+            if status < 0 {
+                return Err(self.events_failed());
             }
         }
         Ok(())
+    }
+
+    /// The fault for an event call that failed: the end of a fakenect dump (also signalled),
+    /// an entry of it fakenect could not read, or a device that stopped.
+    fn events_failed(&mut self) -> DriverFault {
+        let Some(dump) = &mut self.dump else {
+            return fault(
+                Fault::Disconnected,
+                format!(
+                    "freenect: Kinect {} stopped streaming (unplugged?)",
+                    self.index
+                ),
+            );
+        };
+        if dump.calls > dump.entries {
+            let end = format!(
+                "the fakenect dump {} has ended: fakenect played all {} entries of its \
+                 INDEX.txt and has no more frames",
+                dump.path.display(),
+                dump.entries
+            );
+            let _ = dump.end.set(end.clone());
+            return fault(Fault::Disconnected, format!("freenect: {end}"));
+        }
+        fault(
+            Fault::Device,
+            format!(
+                "freenect: fakenect could not read entry {} of {}",
+                dump.calls,
+                dump.path.join("INDEX.txt").display()
+            ),
+        )
     }
 }
 
@@ -395,5 +485,20 @@ impl Drop for FreenectCamera {
             (self.api.close_device)(self.dev);
             (self.api.shutdown)(self.ctx);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn index_entries_count_lines_as_fakenect_reads_them() {
+        assert_eq!(index_entries(b""), 0);
+        assert_eq!(index_entries(b"d-0-0-.pgm\nr-0-0-.ppm\n"), 2);
+        // A last line without a newline is still read.
+        assert_eq!(index_entries(b"d-0-0-.pgm\nr-0-0-.ppm"), 2);
+        // An empty line is one call (fakenect returns -1 for it and goes on).
+        assert_eq!(index_entries(b"a\n\nb\n"), 3);
     }
 }
