@@ -12,6 +12,12 @@
 //! "free"`) whose services run `SCHED_FIFO` at priority [`RT_PRIORITY`] (`[defaults]
 //! scheduling`), unpinned and pinned, under the same load; the load average is printed with
 //! each case, since other users of the machine load it too.
+//!
+//! The deployed case starts the five services by hand (`imsl node SERVICE --launch FILE`, as
+//! systemd does), so the learner writes the run's outputs itself every 10 s; it runs
+//! [`DEPLOYED_CYCLES`] cycles so that periodic writes fall among the steady cycles, and the
+//! table's max column shows whether such a write makes a slow cycle. `cargo bench -p imsl
+//! --bench freerun -- WORD` runs only the cases whose label contains WORD (and the baseline).
 
 use imsl_services::affinity::pin_to_cores;
 use imsl_services::timing::{Spread, TIMING_ENV, TimingLog, read_timing};
@@ -26,6 +32,8 @@ type Res<T> = Result<T, Box<dyn std::error::Error>>;
 
 /// Cycles per run; the first `WARMUP` and the last two are dropped.
 const CYCLES: u64 = 300;
+/// Cycles of the deployed case: about 30 s at 30 fps, two or three periodic output writes.
+const DEPLOYED_CYCLES: u64 = 900;
 const WARMUP: u64 = 20;
 const FPS: &str = "30";
 /// Busy threads of the concurrent load.
@@ -57,46 +65,94 @@ struct Case {
     load: Load,
     /// The services run `SCHED_FIFO` (started from a launch file).
     realtime: bool,
+    /// The services are started by hand from a launch file, without a supervisor.
+    deployed: bool,
 }
 
-const CASES: [Case; 6] = [
+const CASES: [Case; 7] = [
     Case {
         label: "no load, unpinned (baseline)",
         placement: Placement::Unpinned,
         load: Load::None,
         realtime: false,
+        deployed: false,
     },
     Case {
         label: "load, unpinned",
         placement: Placement::Unpinned,
         load: Load::Anywhere,
         realtime: false,
+        deployed: false,
     },
     Case {
         label: "load, services pinned",
         placement: Placement::Pinned,
         load: Load::Anywhere,
         realtime: false,
+        deployed: false,
     },
     Case {
         label: "load on core 0, services pinned",
         placement: Placement::Pinned,
         load: Load::Core0,
         realtime: false,
+        deployed: false,
     },
     Case {
         label: "load, unpinned, SCHED_FIFO",
         placement: Placement::Unpinned,
         load: Load::Anywhere,
         realtime: true,
+        deployed: false,
     },
     Case {
         label: "load, pinned, SCHED_FIFO",
         placement: Placement::Pinned,
         load: Load::Anywhere,
         realtime: true,
+        deployed: false,
+    },
+    Case {
+        label: "no load, deployed (no supervisor)",
+        placement: Placement::Unpinned,
+        load: Load::None,
+        realtime: false,
+        deployed: true,
     },
 ];
+
+/// The five services of a run, started by hand.
+const SERVICES: [&str; 5] = [
+    "camera",
+    "feature-extraction",
+    "aspect-inference",
+    "learner",
+    "actuator",
+];
+
+/// Runs the five services of launch file `file` by hand until all have ended.
+fn run_deployed(file: &Path, run: &str) -> Res<std::process::ExitStatus> {
+    let mut children = Vec::new();
+    for service in SERVICES {
+        let child = Process::new(env!("CARGO_BIN_EXE_imsl"))
+            .args(["node", service, "--run", run, "--launch"])
+            .arg(file)
+            .env(TIMING_ENV, "1")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .spawn()?;
+        children.push(child);
+    }
+    let mut worst = None;
+    for mut child in children {
+        let status = child.wait()?;
+        if !status.success() || worst.is_none() {
+            worst = Some(status);
+        }
+    }
+    imsl_services::transport::cleanup_run(run)?;
+    worst.ok_or_else(|| "no service ran".into())
+}
 
 /// The 1-minute load average.
 fn loadavg() -> f64 {
@@ -152,7 +208,28 @@ impl Drop for Busy {
 fn run_case(root: &Path, i: usize, case: &Case, cores: usize) -> Res<(Vec<u64>, u64)> {
     let out = root.join(format!("case-{i}"));
     let run = format!("bench-free-{}-{i}", std::process::id());
+    let cycles = if case.deployed {
+        DEPLOYED_CYCLES
+    } else {
+        CYCLES
+    };
     let mut cmd = Process::new(env!("CARGO_BIN_EXE_imsl"));
+    if case.deployed {
+        let file = root.join(format!("case-{i}.toml"));
+        std::fs::write(
+            &file,
+            format!(
+                "[run]\nname = \"{run}\"\nworld = \"room\"\nmax_actions = {cycles}\n\
+                 clock = \"free\"\nfps = {FPS}\nout = \"{}\"\n",
+                out.display()
+            ),
+        )?;
+        let status = run_deployed(&file, &run)?;
+        if !status.success() {
+            return Err(format!("{}: a service failed: {status}", case.label).into());
+        }
+        return timing_of(&out, &run, cycles);
+    }
     if case.realtime {
         // The same run as `imsl run` below, from a launch file, every service SCHED_FIFO.
         let file = root.join(format!("case-{i}.toml"));
@@ -195,7 +272,13 @@ fn run_case(root: &Path, i: usize, case: &Case, cores: usize) -> Res<(Vec<u64>, 
     if !status.success() {
         return Err(format!("{}: the run failed: {status}", case.label).into());
     }
-    let left = leftover_files(&run)?;
+    timing_of(&out, &run, cycles)
+}
+
+/// The frame-to-command latencies of the steady cycles of a finished run with output folder
+/// `out`, and its mean cycle time.
+fn timing_of(out: &Path, run: &str, cycles: u64) -> Res<(Vec<u64>, u64)> {
+    let left = leftover_files(run)?;
     if !left.is_empty() {
         return Err(format!("run {run} left files: {left:?}").into());
     }
@@ -205,7 +288,7 @@ fn run_case(root: &Path, i: usize, case: &Case, cores: usize) -> Res<(Vec<u64>, 
         .map(|r| (r.k_in, r.sent_ns))
         .collect();
     let commands = read_timing(&TimingLog::path(&dir, "learner"))?;
-    let steady = |k: u64| k >= WARMUP && k + 2 < CYCLES;
+    let steady = |k: u64| k >= WARMUP && k + 2 < cycles;
     let latencies: Vec<u64> = commands
         .iter()
         .filter(|r| steady(r.k_out))
@@ -229,39 +312,59 @@ fn main() -> Res<()> {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let root = std::env::temp_dir().join(format!("imsl-bench-freerun-{}", std::process::id()));
     std::fs::create_dir_all(&root)?;
+    // Words on the command line pick cases by label (the baseline always runs).
+    let words: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with('-'))
+        .collect();
     let mut results = Vec::new();
     for (i, case) in CASES.iter().enumerate() {
+        if i > 0 && !words.is_empty() && !words.iter().any(|w| case.label.contains(w.as_str())) {
+            continue;
+        }
         let before = loadavg();
         let (latencies, cycle_ns) = run_case(&root, i, case, cores)?;
         let load = (before + loadavg()) / 2.0;
         let s = Spread::of(&latencies).ok_or("no steady cycles")?;
+        let max = latencies.iter().copied().max().unwrap_or(0);
         eprintln!(
-            "{:<34} median {:>7.2} ms  p99 {:>7.2} ms  load average {load:.1}",
+            "{:<34} median {:>7.2} ms  p99 {:>7.2} ms  max {:>7.2} ms  load average {load:.1}",
             case.label,
             ms(s.median_ns),
-            ms(s.p99_ns)
+            ms(s.p99_ns),
+            ms(max)
         );
-        results.push((case.label, s, cycle_ns, load));
+        results.push((case.label, s, max, cycle_ns, load));
     }
     std::fs::remove_dir_all(&root)?;
     let base = results[0].1.median_ns.max(1) as f64;
     println!();
     println!(
         "Frame-to-command latency, free-running room world at {FPS} fps, sim drivers, {CYCLES} \
-         cycles per case (first {WARMUP} and last 2 dropped), {cores} cores, load = \
+         cycles per case ({DEPLOYED_CYCLES} deployed; first {WARMUP} and last 2 dropped), \
+         {cores} cores, load = \
          {LOAD_THREADS} busy threads"
     );
     println!(
-        "{:<34} {:>10} {:>10} {:>9} {:>12} {:>10} {:>6} {:>9}",
-        "case", "median ms", "p99 ms", "p99/med", "vs baseline", "cycle ms", "goal", "load avg"
+        "{:<34} {:>10} {:>10} {:>9} {:>9} {:>12} {:>10} {:>6} {:>9}",
+        "case",
+        "median ms",
+        "p99 ms",
+        "max ms",
+        "p99/med",
+        "vs baseline",
+        "cycle ms",
+        "goal",
+        "load avg"
     );
-    for (label, s, cycle_ns, load) in &results {
+    for (label, s, max, cycle_ns, load) in &results {
         let ratio = s.p99_ns as f64 / s.median_ns.max(1) as f64;
         println!(
-            "{:<34} {:>10.2} {:>10.2} {:>8.1}x {:>11.2}x {:>10.1} {:>6} {:>9.1}",
+            "{:<34} {:>10.2} {:>10.2} {:>9.2} {:>8.1}x {:>11.2}x {:>10.1} {:>6} {:>9.1}",
             label,
             ms(s.median_ns),
             ms(s.p99_ns),
+            ms(*max),
             ratio,
             s.median_ns as f64 / base,
             ms(*cycle_ns),

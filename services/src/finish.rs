@@ -1,7 +1,7 @@
 //! Writing a finished (or interrupted) run's outputs, shared by both modes.
 
 use crate::config::Run;
-use crate::monitor::Monitor;
+use crate::monitor::{Monitor, TraceRow};
 use crate::outputs::{Summary, write_json, write_text, write_trace};
 use crate::plot::{PALETTE, Panel, Series, plot_panels};
 use anyhow::{Context, Result};
@@ -18,9 +18,21 @@ pub fn write_outputs(
     bank: &AspectBank,
     restarts: u64,
 ) -> Result<Summary> {
+    let actions = monitor.progress().actions;
+    write_outputs_from(out, run, (monitor.rows(), actions), learner, bank, restarts)
+}
+
+/// [`write_outputs`] from a monitor's trace rows and action count (a copy of them, as a writer
+/// thread holds).
+pub fn write_outputs_from(
+    out: &Path,
+    run: &Run,
+    (rows, actions): (&[TraceRow], u64),
+    learner: &Learner,
+    bank: &AspectBank,
+    restarts: u64,
+) -> Result<Summary> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let rows = monitor.rows();
-    let progress = monitor.progress();
     let last = rows.last();
     let summary = Summary {
         strategy: run.spec.strategy.clone(),
@@ -28,7 +40,7 @@ pub fn write_outputs(
         seed: run.spec.seed,
         threshold: run.learner.threshold(),
         mode: run.spec.mode.name().to_string(),
-        actions: progress.actions,
+        actions,
         habituated: learner.habituated(),
         aspects: bank.len() as u32,
         m1: learner.atg().m1(),
@@ -53,15 +65,14 @@ pub fn write_outputs(
         .context("exporting the graph")?;
     write_json(&out.join("atg.json"), &export)?;
     write_text(&out.join("atg.dot"), &atg.to_dot(thetas))?;
-    plot_metrics(&out.join("metrics.png"), monitor, run)?;
+    plot_metrics(&out.join("metrics.png"), rows, run)?;
     Ok(summary)
 }
 
 /// The paper's Fig. 3 for one run: M1, and min/median/max M2, against actions (plus the model
 /// error against ground truth where the world has it).
-pub fn plot_metrics(path: &Path, monitor: &Monitor, run: &Run) -> Result<()> {
-    let rows = monitor.rows();
-    let line = |label: &str, colour, f: &dyn Fn(&crate::monitor::TraceRow) -> f64| Series {
+pub fn plot_metrics(path: &Path, rows: &[TraceRow], run: &Run) -> Result<()> {
+    let line = |label: &str, colour, f: &dyn Fn(&TraceRow) -> f64| Series {
         label: label.to_string(),
         colour,
         points: rows

@@ -8,12 +8,20 @@
 //! journal in the run folder before the learner checkpoint of that cycle is written; on resume
 //! the pairs up to the checkpoint's last command are replayed into a fresh monitor (later ones,
 //! from a cycle the checkpoint does not hold, are cut off).
+//!
+//! The writes (five files, each fsynced and renamed into place, and the plot) take tens to
+//! hundreds of milliseconds, so they are off the learner's cycle: the cycle hands an
+//! [`OutputWriter`] thread a snapshot (the trace rows added since the last one, the action
+//! count and a copy of the learner) and goes on; the thread writes it with the same atomic
+//! writers. One write is in flight at a time (a periodic write that comes due while one is
+//! running waits for the next cycle); at the end the learner waits for the last write, and a
+//! failed write fails the learner at its next cycle.
 
 use crate::config::Run;
-use crate::finish::write_outputs;
-use crate::monitor::Monitor;
+use crate::finish::write_outputs_from;
+use crate::monitor::{Monitor, TraceRow};
 use crate::outputs::Summary;
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, anyhow};
 use imsl_common::learner::Learner;
 use imsl_common::msg::{Belief, Command, MAX_ASPECTS, Stamp, flags};
 use imsl_common::perception::aspects::AspectBank;
@@ -21,6 +29,7 @@ use imsl_common::pipeline::LearnerState;
 use std::fs::{File, OpenOptions};
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
+use std::sync::mpsc::{Receiver, Sender, TryRecvError, channel};
 use std::time::{Duration, Instant};
 
 /// The journal of (belief, command) pairs inside a run folder.
@@ -139,29 +148,106 @@ pub fn decode_journal(bytes: &[u8]) -> Vec<(Box<Belief>, Command, usize)> {
     pairs
 }
 
-/// The learner's run outputs: its monitor, the journal behind it, and where they go.
-pub struct NodeOutputs<'a> {
+/// A snapshot of what the outputs are written from, handed to the [`OutputWriter`].
+struct Job {
+    /// Trace rows added since the previous job.
+    rows: Vec<TraceRow>,
+    actions: u64,
+    learner: Learner,
+}
+
+/// The thread that writes a deployed learner's outputs: run [`OutputWriter::run`] on a thread
+/// of its own (it ends when its [`NodeOutputs`] is dropped).
+pub struct OutputWriter<'a> {
     run: &'a Run,
     out: PathBuf,
     dir: PathBuf,
+    jobs: Receiver<Job>,
+    done: Sender<Result<Summary, String>>,
+}
+
+impl OutputWriter<'_> {
+    /// Writes each snapshot it is handed, in order, until its [`NodeOutputs`] is gone. The
+    /// thread runs at the default scheduling and a lower nice value than the service, so that
+    /// under `SCHED_FIFO` or on a busy core it yields to the control loop.
+    pub fn run(self) {
+        // SAFETY: changes the scheduling of this thread only; lowering it is always permitted,
+        // and a failure leaves the thread as it was.
+        unsafe {
+            let param = libc::sched_param { sched_priority: 0 };
+            libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param);
+            let tid = libc::gettid() as libc::id_t;
+            libc::setpriority(libc::PRIO_PROCESS, tid, 10);
+        }
+        let mut rows = Vec::new();
+        for job in self.jobs.iter() {
+            rows.extend(job.rows);
+            let written = write_snapshot(
+                self.run,
+                &self.dir,
+                &self.out,
+                (&rows, job.actions),
+                &job.learner,
+            );
+            if self
+                .done
+                .send(written.map_err(|e| format!("{e:#}")))
+                .is_err()
+            {
+                break;
+            }
+        }
+    }
+}
+
+/// Writes the outputs of one snapshot (each file atomically), with the aspects from the
+/// aspect-inference checkpoint in the run folder (an empty bank without one) and the restarts
+/// from the services' start records.
+fn write_snapshot(
+    run: &Run,
+    dir: &Path,
+    out: &Path,
+    trace: (&[TraceRow], u64),
+    learner: &Learner,
+) -> Result<Summary> {
+    let bank = match crate::service::aspects_checkpoint(dir)? {
+        Some(state) => state.bank,
+        None => AspectBank::new(run.aspects.clone()),
+    };
+    // Without a supervisor the services' start records count the restarts.
+    let restarts = crate::status::run_restarts(dir)?;
+    write_outputs_from(out, run, trace, learner, &bank, restarts)
+}
+
+/// The learner's run outputs: its monitor, the journal behind it, and the writer thread's
+/// channels.
+pub struct NodeOutputs {
+    out: PathBuf,
     monitor: Monitor,
     journal: File,
     journal_path: PathBuf,
+    jobs: Sender<Job>,
+    done: Receiver<Result<Summary, String>>,
+    /// Snapshots handed to the writer and not yet written.
+    in_flight: usize,
+    /// Trace rows already handed to the writer.
+    rows_sent: usize,
     last_write: Option<Instant>,
-    /// Pairs recorded since the last write.
+    /// Pairs recorded since the last snapshot.
     unwritten: bool,
 }
 
-impl<'a> NodeOutputs<'a> {
-    /// Outputs of `run` written under `out`, with the journal in the run folder `dir`. A learner
-    /// resumed from `resumed` replays the journal up to that checkpoint's last command; a fresh
-    /// learner starts a new journal.
-    pub fn open(
+impl NodeOutputs {
+    /// Outputs of `run` written under `out`, with the journal in the run folder `dir`, and the
+    /// writer that writes them (to run on its own thread). A learner resumed from `resumed`
+    /// replays the journal up to that checkpoint's last command; a fresh learner starts a new
+    /// journal.
+    pub fn open<'a>(
         run: &'a Run,
         dir: &Path,
         out: &Path,
         resumed: Option<&LearnerState>,
-    ) -> Result<NodeOutputs<'a>> {
+    ) -> Result<(NodeOutputs, OutputWriter<'a>)> {
         let journal_path = dir.join(JOURNAL_FILE);
         let mut monitor = crate::inproc::monitor(run);
         let mut keep = 0u64;
@@ -189,19 +275,30 @@ impl<'a> NodeOutputs<'a> {
             .set_len(keep)
             .with_context(|| format!("truncating {}", journal_path.display()))?;
         let monitor_empty = monitor.rows().is_empty() && !monitor.progress().done;
-        let mut outputs = NodeOutputs {
+        let (jobs, job_rx) = channel();
+        let (done_tx, done) = channel();
+        let writer = OutputWriter {
             run,
             out: out.to_path_buf(),
             dir: dir.to_path_buf(),
+            jobs: job_rx,
+            done: done_tx,
+        };
+        let mut outputs = NodeOutputs {
+            out: out.to_path_buf(),
             monitor,
             journal,
             journal_path,
+            jobs,
+            done,
+            in_flight: 0,
+            rows_sent: 0,
             last_write: None,
             // Nothing to write before the first cycle.
             unwritten: !monitor_empty,
         };
         outputs.seek_end()?;
-        Ok(outputs)
+        Ok((outputs, writer))
     }
 
     fn seek_end(&mut self) -> Result<()> {
@@ -218,8 +315,10 @@ impl<'a> NodeOutputs<'a> {
     }
 
     /// Journals and monitors the belief of a cycle and the command decided from it; call before
-    /// the learner checkpoint of that cycle is written.
+    /// the learner checkpoint of that cycle is written. Fails if a write of the writer thread
+    /// failed since the last call.
     pub fn record(&mut self, belief: &Belief, command: &Command) -> Result<()> {
+        self.collect()?;
         self.journal
             .write_all(&encode_pair(belief, command))
             .with_context(|| format!("appending to {}", self.journal_path.display()))?;
@@ -228,43 +327,77 @@ impl<'a> NodeOutputs<'a> {
         Ok(())
     }
 
-    /// Whether the outputs are due: the learner just finished (its `DONE` command) or
-    /// [`OUTPUT_INTERVAL`] passed since the last write.
+    /// Takes the results of finished writes without waiting; the error of a failed one.
+    fn collect(&mut self) -> Result<Option<Summary>> {
+        let mut last = None;
+        while self.in_flight > 0 {
+            match self.done.try_recv() {
+                Ok(written) => {
+                    self.in_flight -= 1;
+                    last = Some(written.map_err(|e| anyhow!("writing the outputs: {e}"))?);
+                }
+                Err(TryRecvError::Empty) => break,
+                Err(TryRecvError::Disconnected) => bail_writer()?,
+            }
+        }
+        Ok(last)
+    }
+
+    /// Whether the outputs are due: the learner just finished (its `DONE` command), or
+    /// [`OUTPUT_INTERVAL`] passed since the last write and none is in flight.
     pub fn due(&self, command: &Command) -> bool {
         command.stamp.has(flags::DONE)
-            || self
-                .last_write
-                .is_none_or(|t| t.elapsed() >= OUTPUT_INTERVAL)
+            || (self.in_flight == 0
+                && self
+                    .last_write
+                    .is_none_or(|t| t.elapsed() >= OUTPUT_INTERVAL))
     }
 
-    /// Writes the outputs for `learner` (each file atomically), with the aspects from the
-    /// aspect-inference checkpoint in the run folder (an empty bank without one).
-    pub fn write(&mut self, learner: &Learner) -> Result<Summary> {
-        let bank = match crate::service::aspects_checkpoint(&self.dir)? {
-            Some(state) => state.bank,
-            None => AspectBank::new(self.run.aspects.clone()),
+    /// Hands the writer thread a snapshot of the outputs for `learner`; returns at once.
+    pub fn write(&mut self, learner: &Learner) -> Result<()> {
+        let rows = self.monitor.rows()[self.rows_sent..].to_vec();
+        let job = Job {
+            rows,
+            actions: self.monitor.progress().actions,
+            learner: learner.clone(),
         };
-        // Without a supervisor the services' start records count the restarts.
-        let restarts = crate::status::run_restarts(&self.dir)?;
-        let summary = write_outputs(&self.out, self.run, &self.monitor, learner, &bank, restarts)?;
+        if self.jobs.send(job).is_err() {
+            return bail_writer();
+        }
+        self.rows_sent = self.monitor.rows().len();
+        self.in_flight += 1;
         self.last_write = Some(Instant::now());
         self.unwritten = false;
-        Ok(summary)
+        Ok(())
     }
 
-    /// At the end of the service: writes the outputs unless the last write holds everything.
+    /// At the end of the service: hands over a last snapshot unless the last one holds
+    /// everything, and waits until every write is done. The summary of the last write made.
     pub fn finish(&mut self, learner: &Learner) -> Result<Option<Summary>> {
         if self.unwritten {
-            self.write(learner).map(Some)
-        } else {
-            Ok(None)
+            self.write(learner)?;
         }
+        let mut last = None;
+        while self.in_flight > 0 {
+            let Ok(written) = self.done.recv() else {
+                return bail_writer();
+            };
+            self.in_flight -= 1;
+            last = Some(written.map_err(|e| anyhow!("writing the outputs: {e}"))?);
+        }
+        Ok(last)
     }
 
     /// Where the outputs go.
     pub fn out(&self) -> &Path {
         &self.out
     }
+}
+
+fn bail_writer<T>() -> Result<T> {
+    Err(anyhow!(
+        "the output writer thread stopped (it panicked or was not started)"
+    ))
 }
 
 #[cfg(test)]
@@ -294,6 +427,80 @@ mod tests {
             m2_max: 7.0,
         };
         (b, c)
+    }
+
+    fn room(actions: u64) -> Run {
+        let args = crate::cli::LoopArgs {
+            max_actions: actions,
+            ..crate::cli::LoopArgs::default()
+        };
+        crate::config::RunSpec::from_args(
+            &args,
+            "fake".into(),
+            "im",
+            1,
+            crate::cli::Mode::Processes,
+            "sim",
+            "sim",
+        )
+        .unwrap()
+        .validate()
+        .unwrap()
+    }
+
+    /// A belief of cycle `k` sure of aspect 0 and the command of action 1 decided from it.
+    fn cycle(k: u64) -> (Box<Belief>, Command) {
+        let (mut b, mut c) = pair(k, 1);
+        b.probs[0] = 1.0;
+        c.stamp = Stamp::new(k);
+        c.action = 1;
+        (b, c)
+    }
+
+    /// Snapshots go to the writer thread without waiting; the end waits for the last one, whose
+    /// files hold every cycle recorded.
+    #[test]
+    fn the_writer_thread_writes_every_snapshot_and_the_end_waits_for_it() {
+        let run = room(10);
+        let tmp = std::env::temp_dir().join(format!("imsl-node-outputs-{}", std::process::id()));
+        let (dir, out) = (tmp.join("run"), tmp.join("out"));
+        std::fs::create_dir_all(&dir).unwrap();
+        let learner = crate::inproc::learner_stage(&run)
+            .unwrap()
+            .learner()
+            .clone();
+        std::thread::scope(|scope| {
+            let (mut outputs, writer) = NodeOutputs::open(&run, &dir, &out, None).unwrap();
+            scope.spawn(move || writer.run());
+            let (b, c) = cycle(0);
+            assert!(outputs.due(&c), "the first cycle is written at once");
+            outputs.record(&b, &c).unwrap();
+            outputs.write(&learner).unwrap();
+            // The next periodic write waits its interval; the end of the run does not.
+            assert!(!outputs.due(&c));
+            let mut end = c;
+            end.stamp.flags |= flags::DONE;
+            assert!(outputs.due(&end));
+            for k in 1..5 {
+                let (b, c) = cycle(k);
+                outputs.record(&b, &c).unwrap();
+            }
+            let summary = outputs.finish(&learner).unwrap().expect("a last write");
+            assert_eq!(summary.actions, 5);
+            assert_eq!(outputs.in_flight, 0);
+            let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+            assert_eq!(trace.lines().count(), 1 + 5, "{trace}");
+            // Nothing new: the end writes nothing more.
+            assert!(outputs.finish(&learner).unwrap().is_none());
+        });
+        // A writer that is not running is an error at the end, not a hang.
+        let (mut outputs, writer) = NodeOutputs::open(&run, &dir, &out, None).unwrap();
+        drop(writer);
+        let (b, c) = cycle(0);
+        outputs.record(&b, &c).unwrap();
+        let e = format!("{:#}", outputs.finish(&learner).unwrap_err());
+        assert!(e.contains("output writer"), "{e}");
+        std::fs::remove_dir_all(&tmp).unwrap();
     }
 
     #[test]

@@ -323,12 +323,20 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
                 &mut saver(path, ASPECTS_KIND)?,
             )
         }
-        Service::Learner => {
+        // Without a supervisor the learner writes the run's outputs itself, on a writer thread
+        // of this scope (joined once the outputs are dropped).
+        Service::Learner => std::thread::scope(|scope| -> Result<Result<Exit, NodeError>> {
             let path = dir.join(LEARNER_CHECKPOINT);
             let resumed = learner_checkpoint(dir)?;
-            // Without a supervisor the learner writes the run's outputs itself.
             let mut outputs = match &setup.out {
-                Some(out) => Some(NodeOutputs::open(&run, dir, out, resumed.as_ref())?),
+                Some(out) => {
+                    let (outputs, writer) = NodeOutputs::open(&run, dir, out, resumed.as_ref())?;
+                    std::thread::Builder::new()
+                        .name("output-writer".into())
+                        .spawn_scoped(scope, move || writer.run())
+                        .context("starting the output writer thread")?;
+                    Some(outputs)
+                }
                 None => None,
             };
             let mut stage = match resumed {
@@ -376,8 +384,8 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
                     Err(e) => log(&format!("error: {e:#}")),
                 }
             }
-            result
-        }
+            Ok(result)
+        })?,
         Service::Actuator => {
             let path = dir.join(ACTUATOR_CHECKPOINT);
             let record: Option<ActuatorRecord> = load_checkpoint(&path, ACTUATOR_KIND)?;
