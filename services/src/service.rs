@@ -222,6 +222,14 @@ fn write_fatal(dir: &Path, service: Service, message: &str) {
 pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
     let setup = crate::launch::NodeSetup::resolve(args)?;
     let mut log = |m: &str| eprintln!("imsl {}: {m}", args.service.name());
+    // Counted as a restart if the service's previous process did not end cleanly.
+    let (started, restart) = crate::status::record_start(&setup.dir, args.service)?;
+    if restart {
+        log(&format!(
+            "its previous process did not end cleanly: restart {} of this service in the run",
+            started.restarts
+        ));
+    }
     // Before any thread or port exists, so everything the service creates inherits it.
     if let Err(e) = setup.apply_placement(&mut log) {
         log(&format!("error: {e}"));
@@ -271,10 +279,11 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
                         guard.guard_inbox(inbox, crate::replay::ReplayGuard::check_state);
                     run_camera(&mut stage, &mut inbox, &mut out, &mut log)
                 }
-                // A free-running camera has no replay to guard (`auto` picks lockstep for
-                // replay drivers).
+                // `auto` picks lockstep for replay drivers, but a replay forced to `--clock
+                // free`, or a fakenect dump, still ends the run at its end.
                 Pacing::Free { period_ns } => {
-                    let mut inbox = inbox;
+                    let mut inbox =
+                        guard.guard_inbox(inbox, crate::replay::ReplayGuard::check_state);
                     run_camera_free(
                         &mut stage,
                         &mut inbox,
@@ -314,12 +323,20 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
                 &mut saver(path, ASPECTS_KIND)?,
             )
         }
-        Service::Learner => {
+        // Without a supervisor the learner writes the run's outputs itself, on a writer thread
+        // of this scope (joined once the outputs are dropped).
+        Service::Learner => std::thread::scope(|scope| -> Result<Result<Exit, NodeError>> {
             let path = dir.join(LEARNER_CHECKPOINT);
             let resumed = learner_checkpoint(dir)?;
-            // Without a supervisor the learner writes the run's outputs itself.
             let mut outputs = match &setup.out {
-                Some(out) => Some(NodeOutputs::open(&run, dir, out, resumed.as_ref())?),
+                Some(out) => {
+                    let (outputs, writer) = NodeOutputs::open(&run, dir, out, resumed.as_ref())?;
+                    std::thread::Builder::new()
+                        .name("output-writer".into())
+                        .spawn_scoped(scope, move || writer.run())
+                        .context("starting the output writer thread")?;
+                    Some(outputs)
+                }
                 None => None,
             };
             let mut stage = match resumed {
@@ -367,8 +384,8 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
                     Err(e) => log(&format!("error: {e:#}")),
                 }
             }
-            result
-        }
+            Ok(result)
+        })?,
         Service::Actuator => {
             let path = dir.join(ACTUATOR_CHECKPOINT);
             let record: Option<ActuatorRecord> = load_checkpoint(&path, ACTUATOR_KIND)?;
@@ -392,6 +409,13 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
         }
     };
     crate::sd_notify::stopping();
+    // A clean end: the next start of this service is no restart.
+    if matches!(
+        result,
+        Ok(Exit::Done) | Err(NodeError::Port(PortError::Interrupted))
+    ) {
+        crate::status::record_clean_stop(dir, args.service)?;
+    }
     match result {
         Ok(Exit::Done) => Ok(ExitCode::SUCCESS),
         // A signal is a clean stop: the state of the last cycle is already checkpointed.
