@@ -510,39 +510,80 @@ fn trace_ks(out: &Path) -> (Vec<u64>, u64) {
     (ks, summary(out)["actions"].as_u64().unwrap())
 }
 
-/// The datagrams a fake service manager receives on `socket` within `patience`, until `enough`
-/// holds for them.
+/// A fake service manager: its notification socket is drained by a thread of its own, as
+/// systemd drains its socket, so a service's datagram is never dropped because the test was busy
+/// elsewhere (the kernel queues only `net.unix.max_dgram_qlen`, often 10, and the services send
+/// without blocking).
+struct Manager {
+    received: std::sync::Arc<std::sync::Mutex<Vec<String>>>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    reader: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Drop for Manager {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(reader) = self.reader.take() {
+            let _ = reader.join();
+        }
+    }
+}
+
+/// Waits until the datagrams the fake manager received (copied into `got`, in arrival order)
+/// are `enough`, failing after [`PATIENCE`] with `what` and what came.
 fn notifications(
-    socket: &UnixDatagram,
+    manager: &Manager,
     got: &mut Vec<String>,
     what: &str,
     enough: impl Fn(&[String]) -> bool,
 ) {
     let start = Instant::now();
-    let mut buf = vec![0u8; 4096];
-    socket
-        .set_read_timeout(Some(Duration::from_millis(200)))
-        .unwrap();
-    while !enough(got) {
+    loop {
+        got.clone_from(&manager.received.lock().unwrap());
+        if enough(got) {
+            return;
+        }
         assert!(
             start.elapsed() < PATIENCE,
             "no {what} among the notifications {got:#?}"
         );
-        if let Ok(n) = socket.recv(&mut buf) {
-            got.push(String::from_utf8_lossy(&buf[..n]).into_owned());
-        }
+        std::thread::sleep(Duration::from_millis(20));
     }
 }
 
-/// A fake service manager's notification socket for run `run`: its `$NOTIFY_SOCKET` name
-/// (abstract) and the bound socket.
-fn notify_socket(run: &str) -> (String, UnixDatagram) {
+/// A fake service manager for run `run`: its `$NOTIFY_SOCKET` name (abstract) and the manager
+/// that reads it.
+fn notify_socket(run: &str) -> (String, Manager) {
     use std::os::linux::net::SocketAddrExt as _;
     let name = format!("@imsl-test-notify-{run}");
     let addr = std::os::unix::net::SocketAddr::from_abstract_name(&name.as_bytes()[1..])
         .expect("an abstract name");
     let socket = UnixDatagram::bind_addr(&addr).expect("bind the notification socket");
-    (name, socket)
+    socket
+        .set_read_timeout(Some(Duration::from_millis(50)))
+        .unwrap();
+    let received = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let reader = {
+        let (received, stop) = (received.clone(), stop.clone());
+        std::thread::spawn(move || {
+            let mut buf = vec![0u8; 4096];
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                if let Ok(n) = socket.recv(&mut buf) {
+                    let text = String::from_utf8_lossy(&buf[..n]).into_owned();
+                    received.lock().unwrap().push(text);
+                }
+            }
+        })
+    };
+    (
+        name,
+        Manager {
+            received,
+            stop,
+            reader: Some(reader),
+        },
+    )
 }
 
 fn from<'a>(got: &'a [String], service: &str, state: &str) -> Vec<&'a String> {
@@ -559,20 +600,20 @@ fn a_stopped_learner_writes_everything_it_learned_and_a_restarted_one_continues(
     let file = launch_file(tmp.path(), &run, 1_000_000, "");
     // A fake service manager: the services notify it as systemd's would be (abstract socket,
     // a 400 ms watchdog).
-    let (name, socket) = notify_socket(&run);
+    let (name, manager) = notify_socket(&run);
     let env = [
         ("NOTIFY_SOCKET", name.as_str()),
         ("WATCHDOG_USEC", "400000"),
     ];
     let mut children = start_nodes(&file, &run, &env);
     let mut got = Vec::new();
-    notifications(&socket, &mut got, "READY=1 from every service", |got| {
+    notifications(&manager, &mut got, "READY=1 from every service", |got| {
         SERVICES.iter().all(|s| !from(got, s, "READY=1").is_empty())
     });
     // Keep-alives start before the first cycle ("waiting for cycle 0"); once the set cycles,
     // the learner's status names its aspects and M1.
     notifications(
-        &socket,
+        &manager,
         &mut got,
         "learner keep-alives naming aspects and M1",
         |got| {
@@ -604,7 +645,7 @@ fn a_stopped_learner_writes_everything_it_learned_and_a_restarted_one_continues(
     signal(children[learner].1.id(), "TERM");
     let status = wait_with_watchdog(&mut children[learner].1, WATCHDOG);
     assert!(status.success(), "the learner ended with {status}");
-    notifications(&socket, &mut got, "STOPPING=1 from the learner", |got| {
+    notifications(&manager, &mut got, "STOPPING=1 from the learner", |got| {
         !from(got, "learner", "STOPPING=1").is_empty()
     });
     let taken = actions();
@@ -761,7 +802,7 @@ fn a_refused_real_time_priority_is_one_line_and_the_service_runs_on() {
     let tmp = TempDir::new("rt");
     let run = run_name("rt");
     let file = launch_file(tmp.path(), &run, 10, "");
-    let (name, socket) = notify_socket(&run);
+    let (name, manager) = notify_socket(&run);
     let mut child = start_unprivileged(&file, &run, "fifo:10", &name);
     let mut lines = std::io::BufReader::new(child.stderr.take().unwrap()).lines();
     let line = lines
@@ -774,7 +815,7 @@ fn a_refused_real_time_priority_is_one_line_and_the_service_runs_on() {
         "{line}"
     );
     // It goes on to build its ports and runs at normal priority.
-    notifications(&socket, &mut Vec::new(), "READY=1", |got| {
+    notifications(&manager, &mut Vec::new(), "READY=1", |got| {
         !from(got, "learner", "READY=1").is_empty()
     });
     assert!(child.try_wait().unwrap().is_none(), "the learner stopped");

@@ -154,6 +154,8 @@ struct Process {
     learner: Mutex<Option<(u32, f64)>>,
     /// A failed send was reported (once per process).
     warned: std::sync::atomic::AtomicBool,
+    /// `STOPPING=1` was sent (once per process).
+    stopping: std::sync::atomic::AtomicBool,
 }
 
 static PROCESS: OnceLock<Option<Process>> = OnceLock::new();
@@ -182,6 +184,7 @@ pub fn init(service: &str) -> Result<Option<Duration>, NotifyError> {
         cycle: AtomicU64::new(NO_CYCLE),
         learner: Mutex::new(None),
         warned: std::sync::atomic::AtomicBool::new(false),
+        stopping: std::sync::atomic::AtomicBool::new(false),
     }));
     Ok(period)
 }
@@ -249,9 +252,12 @@ pub fn set_learner_progress(aspects: u32, m1: f64) {
     }
 }
 
-/// Tells the service manager the service is stopping.
+/// Tells the service manager the service is stopping, once: call it when the shutdown begins
+/// (before writing final outputs), later calls send nothing.
 pub fn stopping() {
-    if let Some(p) = process() {
+    if let Some(p) = process()
+        && !p.stopping.swap(true, Ordering::Relaxed)
+    {
         send(p, &format!("STOPPING=1\n{}", status_line(p)));
     }
 }

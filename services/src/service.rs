@@ -369,7 +369,9 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
                     Ok(())
                 },
             );
-            // Finished, stopped by a signal or failed: the outputs hold everything learned.
+            // Finished, stopped by a signal or failed: the shutdown begins (the service manager
+            // hears it before the last write), and the outputs hold everything learned.
+            crate::sd_notify::stopping();
             if let Some(outputs) = outputs.as_mut() {
                 match outputs.finish(stage.learner()) {
                     Ok(Some(summary)) => log(&format!(
