@@ -8,10 +8,14 @@
 //! `camera.min_range` or beyond `camera.max_range`). Sensor noise is additive and Gaussian
 //! (4096 standard normal quantiles, truncated at +-3.67 sigma): per colour channel with
 //! `rgb_std`, on depth with `depth_std * z^2`. Every random value of frame `k` derives from
-//! `stream_rng(seed, Stream::Camera, k)` (brightness jitter, distractor flicker, then a key; the
-//! key and the pixel index give a SplitMix64 hash whose 12-bit fields pick the quantiles), so
-//! rows can be rendered in parallel and the bytes do not depend on scheduling. Distractor
-//! layouts derive from `stream_rng(seed, Stream::World, 0)`. Geometry is intersected in `f64`;
+//! `stream_rng(seed, Stream::Camera, k)` (brightness jitter, then a key; the key and the pixel
+//! index give a SplitMix64 hash whose 12-bit fields pick the quantiles), so rows can be
+//! rendered in parallel and the bytes do not depend on scheduling. Distractor layouts derive
+//! from `stream_rng(seed, Stream::World, 0)`, their episode schedules (a block phase and a key
+//! per distractor; see [`crate::world::Distractors`]) from `stream_rng(seed, Stream::World, 1)`,
+//! and whether distractor `i` is present at cycle `k` from a SplitMix64 hash of its key and the
+//! index of the block holding `k`: a pure function of `(seed, i, k)`, so a restarted camera
+//! renders frame `k` without history. Geometry is intersected in `f64`;
 //! hit distances, normals and shading are kept in `f32` (sub-micrometre at these ranges).
 
 use crate::geom::{CameraPose, Vec3};
@@ -59,6 +63,26 @@ pub struct FrameConditions {
     pub distractors: Vec<bool>,
     /// Key of the per-pixel sensor noise.
     noise_key: u64,
+}
+
+/// When one distractor is present: cycle `k` lies in block `(k + phase) / dwell`, and the
+/// distractor is present throughout a block whose hash with `key` falls below `p_visible`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Episodes {
+    /// Offset of the block boundaries, in `[0, dwell)`.
+    phase: u64,
+    key: u64,
+}
+
+impl Episodes {
+    /// Whether the distractor is present at cycle `k`, for blocks of `dwell >= 1` cycles each
+    /// present with probability `p`.
+    fn present(&self, k: u64, dwell: u64, p: f64) -> bool {
+        // `(k + phase) / dwell` without overflow (`phase < dwell`).
+        let block = k / dwell + (k % dwell + self.phase) / dwell;
+        let u = (mix64(self.key ^ mix64(block)) >> 11) as f64 * (1.0 / (1u64 << 53) as f64);
+        u < p
+    }
 }
 
 /// A sphere to render this frame, with what the inner loop needs precomputed.
@@ -189,9 +213,6 @@ impl Renderer {
         // The draws happen whether or not scene noise is enabled, so the sensor noise of a
         // frame is the same with scene noise on and off.
         let jitter = standard_normal(&mut rng);
-        let flicker: Vec<f64> = (0..noise.distractors.count)
-            .map(|_| rng.random::<f64>())
-            .collect();
         let noise_key = rng.next_u64();
         if !noise.enabled {
             return FrameConditions {
@@ -203,15 +224,34 @@ impl Renderer {
         let l = noise.lighting;
         let day = l.amplitude * (TAU * k as f64 / l.period + l.phase).sin();
         let brightness = (1.0 + day + l.jitter_std * jitter).max(0.0);
-        let distractors = flicker
+        let d = &noise.distractors;
+        let distractors = self
+            .episodes(seed)
             .iter()
-            .map(|&u| u < noise.distractors.p_visible)
+            .map(|e| e.present(k, d.dwell, d.p_visible))
             .collect();
         FrameConditions {
             brightness,
             distractors,
             noise_key,
         }
+    }
+
+    /// The episode schedules of the distractors of a run seeded with `seed`, in distractor
+    /// order; empty with scene noise disabled.
+    fn episodes(&self, seed: u64) -> Vec<Episodes> {
+        let noise = self.world.scene_noise();
+        let d = &noise.distractors;
+        if !noise.enabled || d.count == 0 {
+            return Vec::new();
+        }
+        let mut rng = stream_rng(seed, Stream::World, 1);
+        (0..d.count)
+            .map(|_| Episodes {
+                phase: rng.random_range(0..d.dwell),
+                key: rng.next_u64(),
+            })
+            .collect()
     }
 
     /// The distractor spheres of a run seeded with `seed` (centre, radius, colour), whether or
@@ -1407,21 +1447,10 @@ mod tests {
             r_on.distractors(5),
             "layouts are per run"
         );
-        let shown: usize = (0..400)
-            .map(|k| {
-                r_on.conditions(4, k)
-                    .distractors
-                    .iter()
-                    .filter(|&&s| s)
-                    .count()
-            })
-            .sum();
-        let rate = shown as f64 / (400.0 * 5.0);
-        assert!((rate - 0.25).abs() < 0.05, "distractor rate {rate}");
         // A frame with a distractor shown differs from the noise-free frame in the background,
         // and a dark frame is darker on the cube.
-        let k_shown = (0..400).find(|&k| r_on.conditions(4, k).distractors.iter().any(|&s| s));
-        let k_shown = k_shown.unwrap();
+        let k_shown = (0..100_000).find(|&k| r_on.conditions(4, k).distractors.iter().any(|&s| s));
+        let k_shown = k_shown.expect("a distractor is shown at some point");
         let (h, with) = render_frame(&on, 0.0, 4, k_shown);
         let (_, without) = render_frame(&off, 0.0, 4, k_shown);
         let layout = h.layout();
@@ -1436,6 +1465,109 @@ mod tests {
             got_ratio > expect_ratio * 0.97,
             "{got_ratio} vs {expect_ratio}"
         );
+    }
+
+    /// The built-in turntable with the distractors' `p_visible` and `dwell` replaced.
+    fn turntable_distractors(p: f64, dwell: u64) -> World {
+        let text: String = crate::world::TURNTABLE_TOML
+            .lines()
+            .filter(|l| !l.starts_with("dwell = "))
+            .map(|l| {
+                if l.starts_with("p_visible = ") {
+                    format!("p_visible = {p:?}\ndwell = {dwell}\n")
+                } else {
+                    format!("{l}\n")
+                }
+            })
+            .collect();
+        World::from_toml_str(&text).expect("turntable with edited distractors")
+    }
+
+    /// Per distractor, the presence at cycles `0..n` of a run seeded with `seed`.
+    fn presence(r: &Renderer, seed: u64, n: u64) -> Vec<Vec<bool>> {
+        let rows: Vec<Vec<bool>> = (0..n).map(|k| r.conditions(seed, k).distractors).collect();
+        let count = rows.first().map_or(0, Vec::len);
+        (0..count)
+            .map(|i| rows.iter().map(|row| row[i]).collect())
+            .collect()
+    }
+
+    /// Mean length of the runs of `true` in `xs` (0 without any).
+    fn mean_run(xs: &[bool]) -> f64 {
+        let (mut runs, mut on, mut prev) = (0u64, 0u64, false);
+        for &x in xs {
+            if x && !prev {
+                runs += 1;
+            }
+            on += u64::from(x);
+            prev = x;
+        }
+        if runs == 0 {
+            0.0
+        } else {
+            on as f64 / runs as f64
+        }
+    }
+
+    #[test]
+    fn distractor_presence_is_a_function_of_seed_and_cycle_alone() {
+        let world = turntable_distractors(0.3, 50);
+        let a = Renderer::new(&world);
+        let b = Renderer::new(&world);
+        let forward: Vec<FrameConditions> = (0..500).map(|k| a.conditions(9, k)).collect();
+        // Another renderer (a restarted camera), cycles in reverse order: the same draws.
+        for k in (0..500).rev() {
+            assert_eq!(b.conditions(9, k), forward[k as usize], "cycle {k}");
+        }
+        // Far cycles do not overflow the block index.
+        assert_eq!(a.conditions(9, u64::MAX), b.conditions(9, u64::MAX));
+        // Other seeds give other schedules.
+        assert_ne!(presence(&a, 9, 2000), presence(&a, 10, 2000));
+    }
+
+    #[test]
+    fn distractors_come_in_episodes_with_the_configured_rate() {
+        let n = 200_000;
+        for (p, dwell) in [(0.05, 200), (0.3, 50), (0.25, 1)] {
+            let r = Renderer::new(&turntable_distractors(p, dwell));
+            let per = presence(&r, 3, n);
+            assert_eq!(per.len(), 5);
+            let frames: Vec<bool> = per.concat();
+            let rate = frames.iter().filter(|&&x| x).count() as f64 / frames.len() as f64;
+            // Blocks are the independent units: the rate's standard error is about
+            // sqrt(p (1 - p) / blocks).
+            let blocks = (5 * n / dwell) as f64;
+            let se = (p * (1.0 - p) / blocks).sqrt();
+            assert!(
+                (rate - p).abs() < 4.0 * se + 1e-3,
+                "p {p} dwell {dwell}: rate {rate}"
+            );
+            // Consecutive present blocks merge: a visible episode lasts dwell / (1 - p) cycles
+            // on average.
+            let runs: Vec<f64> = per.iter().map(|xs| mean_run(xs)).collect();
+            let mean = runs.iter().sum::<f64>() / runs.len() as f64;
+            let expect = dwell as f64 / (1.0 - p);
+            assert!(
+                (mean - expect).abs() < 0.2 * expect,
+                "p {p} dwell {dwell}: episodes of {mean} cycles, expected {expect} ({runs:?})"
+            );
+            // Each distractor's block boundaries have their own phase: presence changes only
+            // at cycles congruent to its phase modulo dwell.
+            if dwell > 1 {
+                let mut phases = Vec::new();
+                for xs in &per {
+                    let changes: Vec<u64> = (1..n)
+                        .filter(|&k| xs[k as usize] != xs[k as usize - 1])
+                        .collect();
+                    assert!(!changes.is_empty(), "p {p} dwell {dwell}: never changes");
+                    let phase = changes[0] % dwell;
+                    assert!(changes.iter().all(|c| c % dwell == phase));
+                    phases.push(phase);
+                }
+                phases.dedup();
+                assert!(phases.len() > 1, "phases {phases:?}");
+            }
+        }
     }
 
     #[test]

@@ -266,8 +266,14 @@ pub struct Platform {
     pub color: [f64; 3],
 }
 
-/// Background distractor blobs: spheres placed per run, each shown in a frame with some
-/// probability.
+/// Background distractor blobs: spheres placed per run, each present during episodes.
+///
+/// Time is split, per distractor, into blocks of `dwell` control cycles starting at a
+/// per-run, per-distractor phase; a distractor is present throughout a block with probability
+/// `p_visible`, independently per block. Presence is a pure function of the run's seed, the
+/// distractor and the cycle, so a restarted camera renders frame `k` without history. A visible
+/// episode lasts `dwell / (1 - p_visible)` cycles on average and an absence `dwell / p_visible`;
+/// `dwell = 1` is an independent draw per frame.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Distractors {
     pub count: usize,
@@ -278,8 +284,11 @@ pub struct Distractors {
     pub region_max: Vec3,
     /// Palette the colours are drawn from.
     pub colors: Vec<[f64; 3]>,
-    /// Probability that a distractor appears in a given frame.
+    /// Probability that a distractor is present in a given block (the long-run fraction of
+    /// frames it is shown in).
     pub p_visible: f64,
+    /// Block length in control cycles (at least 1).
+    pub dwell: u64,
 }
 
 /// Global lighting changes: brightness
@@ -535,6 +544,12 @@ fn d_true() -> bool {
 fn d_period() -> f64 {
     500.0
 }
+fn d_dwell() -> i64 {
+    1
+}
+
+/// Longest distractor block, in control cycles.
+pub const MAX_DWELL: u64 = 1_000_000_000;
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -698,6 +713,8 @@ struct DistractorsFile {
     region_max: [f64; 3],
     colors: Vec<[f64; 3]>,
     p_visible: f64,
+    #[serde(default = "d_dwell")]
+    dwell: i64,
 }
 
 #[derive(Deserialize)]
@@ -1236,6 +1253,7 @@ impl Validator<'_> {
             region_max: Vec3::default(),
             colors: Vec::new(),
             p_visible: 0.0,
+            dwell: 1,
         };
         let steady = Lighting {
             amplitude: 0.0,
@@ -1282,6 +1300,13 @@ impl Validator<'_> {
                 if d.count > 0 && d.colors.is_empty() {
                     return Err(self.bad(k("colors"), "[]", "at least one colour"));
                 }
+                if !(1..=MAX_DWELL as i64).contains(&d.dwell) {
+                    return Err(self.bad(
+                        k("dwell"),
+                        d.dwell,
+                        format!("a block length in control cycles in [1, {MAX_DWELL}]"),
+                    ));
+                }
                 let mut colors = Vec::with_capacity(d.colors.len());
                 for (i, c) in d.colors.iter().enumerate() {
                     colors.push(self.color(&format!("noise.distractors.colors[{i}]"), *c)?);
@@ -1299,6 +1324,7 @@ impl Validator<'_> {
                         1.0,
                         "a probability",
                     )?,
+                    dwell: d.dwell as u64,
                 }
             }
         };
@@ -1478,6 +1504,38 @@ mod tests {
             err_of(&TURNTABLE_TOML.replacen(from, "{ position = [-0.11, 0.05], radius = 0.025", 1));
         assert_eq!(e.key(), "cube.faces[0].markers[0].position", "{e}");
         assert!(e.to_string().contains("-0.11"), "{e}");
+    }
+
+    #[test]
+    fn distractor_episodes_are_validated_with_key_paths() {
+        let tt = World::from_arg("turntable").unwrap();
+        let d = &tt.scene_noise().distractors;
+        assert!(
+            d.dwell > 1,
+            "the built-in turntable has persistent distractors"
+        );
+        // `dwell` is optional: without it every frame draws afresh (the per-frame flicker).
+        let line = format!("dwell = {}\n", d.dwell);
+        assert!(TURNTABLE_TOML.contains(&line));
+        let flicker = World::from_toml_str(&TURNTABLE_TOML.replacen(&line, "", 1)).unwrap();
+        assert_eq!(flicker.scene_noise().distractors.dwell, 1);
+        assert_eq!(flicker.scene_noise().distractors.p_visible, d.p_visible);
+        for bad in ["0", "-5", "1000000001"] {
+            let e = err_of(&TURNTABLE_TOML.replacen(&line, &format!("dwell = {bad}\n"), 1));
+            assert_eq!(e.key(), "noise.distractors.dwell", "{e}");
+            assert!(
+                e.to_string().contains(bad) && e.to_string().contains("[1, "),
+                "{e}"
+            );
+        }
+        let e = err_of(&TURNTABLE_TOML.replacen(&line, "dwell = 2.5\n", 1));
+        assert_eq!(e.key(), "noise.distractors.dwell", "{e}");
+        let e = err_of(&TURNTABLE_TOML.replacen(&line, "dwell = \"long\"\n", 1));
+        assert_eq!(e.key(), "noise.distractors.dwell", "{e}");
+        let p = format!("p_visible = {}\n", d.p_visible);
+        assert!(TURNTABLE_TOML.contains(&p));
+        let e = err_of(&TURNTABLE_TOML.replacen(&p, "p_visible = 1.5\n", 1));
+        assert_eq!(e.key(), "noise.distractors.p_visible", "{e}");
     }
 
     #[test]
