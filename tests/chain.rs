@@ -83,16 +83,23 @@ fn the_turntable_without_noise_finds_exactly_its_faces_and_face_pairs() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// With distractors flickering in the background and lighting changes, views that are a known
-/// aspect up to a stray or a missed feature are attributed to it (a novel constellation must be
-/// seen `confirm_views` times to become an aspect): a few hundred random actions learn every
-/// face and face pair and a bounded number of spurious ones (measured: 26-38 after 300 actions
-/// for seeds 0-3, against 141 when every novel view became an aspect; the paper's real
-/// turntable found 18-31).
+/// The noisy turntable: distractors present in occasional episodes (`noise.distractors`) and
+/// lighting changes. A novel constellation must be seen `confirm_views` times to become an
+/// aspect, so the extra aspects are the views as they look against each background the run
+/// showed: each distractor subset present during the run can add the 8 views, and lighting a
+/// darker variant of each view (a low-contrast marker lost). Measured after 300 random actions,
+/// seeds 0-3: 9, 20, 17, 18 aspects with 0, 2, 1, 2 distractor subsets shown (26-38 with the
+/// former per-frame flicker, 141 when every novel view became an aspect; the paper's real
+/// turntable found 18-31). The test fails if a true aspect is missed, or if more aspects appear
+/// than the backgrounds shown explain (`8 (1 + subsets) + 8`), which one-off noisy views
+/// confirmed as aspects would cause.
 #[test]
 fn the_noisy_turntable_learns_its_faces_and_few_spurious_aspects() {
-    let a = args("turntable", 300);
-    let results: Vec<(u64, usize, Vec<bool>)> = (0..4u64)
+    let n_actions = 300;
+    let a = args("turntable", n_actions);
+    let world = imsl_sim::World::from_arg("turntable").expect("built-in turntable");
+    let renderer = imsl_sim::Renderer::new(&world);
+    let results: Vec<(u64, usize, Vec<bool>, usize)> = (0..4u64)
         .into_par_iter()
         .map(|seed| {
             let r = run(&a, "random", seed);
@@ -103,14 +110,23 @@ fn the_noisy_turntable_learns_its_faces_and_few_spurious_aspects() {
                     seen[t] = true;
                 }
             }
-            (seed, r.bank.len(), seen)
+            // The distinct non-empty distractor subsets of the frames the run saw.
+            let mut subsets: Vec<Vec<bool>> = (0..=n_actions)
+                .map(|k| renderer.conditions(seed, k).distractors)
+                .filter(|d| d.iter().any(|&x| x))
+                .collect();
+            subsets.sort();
+            subsets.dedup();
+            (seed, r.bank.len(), seen, subsets.len())
         })
         .collect();
-    let counts: Vec<usize> = results.iter().map(|r| r.1).collect();
-    for (seed, n, seen) in &results {
+    let counts: Vec<(usize, usize)> = results.iter().map(|r| (r.1, r.3)).collect();
+    for (seed, n, seen, subsets) in &results {
+        let bound = 8 * (1 + subsets) + 8;
         assert!(
-            (8..=40).contains(n),
-            "seed {seed}: {n} aspects (all seeds: {counts:?})"
+            (8..=bound).contains(n),
+            "seed {seed}: {n} aspects with {subsets} distractor subsets shown \
+             (all seeds, aspects and subsets: {counts:?})"
         );
         assert!(
             seen.iter().all(|s| *s),

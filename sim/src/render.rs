@@ -1435,7 +1435,7 @@ mod tests {
         let (_, f0) = render_frame(&off, 0.0, 4, 0);
         let (_, f1) = render_frame(&off, 0.0, 4, 137);
         assert!(f0 == f1);
-        // Noise on: the brightness follows the time of day; distractors flicker.
+        // Noise on: the brightness follows the time of day; distractors come and go.
         let b: Vec<f64> = (0..400).map(|k| r_on.conditions(4, k).brightness).collect();
         let (lo, hi) = b
             .iter()

@@ -1,6 +1,7 @@
 //! `imsl experiment table2`: the paper's Table II and Fig. 5, the turntable with noise on. Both
 //! strategies stop at habituation (no `--same-actions` here, as in the paper); per seed, the
-//! actions to habituate and the number of aspects discovered.
+//! actions to habituate, the number of aspects discovered and when the last one appeared (the
+//! paper: aspects discovered late in the run delay habituation).
 
 use super::{fan_out, median, seed_runs};
 use crate::cli::Table2Args;
@@ -22,10 +23,25 @@ pub struct Table2Run {
     /// Actions taken (to habituation, or the `--max-actions` cap).
     pub actions: u64,
     pub aspects: u32,
+    /// Actions taken when the last aspect appeared (0 if the first observation's aspect is the
+    /// only one).
+    pub last_new_aspect: u64,
     pub habituated: bool,
     /// M1 when the run ended.
     pub m1: f64,
     pub trace: Vec<TraceRow>,
+}
+
+/// Actions taken when the trace's aspect count last grew: row `i` is the observation after `i`
+/// actions (and the action chosen on it).
+pub fn last_new_aspect(trace: &[TraceRow]) -> u64 {
+    let mut last = 0;
+    for (i, w) in trace.windows(2).enumerate() {
+        if w[1].aspects > w[0].aspects {
+            last = i as u64 + 1;
+        }
+    }
+    last
 }
 
 /// Runs both strategies over the seeds in parallel, each until habituation or the cap.
@@ -37,39 +53,49 @@ pub fn run_table2(args: &Table2Args) -> Result<Vec<Table2Run>> {
     fan_out(&runs, |run| {
         let result = run_inproc(run, &mut |_| {})?;
         let progress = result.monitor.progress();
+        let trace = result.monitor.rows().to_vec();
         Ok(Table2Run {
             strategy: run.spec.strategy.clone(),
             seed: run.spec.seed,
             actions: progress.actions,
             aspects: result.bank.len() as u32,
+            last_new_aspect: last_new_aspect(&trace),
             habituated: result.learner.habituated(),
             m1: progress.m1,
-            trace: result.monitor.rows().to_vec(),
+            trace,
         })
     })
 }
 
 /// `table2.csv`: one row per run.
 pub fn table2_csv(runs: &[Table2Run]) -> String {
-    let mut csv = String::from("strategy,seed,actions,aspects,habituated,m1\n");
+    let mut csv = String::from("strategy,seed,actions,aspects,last_new_aspect,habituated,m1\n");
     for r in runs {
         let _ = writeln!(
             csv,
-            "{},{},{},{},{},{}",
-            r.strategy, r.seed, r.actions, r.aspects, r.habituated, r.m1
+            "{},{},{},{},{},{},{}",
+            r.strategy, r.seed, r.actions, r.aspects, r.last_new_aspect, r.habituated, r.m1
         );
     }
     csv
 }
 
-/// The printed table, laid out as the paper's: a row per seed with actions and aspects of both
-/// strategies, then the medians.
+/// The printed table, laid out as the paper's: a row per seed with actions, aspects and the
+/// action of the last new aspect of both strategies, then the medians.
 pub fn format_table2(runs: &[Table2Run]) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "{:>6}  {:>12} {:>12}  {:>12} {:>12}  {:>9} {:>9}",
-        "seed", "IM actions", "rnd actions", "IM aspects", "rnd aspects", "IM hab.", "rnd hab."
+        "{:>6}  {:>12} {:>12}  {:>12} {:>12}  {:>12} {:>12}  {:>9} {:>9}",
+        "seed",
+        "IM actions",
+        "rnd actions",
+        "IM aspects",
+        "rnd aspects",
+        "IM last new",
+        "rnd last new",
+        "IM hab.",
+        "rnd hab."
     );
     let find = |s: &str, seed: u64| runs.iter().find(|r| r.strategy == s && r.seed == seed);
     let mut seeds: Vec<u64> = runs.iter().map(|r| r.seed).collect();
@@ -80,12 +106,14 @@ pub fn format_table2(runs: &[Table2Run]) -> String {
         let (im, rnd) = (find("im", seed), find("random", seed));
         let _ = writeln!(
             out,
-            "{:>6}  {:>12} {:>12}  {:>12} {:>12}  {:>9} {:>9}",
+            "{:>6}  {:>12} {:>12}  {:>12} {:>12}  {:>12} {:>12}  {:>9} {:>9}",
             seed,
             cell(im, &|r| r.actions.to_string()),
             cell(rnd, &|r| r.actions.to_string()),
             cell(im, &|r| r.aspects.to_string()),
             cell(rnd, &|r| r.aspects.to_string()),
+            cell(im, &|r| r.last_new_aspect.to_string()),
+            cell(rnd, &|r| r.last_new_aspect.to_string()),
             cell(im, &|r| r.habituated.to_string()),
             cell(rnd, &|r| r.habituated.to_string()),
         );
@@ -104,12 +132,14 @@ pub fn format_table2(runs: &[Table2Run]) -> String {
     };
     let _ = writeln!(
         out,
-        "{:>6}  {:>12.0} {:>12.0}  {:>12.1} {:>12.1}  {:>9} {:>9}",
+        "{:>6}  {:>12.0} {:>12.0}  {:>12.1} {:>12.1}  {:>12.0} {:>12.0}  {:>9} {:>9}",
         "median",
         med("im", &|r| r.actions as f64),
         med("random", &|r| r.actions as f64),
         med("im", &|r| r.aspects as f64),
         med("random", &|r| r.aspects as f64),
+        med("im", &|r| r.last_new_aspect as f64),
+        med("random", &|r| r.last_new_aspect as f64),
         hab("im"),
         hab("random"),
     );
@@ -203,6 +233,37 @@ mod tests {
     use super::*;
     use crate::cli::LoopArgs;
 
+    #[test]
+    fn the_last_new_aspect_is_the_last_growth_of_the_count() {
+        let rows = |counts: &[u32]| -> Vec<TraceRow> {
+            counts
+                .iter()
+                .enumerate()
+                .map(|(k, &aspects)| TraceRow {
+                    k: k as u64,
+                    action: 0,
+                    theta: 0.0,
+                    aspects,
+                    m1: 1.0,
+                    m2_min: 1.0,
+                    m2_median: 1.0,
+                    m2_max: 1.0,
+                    tv_mean: f64::NAN,
+                    tv_max: f64::NAN,
+                    pose: 0.0,
+                    belief_argmax: 0,
+                    true_aspect: -1,
+                    fault: false,
+                })
+                .collect()
+        };
+        assert_eq!(last_new_aspect(&[]), 0);
+        assert_eq!(last_new_aspect(&rows(&[1, 1, 1])), 0);
+        // Row i is the observation after i actions: growth at rows 2 and 4.
+        assert_eq!(last_new_aspect(&rows(&[1, 1, 2, 2, 3, 3])), 4);
+        assert_eq!(last_new_aspect(&rows(&[1, 2])), 1);
+    }
+
     /// A small run on the noisy turntable: every output is written and agrees with the runs.
     #[test]
     fn a_small_table2_run_writes_consistent_outputs() {
@@ -225,15 +286,26 @@ mod tests {
             assert!(r.aspects >= 1);
             // The final (stopping) cycle may still add an aspect after the last action.
             assert!(r.trace.last().is_some_and(|t| t.aspects <= r.aspects));
+            assert!(r.last_new_aspect <= r.actions);
         }
         let csv = table2_csv(&runs);
         let lines: Vec<&str> = csv.lines().collect();
-        assert_eq!(lines[0], "strategy,seed,actions,aspects,habituated,m1");
+        assert_eq!(
+            lines[0],
+            "strategy,seed,actions,aspects,last_new_aspect,habituated,m1"
+        );
         assert_eq!(lines.len(), 5);
         let first: Vec<&str> = lines[1].split(',').collect();
         assert_eq!(
-            first[..5],
-            ["im", "0", "12", &runs[0].aspects.to_string(), "false"]
+            first[..6],
+            [
+                "im",
+                "0",
+                "12",
+                &runs[0].aspects.to_string(),
+                &runs[0].last_new_aspect.to_string(),
+                "false"
+            ]
         );
         let table = format_table2(&runs);
         let rows: Vec<&str> = table.lines().collect();
