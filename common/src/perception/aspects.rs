@@ -80,8 +80,8 @@
 //! flickering background blob on the turntable (face 1 plus a distractor) from a ball entering
 //! the room's view (aspect {1, 2} plus ball 3), which have the same structure; only persistence
 //! does. Real aspects are seen again and again, one-off combinations of noise are not: on the
-//! noisy turntable 300 random actions give 26-38 aspects (seeds 0-3) instead of 141, and the
-//! room keeps exactly its 6.
+//! turntable with distractors flickering independently every frame (`dwell = 1`), 300 random
+//! actions gave 26-38 aspects (seeds 0-3) instead of 141, and the room keeps exactly its 6.
 //!
 //! # Calibration of the defaults
 //! A perfect match has `L = 1`, a noisy but correct one `L = exp(-(mean z^2 + mean d_c^2) / 2)`.

@@ -252,6 +252,7 @@ mod tests {
                     tv_max: f64::NAN,
                     pose: 0.0,
                     belief_argmax: 0,
+                    belief_max: 1.0,
                     true_aspect: -1,
                     fault: false,
                 })
