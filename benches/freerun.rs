@@ -20,6 +20,7 @@
 //! --bench freerun -- WORD` runs only the cases whose label contains WORD (and the baseline).
 
 use imsl_services::affinity::pin_to_cores;
+use imsl_services::cli::Service;
 use imsl_services::timing::{Spread, TIMING_ENV, TimingLog, read_timing};
 use imsl_services::transport::leftover_files;
 use std::collections::BTreeMap;
@@ -121,19 +122,15 @@ const CASES: [Case; 7] = [
     },
 ];
 
-/// The five services of a run, started by hand.
-const SERVICES: [&str; 5] = [
-    "camera",
-    "feature-extraction",
-    "aspect-inference",
-    "learner",
-    "actuator",
-];
+/// The five services of a run, in pipeline order.
+fn services() -> [&'static str; 5] {
+    Service::ALL.map(Service::name)
+}
 
 /// Runs the five services of launch file `file` by hand until all have ended.
 fn run_deployed(file: &Path, run: &str) -> Res<std::process::ExitStatus> {
     let mut children = Vec::new();
-    for service in SERVICES {
+    for service in services() {
         let child = Process::new(env!("CARGO_BIN_EXE_imsl"))
             .args(["node", service, "--run", run, "--launch"])
             .arg(file)

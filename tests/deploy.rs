@@ -4,6 +4,7 @@
 
 mod support;
 
+use imsl_services::cli::Service;
 use imsl_services::transport::{cleanup_run, leftover_files};
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
@@ -381,20 +382,17 @@ impl Drop for Nodes {
 fn start_nodes(file: &Path, run: &str, env: &[(&str, &str)]) -> Nodes {
     Nodes {
         run: run.to_string(),
-        children: SERVICES
+        children: services()
             .iter()
             .map(|s| (s.to_string(), start_node(file, run, s, env)))
             .collect(),
     }
 }
 
-const SERVICES: [&str; 5] = [
-    "camera",
-    "feature-extraction",
-    "aspect-inference",
-    "learner",
-    "actuator",
-];
+/// The five services of a run, in pipeline order.
+fn services() -> [&'static str; 5] {
+    Service::ALL.map(Service::name)
+}
 
 fn start_node(file: &Path, run: &str, service: &str, env: &[(&str, &str)]) -> Child {
     let mut cmd = imsl();
@@ -608,7 +606,9 @@ fn a_stopped_learner_writes_everything_it_learned_and_a_restarted_one_continues(
     let mut children = start_nodes(&file, &run, &env);
     let mut got = Vec::new();
     notifications(&manager, &mut got, "READY=1 from every service", |got| {
-        SERVICES.iter().all(|s| !from(got, s, "READY=1").is_empty())
+        services()
+            .iter()
+            .all(|s| !from(got, s, "READY=1").is_empty())
     });
     // Keep-alives start before the first cycle ("waiting for cycle 0"); once the set cycles,
     // the learner's status names its aspects and M1.

@@ -145,3 +145,25 @@ impl RunSpec {
         })
     }
 }
+
+/// The room with the sim drivers, strategy `im` and `seed`, for `actions` actions, as a
+/// process-set run named `fake`: the fixture the services' unit tests run their loops on.
+#[cfg(test)]
+pub(crate) fn test_room(actions: u64, seed: u64) -> Run {
+    let args = LoopArgs {
+        max_actions: actions,
+        ..LoopArgs::default()
+    };
+    RunSpec::from_args(
+        &args,
+        "fake".into(),
+        "im",
+        seed,
+        Mode::Processes,
+        "sim",
+        "sim",
+    )
+    .unwrap()
+    .validate()
+    .unwrap()
+}

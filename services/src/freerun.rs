@@ -275,7 +275,6 @@ pub fn run_features_free(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::RunSpec;
     use crate::inproc::camera_driver;
     use crate::ports::memory::{Frame, MemInbox, sink};
     use imsl_common::msg::Stamp;
@@ -402,22 +401,7 @@ mod tests {
     }
 
     fn room_camera() -> CameraStage {
-        let args = crate::cli::LoopArgs {
-            max_actions: 5,
-            ..crate::cli::LoopArgs::default()
-        };
-        let run = RunSpec::from_args(
-            &args,
-            "fake".into(),
-            "im",
-            0,
-            crate::cli::Mode::Processes,
-            "sim",
-            "sim",
-        )
-        .unwrap()
-        .validate()
-        .unwrap();
+        let run = crate::config::test_room(5, 0);
         CameraStage::new(camera_driver(&run).unwrap())
     }
 

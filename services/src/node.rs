@@ -215,30 +215,14 @@ pub fn run_actuator(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::cli::{LoopArgs, Mode};
-    use crate::config::{Run, RunSpec};
+    use crate::config::Run;
     use crate::inproc::{actuator_driver, camera_driver, learner_stage, run_inproc};
     use crate::ports::memory::{recorded_topic, sink, topic};
     use imsl_common::perception::aspects::AspectBank;
     use imsl_common::perception::features::FeatureExtractor;
 
     fn room(actions: u64, seed: u64) -> Run {
-        let args = LoopArgs {
-            max_actions: actions,
-            ..LoopArgs::default()
-        };
-        RunSpec::from_args(
-            &args,
-            "fake".into(),
-            "im",
-            seed,
-            Mode::Processes,
-            "sim",
-            "sim",
-        )
-        .unwrap()
-        .validate()
-        .unwrap()
+        crate::config::test_room(actions, seed)
     }
 
     /// The five loops as threads over in-memory ports make the same decisions as the

@@ -430,22 +430,7 @@ mod tests {
     }
 
     fn room(actions: u64) -> Run {
-        let args = crate::cli::LoopArgs {
-            max_actions: actions,
-            ..crate::cli::LoopArgs::default()
-        };
-        crate::config::RunSpec::from_args(
-            &args,
-            "fake".into(),
-            "im",
-            1,
-            crate::cli::Mode::Processes,
-            "sim",
-            "sim",
-        )
-        .unwrap()
-        .validate()
-        .unwrap()
+        crate::config::test_room(actions, 1)
     }
 
     /// A belief of cycle `k` sure of aspect 0 and the command of action 1 decided from it.
