@@ -189,10 +189,11 @@ const FAKENECT: &str = "/usr/lib/x86_64-linux-gnu/fakenect/libfreenect.so.0.5";
 
 #[test]
 fn a_fakenect_dump_made_by_devsim_kinect_runs_through_the_five_processes() {
-    if !Path::new(FAKENECT).is_file() {
-        println!("skipped: {FAKENECT} is missing (apt-get install libfreenect0.5)");
-        return;
-    }
+    // scripts/test installs the library; a test that needs it runs, never skips.
+    assert!(
+        Path::new(FAKENECT).is_file(),
+        "{FAKENECT} is missing: run the tests with ./scripts/test, which installs libfreenect0.5"
+    );
     let tmp = TempDir::new("fakenect-run");
     let dump = tmp.path().join("dump");
     // Fakenect stops at the end of its dump, and each capture takes the next frame pair. The
