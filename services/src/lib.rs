@@ -1,37 +1,24 @@
-//! The imsl process set: the five services as thin shells over `imsl-common`, their iceoryx2
-//! transport, and the `imsl` command line.
+//! The imsl process set: the five services as thin shells over `imsl-common`, and the `imsl`
+//! command line, grouped in folders by role. Their transport is the `imsl-transport` crate.
 
-pub mod affinity;
 pub mod cli;
-pub mod clock;
-pub mod commands;
-pub mod config;
-pub mod deploy;
-pub mod devsim_kinect;
 pub mod experiment;
-#[cfg(test)]
-mod fault_tests;
-pub mod finish;
-pub mod freerun;
-pub mod health;
-pub mod import;
-pub mod inproc;
 pub mod introspect;
-pub mod introspect_latency;
-pub mod launch;
-pub mod monitor;
 pub mod node;
-pub mod node_outputs;
-pub mod observe;
-pub mod outputs;
-pub mod placement;
-pub mod plot;
-pub mod ports;
-pub mod record;
-pub mod replay;
-pub mod sd_notify;
-pub mod service;
-pub mod status;
-pub mod supervisor;
-pub mod timing;
-pub mod transport;
+pub mod report;
+pub mod run;
+pub mod supervise;
+pub mod tools;
+
+// The former flat module paths, kept while the code moves over to the folders above.
+pub use cli::commands;
+pub use imsl_transport as transport;
+pub use introspect::latency as introspect_latency;
+pub use introspect::observe;
+pub use node::entry as service;
+pub use node::outputs as node_outputs;
+pub use node::{affinity, clock, freerun, placement, ports, sd_notify, timing};
+pub use report::{finish, monitor, outputs, plot};
+pub use run::{config, inproc, launch, record, replay, status};
+pub use supervise::{deploy, health, supervisor};
+pub use tools::{devsim_kinect, import};

@@ -310,7 +310,7 @@ impl Transport {
     }
 
     /// Opens (or creates) an event service.
-    pub(crate) fn event(&self, name: &str) -> Result<EventFactory<ipc::Service>, TransportError> {
+    pub fn event(&self, name: &str) -> Result<EventFactory<ipc::Service>, TransportError> {
         let service = self.service(name)?;
         retry_in_flux(
             || {

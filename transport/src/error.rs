@@ -56,7 +56,7 @@ impl TransportError {
     }
 
     /// Wraps an iceoryx2 error; a shorthand for `map_err`.
-    pub(crate) fn ice(op: &'static str, target: impl Into<String>, err: impl Debug) -> Self {
+    pub fn ice(op: &'static str, target: impl Into<String>, err: impl Debug) -> Self {
         TransportError::Iceoryx {
             op,
             target: target.into(),

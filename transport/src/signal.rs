@@ -47,7 +47,7 @@ extern "C" fn on_termination_signal(signal: libc::c_int) {
     }
 }
 
-/// Installs the SIGINT/SIGTERM handlers (once per process). [`crate::transport::Transport::open`]
+/// Installs the SIGINT/SIGTERM handlers (once per process). [`crate::Transport::open`]
 /// calls it; call it earlier to cover start-up.
 pub fn install_signal_handlers() {
     INSTALL.call_once(|| {

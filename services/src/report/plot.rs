@@ -8,7 +8,7 @@ use std::path::Path;
 use std::sync::Once;
 
 /// DejaVu Sans Mono (see assets/DejaVu-LICENSE).
-static FONT: &[u8] = include_bytes!("../assets/DejaVuSansMono.ttf");
+static FONT: &[u8] = include_bytes!("../../assets/DejaVuSansMono.ttf");
 
 fn register_font() {
     static ONCE: Once = Once::new();

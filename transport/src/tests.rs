@@ -273,7 +273,7 @@ impl ChildProcess {
         let mut cmd = std::process::Command::new(exe);
         cmd.args([
             "--exact",
-            "transport::tests::child_process",
+            "tests::child_process",
             "--ignored",
             "--nocapture",
         ])

@@ -1,5 +1,7 @@
 //! The `imsl` command line: argument definitions (clap) shared by `main` and the supervisor.
 
+pub mod commands;
+
 pub use crate::experiment::timing::ComputeScope;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;

@@ -7,7 +7,7 @@ use crate::clock::MonotonicClock;
 use crate::config::{Run, RunSpec};
 use crate::freerun::{Pacing, PollInbox, run_camera_free, run_features_free};
 use crate::inproc::learner_stage;
-use crate::node::{
+use crate::node::loops::{
     Exit, NodeError, run_actuator, run_aspects, run_camera, run_features, run_learner,
 };
 use crate::node_outputs::NodeOutputs;

@@ -7,6 +7,9 @@
 //! therefore emptied as fast as the pipeline fills it, so lockstep (whose publishers wait for
 //! every subscriber) is not slowed by a slow terminal.
 
+pub mod latency;
+pub mod observe;
+
 use crate::cli::{EchoArgs, HzArgs, StatusArgs, TopicsArgs};
 use crate::status::{self, RunStatus};
 use crate::transport::{Message, Transport, TransportError, Wire, run_config};

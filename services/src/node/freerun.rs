@@ -7,7 +7,7 @@
 //! - [`FrameChooser`] tags each capture with the cycle it belongs to and its sequence number
 //!   within that cycle ([`FrameHeader::seq`]; 0 is the cycle's frame).
 //! - [`run_camera_free`] and [`run_features_free`] are the camera and feature-extraction loops
-//!   of a free run; the other three loops are the lockstep ones of [`crate::node`]. Feature
+//!   of a free run; the other three loops are the lockstep ones of [`crate::node::loops`]. Feature
 //!   extraction uses one frame per cycle, so the learner still gets exactly one belief per cycle.
 //!
 //! Free runs are not bit-reproducible: which frame a cycle uses depends on timing (for the
@@ -16,7 +16,7 @@
 
 use crate::cli::Mode;
 use crate::clock::Clock;
-use crate::node::{Exit, NodeError, done_stamp, publish_done_frame};
+use crate::node::loops::{Exit, NodeError, done_stamp, publish_done_frame};
 use crate::ports::{FrameInbox, FrameOutbox, Outbox, PortError};
 use imsl_common::driver::DriverSpec;
 use imsl_common::msg::{ActuatorState, FeatureSet, PlainMessage, flags};
