@@ -15,8 +15,8 @@ use anyhow::{Context, Result, bail};
 use imsl_common::driver::{CameraDriver, DriverFault};
 use imsl_common::msg::FrameHeader;
 use imsl_services::cli::{LoopArgs, Mode};
-use imsl_services::config::{Run, RunSpec};
-use imsl_services::inproc::{Stage, StageHook, actuator_driver, run_inproc_hooked};
+use imsl_services::run::config::{Run, RunSpec};
+use imsl_services::run::inproc::{Stage, StageHook, actuator_driver, run_inproc_hooked};
 use imsl_sim::Renderer;
 use std::time::Instant;
 
@@ -132,7 +132,7 @@ fn run_spec(world: &str, actions: u64, seed: u64) -> Result<Run> {
     .validate()
 }
 
-/// The loop of `imsl_services::inproc::run_inproc` itself, with a CPU clock as its stage hook.
+/// The loop of `imsl_services::run::inproc::run_inproc` itself, with a CPU clock as its stage hook.
 fn measure(run: &Run, render: Render) -> Result<Measured> {
     let camera = Box::new(BenchCamera {
         renderer: Renderer::new(&run.world),

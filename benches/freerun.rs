@@ -19,10 +19,10 @@
 //! table's max column shows whether such a write makes a slow cycle. `cargo bench -p imsl
 //! --bench freerun -- WORD` runs only the cases whose label contains WORD (and the baseline).
 
-use imsl_services::affinity::pin_to_cores;
 use imsl_services::cli::Service;
-use imsl_services::timing::{Spread, TIMING_ENV, TimingLog, read_timing};
-use imsl_services::transport::leftover_files;
+use imsl_services::node::affinity::pin_to_cores;
+use imsl_services::node::timing::{Spread, TIMING_ENV, TimingLog, read_timing};
+use imsl_transport::leftover_files;
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::{Command as Process, Stdio};
@@ -147,7 +147,7 @@ fn run_deployed(file: &Path, run: &str) -> Res<std::process::ExitStatus> {
             worst = Some(status);
         }
     }
-    imsl_services::transport::cleanup_run(run)?;
+    imsl_transport::cleanup_run(run)?;
     worst.ok_or_else(|| "no service ran".into())
 }
 

@@ -14,10 +14,10 @@
 mod transport_bench;
 
 use imsl_services::cli::{LoopArgs, Mode};
-use imsl_services::config::RunSpec;
-use imsl_services::inproc::run_inproc;
-use imsl_services::timing::{CycleTiming, Spread, TIMING_ENV, TimingLog, read_timing};
-use imsl_services::transport::leftover_files;
+use imsl_services::node::timing::{CycleTiming, Spread, TIMING_ENV, TimingLog, read_timing};
+use imsl_services::run::config::RunSpec;
+use imsl_services::run::inproc::run_inproc;
+use imsl_transport::leftover_files;
 use std::path::Path;
 use std::process::{Command as Process, Stdio};
 use std::time::{Duration, Instant};
@@ -136,7 +136,7 @@ fn main() -> Res<()> {
     if let Some(peer) = run_peer_if_asked() {
         return peer;
     }
-    imsl_services::transport::quiet_iceoryx2_logs();
+    imsl_transport::quiet_iceoryx2_logs();
     let root = std::env::temp_dir().join(format!("imsl-bench-pipeline-{}", std::process::id()));
     std::fs::create_dir_all(&root)?;
 

@@ -10,7 +10,7 @@
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use imsl_common::msg::{ActuatorState, Command, FrameHeader, FrameLayout, Stamp};
-use imsl_services::transport::{Transport, Wire, cleanup_run, run_config};
+use imsl_transport::{Transport, Wire, cleanup_run, run_config};
 use serde::{Deserialize, Serialize};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
@@ -243,7 +243,7 @@ impl Raw {
             .open_or_create()?)
     }
 
-    fn small<T: imsl_services::transport::WireType>(
+    fn small<T: imsl_transport::WireType>(
         &self,
         topic: &str,
     ) -> Res<
@@ -692,7 +692,7 @@ fn main() -> Res<()> {
     if let Some(peer) = run_peer_if_asked() {
         return peer;
     }
-    imsl_services::transport::quiet_iceoryx2_logs();
+    imsl_transport::quiet_iceoryx2_logs();
 
     let mut results = Vec::new();
     for case in Case::ALL {

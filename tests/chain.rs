@@ -3,8 +3,8 @@
 //! check the result).
 
 use imsl_services::cli::{LoopArgs, Mode};
-use imsl_services::config::RunSpec;
-use imsl_services::inproc::{RunResult, run_inproc};
+use imsl_services::run::config::RunSpec;
+use imsl_services::run::inproc::{RunResult, run_inproc};
 use rayon::prelude::*;
 
 fn args(world: &str, actions: u64) -> LoopArgs {

@@ -5,7 +5,7 @@
 
 mod support;
 
-use imsl_services::transport::leftover_files;
+use imsl_transport::leftover_files;
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, Stdio};
@@ -286,7 +286,7 @@ fn a_fakenect_dump_made_by_devsim_kinect_runs_through_the_five_processes() {
                 "{what}: {line}"
             );
             assert!(!err.contains("restarting it"), "{what}: {err}");
-            let status = imsl_services::status::read_status(&out.join(".imsl"))
+            let status = imsl_services::run::status::read_status(&out.join(".imsl"))
                 .expect("the status of the stopped run");
             let fatal = status.fatal.expect("the camera stopped the run");
             assert_eq!(fatal.service, "camera", "{what}");

@@ -4,8 +4,8 @@
 
 mod support;
 
-use imsl_services::timing::{CycleTiming, TIMING_ENV, TimingLog, read_timing};
-use imsl_services::transport::leftover_files;
+use imsl_services::node::timing::{CycleTiming, TIMING_ENV, TimingLog, read_timing};
+use imsl_transport::leftover_files;
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Duration;

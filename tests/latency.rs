@@ -4,7 +4,7 @@
 
 mod support;
 
-use imsl_services::transport::leftover_files;
+use imsl_transport::leftover_files;
 use std::io::{BufRead, BufReader, Read};
 use std::process::Stdio;
 use std::time::Duration;

@@ -3,7 +3,7 @@
 
 mod support;
 
-use imsl_services::transport::leftover_files;
+use imsl_transport::leftover_files;
 use std::path::Path;
 use std::time::Duration;
 use support::*;

@@ -7,7 +7,7 @@
 mod support;
 
 use imsl_hw::mcap_io::{read_info, topics};
-use imsl_services::transport::leftover_files;
+use imsl_transport::leftover_files;
 use std::path::Path;
 use std::time::{Duration, Instant};
 use support::*;
@@ -259,7 +259,7 @@ fn processes_divergence_and_paced_end_stop_the_run_at_once() {
     );
     assert!(!err.contains("restarting it"), "{err}");
     // The status file says which service stopped the run, and why.
-    let status = imsl_services::status::read_status(&tmp.path().join("long").join(".imsl"))
+    let status = imsl_services::run::status::read_status(&tmp.path().join("long").join(".imsl"))
         .expect("the status of the stopped run");
     assert_eq!(status.state, "failed");
     let fatal = status
@@ -301,7 +301,7 @@ fn processes_divergence_and_paced_end_stop_the_run_at_once() {
         );
         assert!(!err.contains("restarting it"), "{what}: {err}");
         if mode == "processes" {
-            let status = imsl_services::status::read_status(&out_dir.join(".imsl"))
+            let status = imsl_services::run::status::read_status(&out_dir.join(".imsl"))
                 .expect("the status of the stopped run");
             let fatal = status.fatal.expect("the camera stopped the run");
             assert_eq!(fatal.service, "camera", "{what}");

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    match imsl_services::commands::dispatch(cli.command) {
+    match imsl_services::cli::commands::dispatch(cli.command) {
         Ok(code) => code,
         Err(e) => {
             eprintln!("imsl: error: {e:#}");

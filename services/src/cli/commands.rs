@@ -4,11 +4,11 @@ use crate::cli::{
     BlobsArgs, Command, Deploy, DevsimArgs, DevsimDevice, Experiment, LaunchArgs, Mode, RenderArgs,
     RunArgs, SystemdArgs,
 };
-use crate::config::RunSpec;
-use crate::finish::write_outputs;
-use crate::inproc::run_inproc;
-use crate::launch::Launch;
-use crate::monitor::Progress;
+use crate::report::finish::write_outputs;
+use crate::report::monitor::Progress;
+use crate::run::config::RunSpec;
+use crate::run::inproc::run_inproc;
+use crate::run::launch::Launch;
 use anyhow::{Context, Result};
 use imsl_common::perception::blobs::{BlobDetector, GrayF32, LogParams, reference_blob_log};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -45,15 +45,15 @@ pub fn dispatch(command: Command) -> Result<ExitCode> {
             );
             Ok(ExitCode::SUCCESS)
         }
-        Command::Node(args) => crate::service::run_node(&args),
-        Command::Latency(args) => crate::introspect_latency::latency(&args.run, args.seconds),
+        Command::Node(args) => crate::node::entry::run_node(&args),
+        Command::Latency(args) => crate::introspect::latency::latency(&args.run, args.seconds),
         Command::Launch(args) => launch(&args),
         Command::Deploy(Deploy::Systemd(args)) => deploy_systemd(&args),
         Command::Topics(args) => crate::introspect::topics(&args),
         Command::Echo(args) => crate::introspect::echo(&args),
         Command::Hz(args) => crate::introspect::hz(&args),
         Command::Status(args) => crate::introspect::status(&args),
-        Command::Import(crate::cli::Import::Tum(args)) => crate::import::tum_command(&args),
+        Command::Import(crate::cli::Import::Tum(args)) => crate::tools::import::tum_command(&args),
         Command::Devsim(args) => devsim(&args),
     }
 }
@@ -84,7 +84,7 @@ fn devsim(args: &DevsimArgs) -> Result<ExitCode> {
             let Some(dir) = &args.dir else {
                 anyhow::bail!("imsl devsim kinect DIR: give the folder to write the dump to");
             };
-            crate::devsim_kinect::command(dir, &args.world, args.frames, args.seed)?;
+            crate::tools::devsim_kinect::command(dir, &args.world, args.frames, args.seed)?;
             return Ok(ExitCode::SUCCESS);
         }
     };
@@ -249,7 +249,8 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
         &args.actuator,
     )?;
     if let Ok(camera) = imsl_common::driver::DriverSpec::parse(&args.camera) {
-        spec.clock = crate::freerun::ClockSpec::from_args(args.clock, args.fps, &camera, args.mode);
+        spec.clock =
+            crate::node::freerun::ClockSpec::from_args(args.clock, args.fps, &camera, args.mode);
     }
     let mut run = spec.validate()?;
     run.record = args.record.clone();
@@ -268,7 +269,7 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn print_summary(summary: &crate::outputs::Summary, out: &std::path::Path) {
+fn print_summary(summary: &crate::report::outputs::Summary, out: &std::path::Path) {
     println!(
         "{} on {}: {} actions, {} aspects, M1 {:.6}, {} (outputs in {})",
         summary.strategy,
@@ -302,10 +303,13 @@ fn supervise(launch: &Launch, name: &str, quiet: bool) -> Result<ExitCode> {
     let run = launch.run(name)?;
     let line = ProgressLine::new(quiet);
     let dir = launch.run_dir();
-    let supervised =
-        crate::supervisor::run_processes(&run, launch, &dir, &mut |p| line.update(p), &mut |m| {
-            line.log(m)
-        })?;
+    let supervised = crate::supervise::supervisor::run_processes(
+        &run,
+        launch,
+        &dir,
+        &mut |p| line.update(p),
+        &mut |m| line.log(m),
+    )?;
     line.finish();
     if supervised.interrupted {
         eprintln!("imsl: interrupted; writing the outputs so far");
@@ -339,7 +343,7 @@ fn deploy_systemd(args: &SystemdArgs) -> Result<ExitCode> {
             args.file.display()
         );
     };
-    crate::transport::validate_run_name(&name)?;
+    imsl_transport::validate_run_name(&name)?;
     let launch_path = std::fs::canonicalize(&args.file)
         .with_context(|| format!("resolving {}", args.file.display()))?;
     let exe = match &args.exe {
@@ -348,20 +352,25 @@ fn deploy_systemd(args: &SystemdArgs) -> Result<ExitCode> {
         }
         None => std::env::current_exe().context("locating the imsl executable")?,
     };
-    let units =
-        crate::deploy::systemd_units(&launch, &name, &launch_path, &exe, args.user.as_deref());
+    let units = crate::supervise::deploy::systemd_units(
+        &launch,
+        &name,
+        &launch_path,
+        &exe,
+        args.user.as_deref(),
+    );
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     for unit in &units {
         let path = args.out.join(&unit.name);
-        crate::outputs::write_text(&path, &unit.text)?;
+        crate::report::outputs::write_text(&path, &unit.text)?;
         println!("wrote {}", path.display());
     }
     println!(
         "install: sudo cp {}/imsl-{name}* /etc/systemd/system/ && sudo systemctl daemon-reload \
          && sudo systemctl enable --now {}",
         args.out.display(),
-        crate::deploy::target_name(&name)
+        crate::supervise::deploy::target_name(&name)
     );
     Ok(ExitCode::SUCCESS)
 }
@@ -415,7 +424,7 @@ fn blobs(args: &BlobsArgs) -> Result<ExitCode> {
 
 fn render(args: &RenderArgs) -> Result<ExitCode> {
     use imsl_sim::render::{PoseArg, render_png};
-    let text = crate::config::world_text(&args.world)?;
+    let text = crate::run::config::world_text(&args.world)?;
     let world = imsl_sim::world::World::from_toml_named(&text, &args.world)?;
     let pose = match (args.action, args.theta) {
         (Some(a), _) => PoseArg::Action(a),

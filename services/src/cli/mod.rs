@@ -294,8 +294,8 @@ pub struct RunArgs {
     /// camera captures --fps frames per second and each cycle uses the first frame taken after
     /// the actuator reported its pose; not bit-reproducible, frames depend on timing), or auto
     /// (free with a hardware camera, lockstep otherwise).
-    #[arg(long, value_enum, default_value_t = crate::freerun::ClockArg::Auto)]
-    pub clock: crate::freerun::ClockArg,
+    #[arg(long, value_enum, default_value_t = crate::node::freerun::ClockArg::Auto)]
+    pub clock: crate::node::freerun::ClockArg,
     /// Frames per second of a free-running camera.
     #[arg(long, default_value_t = 30.0)]
     pub fps: f64,

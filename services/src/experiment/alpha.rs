@@ -23,9 +23,9 @@
 use super::timing::{ComputeScope, StageTimes, run_timed};
 use super::{actions_to_threshold, fan_out, median, seed_runs};
 use crate::cli::AlphaArgs;
-use crate::monitor::TraceRow;
-use crate::outputs::write_text;
-use crate::plot::{Panel, Series, plot_panels_log_x};
+use crate::report::monitor::TraceRow;
+use crate::report::outputs::write_text;
+use crate::report::plot::{Panel, Series, plot_panels_log_x};
 use anyhow::{Context, Result, bail};
 use imsl_sim::world::WorldKind;
 use plotters::style::RGBColor;
@@ -465,7 +465,7 @@ pub fn alpha(args: &AlphaArgs) -> Result<String> {
         bail!("--execute-ms: {e} is not a finite number of milliseconds > 0");
     }
     let runs = run_alpha(args)?;
-    let world = crate::config::world_text(&args.common.world).and_then(|t| {
+    let world = crate::run::config::world_text(&args.common.world).and_then(|t| {
         Ok(imsl_sim::world::World::from_toml_named(
             &t,
             &args.common.world,

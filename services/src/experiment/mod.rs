@@ -12,8 +12,8 @@ pub use table1::table1;
 pub use table2::table2;
 
 use crate::cli::{LoopArgs, Mode};
-use crate::config::{Run, RunSpec};
-use crate::monitor::TraceRow;
+use crate::report::monitor::TraceRow;
+use crate::run::config::{Run, RunSpec};
 use anyhow::{Context, Result};
 use rayon::prelude::*;
 

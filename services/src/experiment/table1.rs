@@ -8,10 +8,10 @@
 
 use crate::cli::Table1Args;
 use crate::experiment::{band, fan_out, median, strategy_runs};
-use crate::inproc::run_inproc;
-use crate::monitor::TraceRow;
-use crate::outputs::write_text;
-use crate::plot::{PALETTE, Panel, Series, plot_panels};
+use crate::report::monitor::TraceRow;
+use crate::report::outputs::write_text;
+use crate::report::plot::{PALETTE, Panel, Series, plot_panels};
+use crate::run::inproc::run_inproc;
 use anyhow::{Context, Result, bail};
 use plotters::style::RGBColor;
 use std::fmt::Write as _;

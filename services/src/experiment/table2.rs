@@ -5,10 +5,10 @@
 
 use super::{fan_out, median, seed_runs};
 use crate::cli::Table2Args;
-use crate::inproc::run_inproc;
-use crate::monitor::TraceRow;
-use crate::outputs::write_text;
-use crate::plot::{PALETTE, Panel, Series, plot_panels};
+use crate::report::monitor::TraceRow;
+use crate::report::outputs::write_text;
+use crate::report::plot::{PALETTE, Panel, Series, plot_panels};
+use crate::run::inproc::run_inproc;
 use anyhow::{Context, Result, bail};
 use std::fmt::Write as _;
 

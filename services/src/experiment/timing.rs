@@ -5,8 +5,8 @@
 //! The loop is the one of `run_inproc` itself (`run_inproc_hooked` with a clock as the stage
 //! hook), which the tests check by comparing the traces of both.
 
-use crate::config::Run;
-use crate::inproc::{RunResult, Stage, StageHook, drivers, run_inproc_hooked};
+use crate::run::config::Run;
+use crate::run::inproc::{RunResult, Stage, StageHook, drivers, run_inproc_hooked};
 use anyhow::Result;
 use std::time::Instant;
 
@@ -107,8 +107,8 @@ pub fn run_timed(run: &Run) -> Result<TimedRun> {
 mod tests {
     use super::*;
     use crate::cli::{LoopArgs, Mode};
-    use crate::config::RunSpec;
-    use crate::inproc::run_inproc;
+    use crate::run::config::RunSpec;
+    use crate::run::inproc::run_inproc;
 
     pub(crate) fn small_run(strategy: &str, actions: u64) -> Run {
         let args = LoopArgs {

@@ -11,14 +11,14 @@ pub mod latency;
 pub mod observe;
 
 use crate::cli::{EchoArgs, HzArgs, StatusArgs, TopicsArgs};
-use crate::status::{self, RunStatus};
-use crate::transport::{Message, Transport, TransportError, Wire, run_config};
+use crate::run::status::{self, RunStatus};
 use anyhow::{Context, Result, anyhow, bail};
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use imsl_common::msg::{
     ActuatorState, Belief, Command, Fault, FeatureSet, FrameHeader, NO_ACTION, Stamp, Topic, flags,
 };
+use imsl_transport::{Message, Transport, TransportError, Wire, run_config};
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::io::Write;
 use std::process::ExitCode;
@@ -501,7 +501,7 @@ pub fn find_runs() -> BTreeSet<String> {
             let name = entry.file_name().to_string_lossy().into_owned();
             if let Some(rest) = name.strip_prefix("imsl_")
                 && let Some((run, _)) = rest.split_once('_')
-                && crate::transport::validate_run_name(run).is_ok()
+                && imsl_transport::validate_run_name(run).is_ok()
             {
                 runs.insert(run.to_string());
             }
@@ -632,7 +632,7 @@ pub fn topics_table(run: &str, nodes: &[NodeInfo], topics: &[TopicInfo]) -> Stri
 
 /// `imsl topics [--run NAME]`.
 pub fn topics(args: &TopicsArgs) -> Result<ExitCode> {
-    crate::transport::quiet_iceoryx2_logs();
+    imsl_transport::quiet_iceoryx2_logs();
     let runs: Vec<String> = match &args.run {
         Some(run) => vec![run.clone()],
         None => find_runs().into_iter().collect(),
@@ -735,7 +735,7 @@ pub fn status_text(s: &RunStatus, age: Duration, supervisor_alive: bool) -> Stri
 
 /// `imsl status --run NAME`.
 pub fn status(args: &StatusArgs) -> Result<ExitCode> {
-    crate::transport::validate_run_name(&args.run)?;
+    imsl_transport::validate_run_name(&args.run)?;
     let dir = args
         .dir
         .clone()

@@ -6,11 +6,11 @@
 //! hold its publisher back, so an observer must drain promptly (it reads headers in place and
 //! never blocks between waits); it never publishes, so the pipeline never waits for it.
 
-use crate::transport::{
-    FrameSubscriber, Subscriber, Transport, TransportError, Waitable, cleanup_run, run_config,
-};
 use iceoryx2::prelude::*;
 use imsl_common::msg::{ActuatorState, Belief, Command, FeatureSet, FrameHeader, Stamp, Topic};
+use imsl_transport::{
+    FrameSubscriber, Subscriber, Transport, TransportError, Waitable, cleanup_run, run_config,
+};
 use std::time::Duration;
 
 /// Why a run could not be observed.
@@ -248,7 +248,7 @@ mod tests {
             obs.close().unwrap();
         }
         assert_eq!(
-            crate::transport::leftover_files(&run).unwrap(),
+            imsl_transport::leftover_files(&run).unwrap(),
             Vec::<std::path::PathBuf>::new()
         );
     }

@@ -3,20 +3,16 @@
 //! its checkpoint if there is one, and runs its loop.
 
 use crate::cli::{NodeArgs, Service};
-use crate::clock::MonotonicClock;
-use crate::config::{Run, RunSpec};
-use crate::freerun::{Pacing, PollInbox, run_camera_free, run_features_free};
-use crate::inproc::learner_stage;
+use crate::node::clock::MonotonicClock;
+use crate::node::freerun::{Pacing, PollInbox, run_camera_free, run_features_free};
 use crate::node::loops::{
     Exit, NodeError, run_actuator, run_aspects, run_camera, run_features, run_learner,
 };
-use crate::node_outputs::NodeOutputs;
-use crate::ports::{FrameInbox, FrameOutbox, Inbox, Outbox, PortError};
-use crate::timing::{Timing, TimingLog};
-use crate::transport::{
-    FrameDelivery, FramePublisher, FrameSubscriber, Message, Publisher, Subscriber, Transport,
-    TransportError,
-};
+use crate::node::outputs::NodeOutputs;
+use crate::node::ports::{FrameInbox, FrameOutbox, Inbox, Outbox, PortError};
+use crate::node::timing::{Timing, TimingLog};
+use crate::run::config::{Run, RunSpec};
+use crate::run::inproc::learner_stage;
 use anyhow::{Context, Result};
 use imsl_common::msg::{ActuatorState, Belief, Command, FeatureSet, FrameHeader};
 use imsl_common::perception::aspects::AspectBank;
@@ -26,6 +22,10 @@ use imsl_common::pipeline::{
     LearnerStage, LearnerState,
 };
 use imsl_common::snapshot::{self, SlotFile};
+use imsl_transport::{
+    FrameDelivery, FramePublisher, FrameSubscriber, Message, Publisher, Subscriber, Transport,
+    TransportError,
+};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 use std::path::{Path, PathBuf};
@@ -79,13 +79,13 @@ impl<T: Message> Inbox<T> for Timed<Subscriber<T>> {
     fn recv_with<R>(&mut self, f: impl FnOnce(&T) -> R) -> Result<R, PortError> {
         loop {
             // Under a systemd watchdog the wait wakes in time for the next keep-alive.
-            let wake = crate::sd_notify::wake_interval();
+            let wake = crate::node::sd_notify::wake_interval();
             if let Some(sample) = self.port.recv(wake).map_err(port_error)? {
                 self.timing.received(sample.stamp());
-                crate::sd_notify::tick(Some(sample.stamp().k));
+                crate::node::sd_notify::tick(Some(sample.stamp().k));
                 return Ok(f(&sample));
             }
-            crate::sd_notify::tick(None);
+            crate::node::sd_notify::tick(None);
         }
     }
 }
@@ -102,7 +102,7 @@ impl<T: Message> PollInbox<T> for Timed<Subscriber<T>> {
             self.port.recv(Some(timeout))
         }
         .map_err(port_error)?;
-        crate::sd_notify::tick(sample.as_ref().map(|s| s.stamp().k));
+        crate::node::sd_notify::tick(sample.as_ref().map(|s| s.stamp().k));
         Ok(sample.map(|sample| {
             self.timing.received(sample.stamp());
             f(&sample)
@@ -125,13 +125,13 @@ impl<T: Message + Default> Outbox<T> for Timed<Publisher<T>> {
 impl FrameInbox for Timed<FrameSubscriber> {
     fn recv_frame<R>(&mut self, f: impl FnOnce(&FrameHeader, &[u8]) -> R) -> Result<R, PortError> {
         loop {
-            let wake = crate::sd_notify::wake_interval();
+            let wake = crate::node::sd_notify::wake_interval();
             if let Some(sample) = self.port.recv(wake).map_err(port_error)? {
                 self.timing.received(&sample.header().stamp);
-                crate::sd_notify::tick(Some(sample.header().stamp.k));
+                crate::node::sd_notify::tick(Some(sample.header().stamp.k));
                 return Ok(f(sample.header(), sample.payload()));
             }
-            crate::sd_notify::tick(None);
+            crate::node::sd_notify::tick(None);
         }
     }
 }
@@ -206,7 +206,7 @@ pub fn aspects_checkpoint(dir: &Path) -> Result<Option<AspectState>> {
 }
 
 /// The file in a run folder where `service` leaves the error it exits with as a configuration
-/// error ([`crate::launch::EXIT_CONFIG`]), for its supervisor to report.
+/// error ([`crate::run::launch::EXIT_CONFIG`]), for its supervisor to report.
 pub fn fatal_file(dir: &Path, service: Service) -> PathBuf {
     dir.join(format!("{}.fatal", service.name()))
 }
@@ -220,10 +220,10 @@ fn write_fatal(dir: &Path, service: Service, message: &str) {
 
 /// Runs one service until the run is done or a signal stops it.
 pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
-    let setup = crate::launch::NodeSetup::resolve(args)?;
+    let setup = crate::run::launch::NodeSetup::resolve(args)?;
     let mut log = |m: &str| eprintln!("imsl {}: {m}", args.service.name());
     // Counted as a restart if the service's previous process did not end cleanly.
-    let (started, restart) = crate::status::record_start(&setup.dir, args.service)?;
+    let (started, restart) = crate::run::status::record_start(&setup.dir, args.service)?;
     if restart {
         log(&format!(
             "its previous process did not end cleanly: restart {} of this service in the run",
@@ -234,10 +234,10 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
     if let Err(e) = setup.apply_placement(&mut log) {
         log(&format!("error: {e}"));
         write_fatal(&setup.dir, args.service, &format!("{e:#}"));
-        return Ok(ExitCode::from(crate::launch::EXIT_CONFIG));
+        return Ok(ExitCode::from(crate::run::launch::EXIT_CONFIG));
     }
     // A bad NOTIFY_SOCKET costs the notifications, not the service.
-    if let Err(e) = crate::sd_notify::init(args.service.name()) {
+    if let Err(e) = crate::node::sd_notify::init(args.service.name()) {
         log(&format!("sd_notify disabled: {e}"));
     }
     let mut run = setup.run;
@@ -252,7 +252,7 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
             ),
         }
     }
-    if let Some(cores) = crate::affinity::pin_from_env(args.service.name())? {
+    if let Some(cores) = crate::node::affinity::pin_from_env(args.service.name())? {
         eprintln!("imsl {}: pinned to cores {cores:?}", args.service.name());
     }
     // Free runs never block the camera on frames; every other topic stays lossless.
@@ -265,25 +265,25 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
     let dir = &setup.dir;
     let timing_log = TimingLog::from_env(dir, args.service.name())?;
     let timing = Rc::new(Timing::new(Box::new(MonotonicClock), timing_log));
-    let guard = crate::replay::ReplayGuard::for_run(&run)?;
+    let guard = crate::run::replay::ReplayGuard::for_run(&run)?;
     let result = match args.service {
         Service::Camera => {
             let mut stage = CameraStage::new(guard.camera_driver(&run)?);
             let inbox = Timed::new(transport.subscriber::<ActuatorState>()?, &timing);
             let layout = stage.format().layout();
             let mut out = Timed::new(transport.frame_publisher_with(layout, frames)?, &timing);
-            crate::sd_notify::ready();
+            crate::node::sd_notify::ready();
             match run.pacing {
                 Pacing::Lockstep => {
                     let mut inbox =
-                        guard.guard_inbox(inbox, crate::replay::ReplayGuard::check_state);
+                        guard.guard_inbox(inbox, crate::run::replay::ReplayGuard::check_state);
                     run_camera(&mut stage, &mut inbox, &mut out, &mut log)
                 }
                 // `auto` picks lockstep for replay drivers, but a replay forced to `--clock
                 // free`, or a fakenect dump, still ends the run at its end.
                 Pacing::Free { period_ns } => {
                     let mut inbox =
-                        guard.guard_inbox(inbox, crate::replay::ReplayGuard::check_state);
+                        guard.guard_inbox(inbox, crate::run::replay::ReplayGuard::check_state);
                     run_camera_free(
                         &mut stage,
                         &mut inbox,
@@ -299,7 +299,7 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
             let mut stage = FeatureStage::new(FeatureExtractor::new(run.features.clone()));
             let mut inbox = Timed::new(transport.frame_subscriber_with(frames)?, &timing);
             let mut out = Timed::new(transport.publisher::<FeatureSet>()?, &timing);
-            crate::sd_notify::ready();
+            crate::node::sd_notify::ready();
             match run.pacing {
                 Pacing::Lockstep => run_features(&mut stage, &mut inbox, &mut out),
                 Pacing::Free { .. } => {
@@ -315,7 +315,7 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
             };
             let mut inbox = Timed::new(transport.subscriber::<FeatureSet>()?, &timing);
             let mut out = Timed::new(transport.publisher::<Belief>()?, &timing);
-            crate::sd_notify::ready();
+            crate::node::sd_notify::ready();
             run_aspects(
                 &mut stage,
                 &mut inbox,
@@ -345,14 +345,14 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
             };
             let mut inbox = Timed::new(transport.subscriber::<Belief>()?, &timing);
             let mut out = Timed::new(transport.publisher::<Command>()?, &timing);
-            crate::sd_notify::ready();
+            crate::node::sd_notify::ready();
             let mut checkpoint = saver(path, LEARNER_KIND)?;
             let result = run_learner(
                 &mut stage,
                 &mut inbox,
                 &mut out,
                 &mut |state, belief, command| {
-                    crate::sd_notify::set_learner_progress(command.aspects, command.m1);
+                    crate::node::sd_notify::set_learner_progress(command.aspects, command.m1);
                     let Some(outputs) = outputs.as_mut() else {
                         return checkpoint(state);
                     };
@@ -371,7 +371,7 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
             );
             // Finished, stopped by a signal or failed: the shutdown begins (the service manager
             // hears it before the last write), and the outputs hold everything learned.
-            crate::sd_notify::stopping();
+            crate::node::sd_notify::stopping();
             if let Some(outputs) = outputs.as_mut() {
                 match outputs.finish(stage.learner()) {
                     Ok(Some(summary)) => log(&format!(
@@ -397,10 +397,10 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
             };
             let mut inbox = guard.guard_inbox(
                 Timed::new(transport.subscriber::<Command>()?, &timing),
-                crate::replay::ReplayGuard::check_command,
+                crate::run::replay::ReplayGuard::check_command,
             );
             let mut out = Timed::new(transport.publisher::<ActuatorState>()?, &timing);
-            crate::sd_notify::ready();
+            crate::node::sd_notify::ready();
             run_actuator(
                 &mut stage,
                 &mut inbox,
@@ -410,13 +410,13 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
             )
         }
     };
-    crate::sd_notify::stopping();
+    crate::node::sd_notify::stopping();
     // A clean end: the next start of this service is no restart.
     if matches!(
         result,
         Ok(Exit::Done) | Err(NodeError::Port(PortError::Interrupted))
     ) {
-        crate::status::record_clean_stop(dir, args.service)?;
+        crate::run::status::record_clean_stop(dir, args.service)?;
     }
     match result {
         Ok(Exit::Done) => Ok(ExitCode::SUCCESS),
@@ -428,7 +428,7 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
             let message = guard.fatal().unwrap_or_default();
             log(&format!("error: {message}"));
             write_fatal(dir, args.service, message);
-            Ok(ExitCode::from(crate::launch::EXIT_CONFIG))
+            Ok(ExitCode::from(crate::run::launch::EXIT_CONFIG))
         }
         Err(e) => Err(e).with_context(|| format!("service {}", args.service.name())),
     }

@@ -15,9 +15,9 @@
 //! cameras they are not).
 
 use crate::cli::Mode;
-use crate::clock::Clock;
+use crate::node::clock::Clock;
 use crate::node::loops::{Exit, NodeError, done_stamp, publish_done_frame};
-use crate::ports::{FrameInbox, FrameOutbox, Outbox, PortError};
+use crate::node::ports::{FrameInbox, FrameOutbox, Outbox, PortError};
 use imsl_common::driver::DriverSpec;
 use imsl_common::msg::{ActuatorState, FeatureSet, PlainMessage, flags};
 use imsl_common::pipeline::{CameraStage, FeatureStage};
@@ -275,8 +275,8 @@ pub fn run_features_free(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::inproc::camera_driver;
-    use crate::ports::memory::{Frame, MemInbox, sink};
+    use crate::node::ports::memory::{Frame, MemInbox, sink};
+    use crate::run::inproc::camera_driver;
     use imsl_common::msg::Stamp;
     use imsl_common::perception::features::FeatureExtractor;
     use proptest::prelude::*;
@@ -401,7 +401,7 @@ mod tests {
     }
 
     fn room_camera() -> CameraStage {
-        let run = crate::config::test_room(5, 0);
+        let run = crate::run::config::test_room(5, 0);
         CameraStage::new(camera_driver(&run).unwrap())
     }
 

@@ -5,7 +5,7 @@
 //! [`flags::DONE`]; the actuator, camera, feature extraction and aspect inference each forward
 //! it and return, and the learner returns when the `DONE` belief comes back.
 
-use crate::ports::{FrameInbox, FrameOutbox, Inbox, Outbox, PortError};
+use crate::node::ports::{FrameInbox, FrameOutbox, Inbox, Outbox, PortError};
 use imsl_common::msg::{ActuatorState, Belief, Command, FeatureSet, FrameHeader, Stamp, flags};
 use imsl_common::pipeline::{
     ActuatorRecord, ActuatorStage, AspectStage, AspectState, CameraStage, FeatureStage,
@@ -215,14 +215,14 @@ pub fn run_actuator(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Run;
-    use crate::inproc::{actuator_driver, camera_driver, learner_stage, run_inproc};
-    use crate::ports::memory::{recorded_topic, sink, topic};
+    use crate::node::ports::memory::{recorded_topic, sink, topic};
+    use crate::run::config::Run;
+    use crate::run::inproc::{actuator_driver, camera_driver, learner_stage, run_inproc};
     use imsl_common::perception::aspects::AspectBank;
     use imsl_common::perception::features::FeatureExtractor;
 
     fn room(actions: u64, seed: u64) -> Run {
-        crate::config::test_room(actions, seed)
+        crate::run::config::test_room(actions, seed)
     }
 
     /// The five loops as threads over in-memory ports make the same decisions as the
@@ -291,7 +291,7 @@ mod tests {
     fn aspect_inference_drops_duplicates_and_checkpoints_each_new_cycle() {
         let run = room(5, 1);
         let mut stage = AspectStage::new(AspectBank::new(run.aspects.clone()));
-        let (tx, mut inbox) = crate::ports::memory::MemInbox::<FeatureSet>::new();
+        let (tx, mut inbox) = crate::node::ports::memory::MemInbox::<FeatureSet>::new();
         let mut out = sink::<Belief>();
         let mut fs = Box::<FeatureSet>::default();
         for k in [0u64, 1, 1, 0, 2] {

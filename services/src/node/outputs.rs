@@ -17,10 +17,10 @@
 //! running waits for the next cycle); at the end the learner waits for the last write, and a
 //! failed write fails the learner at its next cycle.
 
-use crate::config::Run;
-use crate::finish::write_outputs_from;
-use crate::monitor::{Monitor, TraceRow};
-use crate::outputs::Summary;
+use crate::report::finish::write_outputs_from;
+use crate::report::monitor::{Monitor, TraceRow};
+use crate::report::outputs::Summary;
+use crate::run::config::Run;
 use anyhow::{Context, Result, anyhow};
 use imsl_common::learner::Learner;
 use imsl_common::msg::{Belief, Command, MAX_ASPECTS, Stamp, flags};
@@ -210,12 +210,12 @@ fn write_snapshot(
     trace: (&[TraceRow], u64),
     learner: &Learner,
 ) -> Result<Summary> {
-    let bank = match crate::service::aspects_checkpoint(dir)? {
+    let bank = match crate::node::entry::aspects_checkpoint(dir)? {
         Some(state) => state.bank,
         None => AspectBank::new(run.aspects.clone()),
     };
     // Without a supervisor the services' start records count the restarts.
-    let restarts = crate::status::run_restarts(dir)?;
+    let restarts = crate::run::status::run_restarts(dir)?;
     write_outputs_from(out, run, trace, learner, &bank, restarts)
 }
 
@@ -249,7 +249,7 @@ impl NodeOutputs {
         resumed: Option<&LearnerState>,
     ) -> Result<(NodeOutputs, OutputWriter<'a>)> {
         let journal_path = dir.join(JOURNAL_FILE);
-        let mut monitor = crate::inproc::monitor(run);
+        let mut monitor = crate::run::inproc::monitor(run);
         let mut keep = 0u64;
         if let Some(last_k) = resumed.and_then(|s| s.last_command).map(|c| c.k)
             && journal_path.exists()
@@ -430,7 +430,7 @@ mod tests {
     }
 
     fn room(actions: u64) -> Run {
-        crate::config::test_room(actions, 1)
+        crate::run::config::test_room(actions, 1)
     }
 
     /// A belief of cycle `k` sure of aspect 0 and the command of action 1 decided from it.
@@ -450,7 +450,7 @@ mod tests {
         let tmp = std::env::temp_dir().join(format!("imsl-node-outputs-{}", std::process::id()));
         let (dir, out) = (tmp.join("run"), tmp.join("out"));
         std::fs::create_dir_all(&dir).unwrap();
-        let learner = crate::inproc::learner_stage(&run)
+        let learner = crate::run::inproc::learner_stage(&run)
             .unwrap()
             .learner()
             .clone();

@@ -1,9 +1,9 @@
 //! Writing a finished (or interrupted) run's outputs, shared by both modes.
 
-use crate::config::Run;
-use crate::monitor::{Monitor, TraceRow};
-use crate::outputs::{Summary, write_json, write_text, write_trace};
-use crate::plot::{PALETTE, Panel, Series, plot_panels};
+use crate::report::monitor::{Monitor, TraceRow};
+use crate::report::outputs::{Summary, write_json, write_text, write_trace};
+use crate::report::plot::{PALETTE, Panel, Series, plot_panels};
+use crate::run::config::Run;
 use anyhow::{Context, Result};
 use imsl_common::learner::Learner;
 use imsl_common::perception::aspects::AspectBank;

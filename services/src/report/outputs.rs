@@ -1,7 +1,7 @@
 //! The files `imsl run --out DIR` writes: summary.json, trace.csv, atg.json, atg.dot and
 //! metrics.png. Each file is written to a temporary name and renamed into place.
 
-use crate::monitor::TraceRow;
+use crate::report::monitor::TraceRow;
 use anyhow::{Context, Result};
 use imsl_common::snapshot::write_atomic;
 use serde::Serialize;

@@ -2,7 +2,7 @@
 //! `Run` is the validated form every mode and service builds its stages from.
 
 use crate::cli::{LoopArgs, Mode};
-use crate::freerun::{ClockError, ClockSpec, Pacing};
+use crate::node::freerun::{ClockError, ClockSpec, Pacing};
 use anyhow::{Context, Result, bail};
 use imsl_common::driver::DriverSpec;
 use imsl_common::learner::{LearnerConfig, LearnerParams};

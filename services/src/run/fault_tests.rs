@@ -2,8 +2,8 @@
 //! that fail for a while and come back, against the same run without faults.
 
 use crate::cli::{LoopArgs, Mode};
-use crate::config::{Run, RunSpec};
-use crate::inproc::{RunResult, run_inproc_with};
+use crate::run::config::{Run, RunSpec};
+use crate::run::inproc::{RunResult, run_inproc_with};
 use imsl_common::driver::{ActuatorDriver, CameraDriver, DriverFault};
 use imsl_common::msg::{Fault, FrameHeader};
 use imsl_sim::drivers::{SimActuator, SimCamera};
@@ -181,6 +181,6 @@ fn camera_and_actuator_faulting_together_recover() {
 fn unfaulted_runs_are_unchanged_by_the_wrappers() {
     // The wrappers without faults give the plain run (guards the comparisons above).
     let run = quiet_room(20, 2);
-    let plain = crate::inproc::run_inproc(&run, &mut |_| {}).expect("run");
+    let plain = crate::run::inproc::run_inproc(&run, &mut |_| {}).expect("run");
     assert_eq!(learned(&run_with(&run, &[], &[])), learned(&plain));
 }

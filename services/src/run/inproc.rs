@@ -1,8 +1,8 @@
 //! `--mode inproc`: the five stages called in a loop in one process, with the same stage code
 //! and the same per-cycle random streams as the process set, so both modes give identical runs.
 
-use crate::config::Run;
-use crate::monitor::{Monitor, Progress};
+use crate::report::monitor::{Monitor, Progress};
+use crate::run::config::Run;
 use anyhow::{Context, Result, bail};
 use imsl_common::driver::{ActuatorDriver, CameraDriver, DriverSpec};
 use imsl_common::learner::Learner;
@@ -24,7 +24,7 @@ pub struct RunResult {
 pub fn camera_driver(run: &Run) -> Result<Box<dyn CameraDriver>> {
     match &run.camera {
         DriverSpec::Sim => Ok(Box::new(SimCamera::new(&run.world, run.spec.seed))),
-        DriverSpec::Replay(path) => Ok(Box::new(crate::replay::open_camera(path)?)),
+        DriverSpec::Replay(path) => Ok(Box::new(crate::run::replay::open_camera(path)?)),
         hw => imsl_hw::open_camera(hw).with_context(|| format!("--camera {hw}")),
     }
 }
@@ -74,7 +74,7 @@ pub fn monitor(run: &Run) -> Monitor {
 ///
 /// `on_cycle` sees the progress after every cycle (for progress lines).
 pub fn run_inproc(run: &Run, on_cycle: &mut dyn FnMut(&Progress)) -> Result<RunResult> {
-    let guard = crate::replay::ReplayGuard::for_run(run)?;
+    let guard = crate::run::replay::ReplayGuard::for_run(run)?;
     let camera = guard.camera_driver(run)?;
     let actuator = guard.actuator_driver(run, None)?;
     run_guarded(run, &guard, camera, actuator, on_cycle, &mut NoHook)
@@ -84,7 +84,7 @@ pub fn run_inproc(run: &Run, on_cycle: &mut dyn FnMut(&Progress)) -> Result<RunR
 /// loads the recording a replay actuator answers from). The timed loops use them; a paced
 /// replay's end is watched only by the guard [`run_inproc`] keeps.
 pub fn drivers(run: &Run) -> Result<(Box<dyn CameraDriver>, Box<dyn ActuatorDriver>)> {
-    let guard = crate::replay::ReplayGuard::for_run(run)?;
+    let guard = crate::run::replay::ReplayGuard::for_run(run)?;
     Ok((guard.camera_driver(run)?, guard.actuator_driver(run, None)?))
 }
 
@@ -144,7 +144,7 @@ pub fn run_inproc_hooked<H: StageHook>(
     on_cycle: &mut dyn FnMut(&Progress),
     hook: &mut H,
 ) -> Result<RunResult> {
-    let guard = crate::replay::ReplayGuard::for_run(run)?;
+    let guard = crate::run::replay::ReplayGuard::for_run(run)?;
     run_guarded(run, &guard, camera, actuator, on_cycle, hook)
 }
 
@@ -152,7 +152,7 @@ pub fn run_inproc_hooked<H: StageHook>(
 /// paced replay whose end it watches).
 fn run_guarded<H: StageHook>(
     run: &Run,
-    guard: &crate::replay::ReplayGuard,
+    guard: &crate::run::replay::ReplayGuard,
     camera: Box<dyn CameraDriver>,
     actuator: Box<dyn ActuatorDriver>,
     on_cycle: &mut dyn FnMut(&Progress),
@@ -165,7 +165,7 @@ fn run_guarded<H: StageHook>(
     let mut actuator = ActuatorStage::new(actuator);
     let mut monitor = monitor(run);
     let mut recorder = match &run.record {
-        Some(path) => Some(crate::record::Recorder::for_run(path, run)?),
+        Some(path) => Some(crate::run::record::Recorder::for_run(path, run)?),
         None => None,
     };
 
@@ -228,7 +228,7 @@ fn run_guarded<H: StageHook>(
 mod tests {
     use super::*;
     use crate::cli::{LoopArgs, Mode};
-    use crate::config::RunSpec;
+    use crate::run::config::RunSpec;
 
     /// Records the stages it is called around.
     struct Recorder(Vec<Stage>);

@@ -7,15 +7,15 @@
 //! folder of the launch file, so a unit started from any working directory finds them.
 
 use crate::cli::{Command, RunArgs, Service};
-use crate::config::{Run, RunSpec};
-use crate::freerun::{ClockArg, ClockSpec};
-use crate::transport::validate_run_name;
+use crate::node::freerun::{ClockArg, ClockSpec};
+use crate::run::config::{Run, RunSpec};
 use imsl_common::driver::DriverSpec;
 use imsl_common::learner::{LearnerParams, Reading};
 use imsl_common::msg::Topic;
 use imsl_common::perception::aspects::AspectParams;
 use imsl_common::perception::features::FeatureParams;
 use imsl_sim::world::World;
+use imsl_transport::validate_run_name;
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -579,7 +579,7 @@ impl NodeSetup {
                 let Some(dir) = args.dir.clone() else {
                     bail!("give --dir RUN_DIR or --launch FILE");
                 };
-                let run = crate::service::load_run(&dir)?;
+                let run = crate::node::entry::load_run(&dir)?;
                 if let Some(name) = &args.run
                     && *name != run.spec.run
                 {
@@ -612,12 +612,12 @@ impl NodeSetup {
     pub fn apply_placement(
         &self,
         log: &mut dyn FnMut(&str),
-    ) -> Result<(), crate::placement::PlacementError> {
+    ) -> Result<(), crate::node::placement::PlacementError> {
         if let Some(cpus) = &self.affinity {
-            crate::placement::apply_affinity(cpus)?;
+            crate::node::placement::apply_affinity(cpus)?;
         }
         if let Some(s) = &self.scheduling
-            && let Some(warning) = crate::placement::apply_scheduling(s)?
+            && let Some(warning) = crate::node::placement::apply_scheduling(s)?
         {
             log(&warning);
         }
@@ -764,14 +764,16 @@ impl Validator<'_> {
         let health = self.health(file.health)?;
         let fps = match run.fps {
             None => FILE_FPS,
-            Some(fps) if fps.is_finite() && fps > 0.0 && fps <= crate::freerun::MAX_FPS => fps,
+            Some(fps) if fps.is_finite() && fps > 0.0 && fps <= crate::node::freerun::MAX_FPS => {
+                fps
+            }
             Some(fps) => {
                 return Err(self.invalid(
                     "run.fps",
                     fps,
                     &format!(
                         "a frame rate in (0, {}] frames per second",
-                        crate::freerun::MAX_FPS
+                        crate::node::freerun::MAX_FPS
                     ),
                 ));
             }
@@ -1188,7 +1190,7 @@ mod tests {
         let run = l.run("clock-test").unwrap();
         assert_eq!(
             run.pacing,
-            crate::freerun::Pacing::Free {
+            crate::node::freerun::Pacing::Free {
                 period_ns: 50_000_000
             }
         );

@@ -8,11 +8,11 @@
 //! sample out of shared memory at once (so a publisher waits at most for that copy, never for
 //! the disk), and the services do not know it exists.
 
-use crate::config::Run;
-use crate::transport::{Transport, TransportError};
+use crate::run::config::Run;
 use anyhow::{Context, Result, anyhow};
 use imsl_common::msg::{ActuatorState, Belief, Command, FeatureSet, FrameHeader, flags};
 use imsl_hw::mcap_io::RecordingWriter;
+use imsl_transport::{Transport, TransportError};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;

@@ -14,9 +14,9 @@
 //! such error is kept ([`ReplayGuard::fatal`]) so that a service can exit with it as a
 //! configuration error, which its supervisor does not restart.
 
-use crate::config::Run;
-use crate::freerun::PollInbox;
-use crate::ports::{Inbox, PortError};
+use crate::node::freerun::PollInbox;
+use crate::node::ports::{Inbox, PortError};
+use crate::run::config::Run;
 use anyhow::{Context, Result};
 use imsl_common::driver::{ActuatorDriver, CameraDriver, DriverSpec};
 use imsl_common::msg::{ActuatorState, Command, PlainMessage, flags};
@@ -87,7 +87,7 @@ impl ReplayGuard {
     pub fn actuator_driver(&self, run: &Run, pose: Option<f64>) -> Result<Box<dyn ActuatorDriver>> {
         match &self.script {
             Some(script) => Ok(Box::new(ReplayActuator::from_script(script.clone()))),
-            None => crate::inproc::actuator_driver_at(run, pose),
+            None => crate::run::inproc::actuator_driver_at(run, pose),
         }
     }
 
@@ -109,7 +109,7 @@ impl ReplayGuard {
                 let _ = self.dump.set((camera.describe(), camera.end_signal()));
                 Ok(Box::new(camera))
             }
-            _ => crate::inproc::camera_driver(run),
+            _ => crate::run::inproc::camera_driver(run),
         }
     }
 

@@ -3,9 +3,9 @@
 //! from the launch file) plus `imsl-<run>.target` that pulls them all in.
 
 use crate::cli::Service;
-use crate::freerun::ClockSpec;
-use crate::health::producer;
-use crate::launch::{EXIT_CONFIG, Launch, Restart};
+use crate::node::freerun::ClockSpec;
+use crate::run::launch::{EXIT_CONFIG, Launch, Restart};
+use crate::supervise::health::producer;
 use imsl_common::msg::Topic;
 use std::fmt::Write;
 use std::path::Path;

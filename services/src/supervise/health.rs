@@ -7,12 +7,12 @@
 //! the producer of a silent topic whose own input topic was active more recently.
 
 use crate::cli::Service;
-use crate::launch::{Health, topic_index};
-use crate::transport::Transport;
+use crate::run::launch::{Health, topic_index};
 use anyhow::{Context, Result, anyhow};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
 use imsl_common::msg::Topic;
+use imsl_transport::Transport;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;

@@ -9,16 +9,16 @@
 //! to the topics' notifications for their deadlines, and checks its children between messages.
 
 use crate::cli::Service;
-use crate::config::Run;
-use crate::health::{HealthEvent, HealthWatch, producer};
-use crate::inproc::{RunResult, monitor};
-use crate::launch::{EXIT_CONFIG, Launch, Restart, ServicePlan};
-use crate::monitor::{Monitor, Progress};
-use crate::service::{RUN_FILE, aspects_checkpoint, learner_checkpoint};
-use crate::status::{self, FatalStatus, RunStatus, ServiceStatus, TopicStatus};
-use crate::transport::{Subscriber, Transport, TransportError, cleanup_run};
+use crate::node::entry::{RUN_FILE, aspects_checkpoint, learner_checkpoint};
+use crate::report::monitor::{Monitor, Progress};
+use crate::run::config::Run;
+use crate::run::inproc::{RunResult, monitor};
+use crate::run::launch::{EXIT_CONFIG, Launch, Restart, ServicePlan};
+use crate::run::status::{self, FatalStatus, RunStatus, ServiceStatus, TopicStatus};
+use crate::supervise::health::{HealthEvent, HealthWatch, producer};
 use anyhow::{Context, Result, bail};
 use imsl_common::msg::{Belief, Command};
+use imsl_transport::{Subscriber, Transport, TransportError, cleanup_run};
 use std::collections::BTreeMap;
 use std::os::unix::process::CommandExt as _;
 use std::path::{Path, PathBuf};
@@ -170,7 +170,7 @@ impl Children {
             if status.code() == Some(i32::from(EXIT_CONFIG)) {
                 // The service left its one-line error in the run folder (a replay divergence,
                 // the end of a recording, a placement that is not permitted).
-                let fatal = crate::service::fatal_file(&self.dir, slot.plan.service);
+                let fatal = crate::node::entry::fatal_file(&self.dir, slot.plan.service);
                 if let Ok(message) = std::fs::read_to_string(&fatal)
                     && !message.trim().is_empty()
                 {
@@ -371,7 +371,7 @@ pub fn run_processes(
     }
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let spec = serde_json::to_string_pretty(&run.spec).context("encoding the run")?;
-    crate::outputs::write_text(&dir.join(RUN_FILE), &spec)?;
+    crate::report::outputs::write_text(&dir.join(RUN_FILE), &spec)?;
     let name = run.spec.run.clone();
     status::register(&name, dir)?;
     let outcome = supervise(run, launch, dir, on_progress, log);
@@ -485,7 +485,7 @@ fn supervise(
     };
     // A recorder subscribes before any service starts, so it sees every message.
     let mut recorder = match &run.record {
-        Some(path) => Some(crate::record::ProcessRecorder::start(run, path)?),
+        Some(path) => Some(crate::run::record::ProcessRecorder::start(run, path)?),
         None => None,
     };
     let mut state = RunState {
