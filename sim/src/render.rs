@@ -18,7 +18,7 @@
 //! renders frame `k` without history. Geometry is intersected in `f64`;
 //! hit distances, normals and shading are kept in `f32` (sub-micrometre at these ranges).
 
-use crate::geom::{CameraPose, Vec3};
+use crate::geom::{CameraPose, Vec3, rotate_z};
 use crate::world::{Cube, Marker, Scene, World};
 use imsl_common::msg::{FrameHeader, FrameLayout, Stamp};
 use imsl_common::rng::{Stream, standard_normal, stream_rng};
@@ -363,7 +363,7 @@ impl Renderer {
         let world = &self.world;
         let pose = world.camera_pose(theta);
         let cond = self.conditions(seed, k);
-        let o = pose.origin;
+        let o = pose.origin();
         let mut spheres = Vec::new();
         let mut add_sphere = |center: Vec3, radius: f64, color: [f64; 3]| {
             let r = Vec3::new(radius, radius, radius);
@@ -371,7 +371,7 @@ impl Renderer {
             let oc = o - center;
             spheres.push(SphereJob {
                 center,
-                c_term: oc.dot(oc) - radius * radius,
+                c_term: oc.dot(&oc) - radius * radius,
                 oc,
                 inv_radius: 1.0 / radius,
                 color,
@@ -395,13 +395,13 @@ impl Renderer {
                 let h = cube.size / 2.0;
                 let local: Vec<Vec3> = corners(Vec3::new(-h, -h, -h), Vec3::new(h, h, h))
                     .iter()
-                    .map(|p| cube.center + p.rotate_z(rotation))
+                    .map(|p| cube.center + rotate_z(p, rotation))
                     .collect();
                 let cube_job = CubeJob {
                     cube,
                     face_right: [0, 1, 2, 3].map(Cube::face_right0),
                     sin_cos_back: (-rotation).sin_cos(),
-                    origin_local: (o - cube.center).rotate_z(-rotation),
+                    origin_local: rotate_z(&(o - cube.center), -rotation),
                     bbox: self.bbox_of(&pose, &local),
                 };
                 let platform_job = platform.map(|p| {
@@ -449,7 +449,7 @@ impl Renderer {
         };
         let (mut u0, mut u1, mut v0, mut v1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
         for &p in points {
-            let c = pose.to_camera(p);
+            let c = pose.to_camera(&p);
             if c.z <= 1e-6 {
                 return full;
             }
@@ -488,13 +488,13 @@ impl Renderer {
         let light = world.light();
         let room = world.room();
         let pose = &job.pose;
-        let o = pose.origin;
+        let o = pose.origin();
         let w = self.ray_x.len();
-        let row_dir = pose.down * self.ray_y[j] + pose.forward;
+        let row_dir = pose.down() * self.ray_y[j] + pose.forward();
         let f = |v: Vec3| [v.x as f32, v.y as f32, v.z as f32];
         let ray = RowRay {
             rd: f(row_dir),
-            rt: f(pose.right),
+            rt: f(pose.right()),
         };
         let walls = Walls {
             to_max: f(room.max - o),
@@ -536,8 +536,8 @@ impl Renderer {
 
     /// Pass 2 of [`Renderer::render_row`]: each object over the columns its bounding box covers.
     fn objects_pass(&self, job: &FrameJob<'_>, ji: i64, row_dir: Vec3, sc: &mut RowScratch) {
-        let o = job.pose.origin;
-        let right = job.pose.right;
+        let o = job.pose.origin();
+        let right = job.pose.right();
         let w = self.ray_x.len();
         let columns = |b: &BBox| {
             let lo = b.i0.max(0) as usize;
@@ -594,10 +594,10 @@ impl Renderer {
         let light = world.light();
         let room = world.room();
         let pose = &job.pose;
-        let o = pose.origin;
+        let o = pose.origin();
         let w = self.ray_x.len();
-        let row_dir = pose.down * self.ray_y[j] + pose.forward;
-        let right = pose.right;
+        let row_dir = pose.down() * self.ray_y[j] + pose.forward();
+        let right = pose.right();
         let f = |v: Vec3| [v.x as f32, v.y as f32, v.z as f32];
         let (rd, rt) = (f(row_dir), f(right));
         let xs = &self.ray_x32;
@@ -929,7 +929,7 @@ impl RowScratch {
 
 /// The 8 corners of the axis-aligned box `lo .. hi`.
 fn corners(lo: Vec3, hi: Vec3) -> [Vec3; 8] {
-    let mut out = [Vec3::default(); 8];
+    let mut out = [Vec3::zeros(); 8];
     for (n, c) in out.iter_mut().enumerate() {
         *c = Vec3::new(
             if n & 1 == 0 { lo.x } else { hi.x },
@@ -943,8 +943,8 @@ fn corners(lo: Vec3, hi: Vec3) -> [Vec3; 8] {
 /// The nearest positive hit of ray `o + t d` with a sphere (`o` is the camera origin the job
 /// was built for).
 fn hit_sphere(s: &SphereJob, d: Vec3) -> Option<f64> {
-    let a = d.dot(d);
-    let b = d.dot(s.oc);
+    let a = d.dot(&d);
+    let b = d.dot(&s.oc);
     let disc = b * b - a * s.c_term;
     if disc < 0.0 {
         return None;
@@ -1000,7 +1000,7 @@ fn hit_cube(c: &CubeJob<'_>, d: Vec3) -> Option<(f64, Surface)> {
     };
     let mut albedo = c.cube.color;
     if let Some(f) = face {
-        let u = p.dot(c.face_right[f]);
+        let u = p.dot(&c.face_right[f]);
         let v = p.z;
         if let Some(m) = c.cube.faces[f].iter().find(|m: &&Marker| {
             let (du, dv) = (u - m.u, v - m.v);
@@ -1221,8 +1221,9 @@ mod tests {
         ] {
             let (h, payload) = render_frame(&world, 0.0, 3, 0);
             let pose = world.camera_pose(0.0);
-            let c = pose.to_camera(Vec3::new(2.5, 0.3, 1.0));
-            let (u, v) = world.camera().project(c).unwrap();
+            let c = pose.to_camera(&Vec3::new(2.5, 0.3, 1.0));
+            let uv = world.camera().project(&c).unwrap();
+            let (u, v) = (uv.x, uv.y);
             let frame = FrameRef::new(&h, &payload);
             let (ui, vi) = (u.round() as u32, v.round() as u32);
             let px = frame.rgb_at(ui, vi);
@@ -1237,7 +1238,7 @@ mod tests {
                 (f64::from(vi) - m.cy) / m.fy,
                 1.0,
             );
-            let (a, b, cc) = (ray.dot(ray), ray.dot(c), c.dot(c) - 0.01);
+            let (a, b, cc) = (ray.dot(&ray), ray.dot(&c), c.dot(&c) - 0.01);
             let z = (b - (b * b - a * cc).sqrt()) / a;
             let got = f64::from(frame.depth_raw(ui, vi));
             assert!(
@@ -1300,8 +1301,9 @@ mod tests {
         let (h, payload) = render_frame(&world, 0.0, 0, 0);
         let frame = FrameRef::new(&h, &payload);
         let pose = world.camera_pose(0.0);
-        let c = pose.to_camera(Vec3::new(2.0, 0.0, 1.2));
-        let (u, v) = world.camera().project(c).unwrap();
+        let c = pose.to_camera(&Vec3::new(2.0, 0.0, 1.2));
+        let uv = world.camera().project(&c).unwrap();
+        let (u, v) = (uv.x, uv.y);
         let (ui, vi) = (u.round() as u32, v.round() as u32);
         let px = frame.rgb_at(ui, vi);
         assert!(
@@ -1587,7 +1589,8 @@ mod tests {
             let pose = world.camera_pose(theta);
             for m in &cube.faces[face] {
                 let p = cube.marker_position(face, m, theta);
-                let (u, v) = world.camera().project(pose.to_camera(p)).unwrap();
+                let uv = pose.project(&world.camera(), &p).unwrap();
+                let (u, v) = (uv.x, uv.y);
                 let px = frame.rgb_at(u.round() as u32, v.round() as u32);
                 let max = m.color.iter().cloned().fold(0.0, f64::max);
                 let want = m.color.map(|c| c / max);
@@ -1602,7 +1605,7 @@ mod tests {
                 }
                 let depth = f64::from(frame.depth_raw(u.round() as u32, v.round() as u32)) / 1000.0;
                 assert!(
-                    (depth - pose.to_camera(p).z).abs() < 0.01,
+                    (depth - pose.to_camera(&p).z).abs() < 0.01,
                     "marker depth {depth}"
                 );
             }

@@ -25,7 +25,7 @@
 //! noise such poses have probability zero and do not affect the matrix. With `noise_std = 0`
 //! the commanded pose itself decides, by the same convention.
 
-use crate::geom::CameraModel;
+use crate::geom::{CameraModel, Vec3, rotate_z, unit_or_zero};
 use crate::world::{Motion, Scene, World};
 use std::collections::HashMap;
 use std::f64::consts::{SQRT_2, TAU};
@@ -265,11 +265,9 @@ pub fn features_in_view(world: &World, theta: f64) -> Vec<usize> {
     let pose = world.camera_pose(theta);
     let model: CameraModel = world.camera();
     let border = f64::from(world.border_px());
-    let in_view = |p| {
-        let c = pose.to_camera(p);
-        model
-            .project(c)
-            .is_some_and(|(u, v)| model.inside(u, v, border))
+    let in_view = |p: Vec3| {
+        pose.project(&model, &p)
+            .is_some_and(|uv| model.inside(uv.x, uv.y, border))
     };
     match world.scene() {
         Scene::Room { balls } => (0..balls.len())
@@ -280,9 +278,9 @@ pub fn features_in_view(world: &World, theta: f64) -> Vec<usize> {
             let cos_max = cube.max_view_angle.cos();
             let visible: Vec<bool> = (0..4)
                 .map(|f| {
-                    let n = crate::world::Cube::face_normal0(f).rotate_z(rotation);
-                    let to_cam = (pose.origin - cube.face_center(f, rotation)).normalized();
-                    n.dot(to_cam) >= cos_max
+                    let n = rotate_z(&crate::world::Cube::face_normal0(f), rotation);
+                    let to_cam = unit_or_zero(&(pose.origin() - cube.face_center(f, rotation)));
+                    n.dot(&to_cam) >= cos_max
                 })
                 .collect();
             cube.markers()
@@ -433,9 +431,9 @@ mod tests {
             let discs: Vec<(f64, f64, f64)> = balls
                 .iter()
                 .filter_map(|b| {
-                    let c = pose.to_camera(b.position);
-                    let (u, v) = m.project(c)?;
-                    Some((u, v, m.fx * b.radius / c.z))
+                    let c = pose.to_camera(&b.position);
+                    let uv = m.project(&c)?;
+                    Some((uv.x, uv.y, m.fx * b.radius / c.z))
                 })
                 .collect();
             for &i in &features_in_view(&world, theta) {
@@ -457,7 +455,7 @@ mod tests {
             }
         }
         // Some pairs are nearly equally far apart, and colours repeat.
-        let d = |i: usize, j: usize| balls[i].position.dist(balls[j].position);
+        let d = |i: usize, j: usize| (balls[i].position - balls[j].position).norm();
         assert!((d(0, 1) - d(2, 3)).abs() < 0.05 && (d(1, 2) - d(0, 1)).abs() < 0.05);
         assert_eq!(balls[0].color, balls[3].color);
     }

@@ -6,7 +6,7 @@
 //! behind a [`World`] does not re-check anything. Units: metres, radians, colours in [0, 1].
 //! See [`crate::geom`] for the frames.
 
-use crate::geom::{CameraModel, CameraPose, Vec3};
+use crate::geom::{CameraModel, CameraPose, Vec3, rotate_z};
 use serde::Deserialize;
 use std::f64::consts::{FRAC_PI_2, PI, TAU};
 use std::fmt::{self, Display};
@@ -226,7 +226,7 @@ impl Cube {
 
     /// Right-hand direction on side face `face` (seen from outside) at turntable angle 0.
     pub fn face_right0(face: usize) -> Vec3 {
-        (-Cube::face_normal0(face)).cross(Vec3::new(0.0, 0.0, 1.0))
+        (-Cube::face_normal0(face)).cross(&Vec3::new(0.0, 0.0, 1.0))
     }
 
     /// Number of markers on all faces.
@@ -249,12 +249,12 @@ impl Cube {
         let local = Cube::face_normal0(face) * (self.size / 2.0)
             + Cube::face_right0(face) * marker.u
             + Vec3::new(0.0, 0.0, marker.v);
-        self.center + local.rotate_z(rotation)
+        self.center + rotate_z(&local, rotation)
     }
 
     /// World position of the centre of side face `face` at turntable angle `rotation`.
     pub fn face_center(&self, face: usize, rotation: f64) -> Vec3 {
-        self.center + (Cube::face_normal0(face) * (self.size / 2.0)).rotate_z(rotation)
+        self.center + rotate_z(&(Cube::face_normal0(face) * (self.size / 2.0)), rotation)
     }
 }
 
@@ -790,7 +790,7 @@ impl Validator<'_> {
 
     fn point(&self, key: &str, p: [f64; 3]) -> R<Vec3> {
         if p.iter().all(|x| x.is_finite()) {
-            Ok(Vec3::from_array(p))
+            Ok(Vec3::from(p))
         } else {
             Err(self.bad(key, Arr(&p), "three finite coordinates (metres)"))
         }
@@ -1109,7 +1109,7 @@ impl Validator<'_> {
                 self.inside_room(&key("position"), position, room)?;
                 return Err(self.bad(key("radius"), radius, "a ball that fits inside the room"));
             }
-            if position.dist(camera.position) <= radius + camera.min_range {
+            if (position - camera.position).norm() <= radius + camera.min_range {
                 return Err(self.bad(
                     key("position"),
                     Arr(&b.position),
@@ -1118,7 +1118,7 @@ impl Validator<'_> {
             }
             if let Some(j) = balls
                 .iter()
-                .position(|o| o.position.dist(position) <= o.radius + radius)
+                .position(|o| (o.position - position).norm() <= o.radius + radius)
             {
                 return Err(self.bad(
                     key("position"),
@@ -1249,8 +1249,8 @@ impl Validator<'_> {
         let none = Distractors {
             count: 0,
             radius: [0.0, 0.0],
-            region_min: Vec3::default(),
-            region_max: Vec3::default(),
+            region_min: Vec3::zeros(),
+            region_max: Vec3::zeros(),
             colors: Vec::new(),
             p_visible: 0.0,
             dwell: 1,
@@ -1558,13 +1558,13 @@ mod tests {
         for f in 0..4 {
             let n = Cube::face_normal0(f);
             let r = Cube::face_right0(f);
-            assert!(n.dot(r).abs() < 1e-12 && (r.norm() - 1.0).abs() < 1e-12);
+            assert!(n.dot(&r).abs() < 1e-12 && (r.norm() - 1.0).abs() < 1e-12);
             // Rotating by f * pi/2 brings face f to face -x.
-            let turned = n.rotate_z(f as f64 * FRAC_PI_2);
-            assert!(turned.dist(Vec3::new(-1.0, 0.0, 0.0)) < 1e-12);
+            let turned = rotate_z(&n, f as f64 * FRAC_PI_2);
+            assert!((turned - Vec3::new(-1.0, 0.0, 0.0)).norm() < 1e-12);
         }
         // Seen from -x (looking +x), "right" is -y.
-        assert!(Cube::face_right0(0).dist(Vec3::new(0.0, -1.0, 0.0)) < 1e-12);
+        assert!((Cube::face_right0(0) - Vec3::new(0.0, -1.0, 0.0)).norm() < 1e-12);
     }
 
     mod props {
