@@ -43,6 +43,7 @@
 //! definition has maxima a few pixels apart, it misses about 9% of the reference's edge blobs.
 //! Results are deterministic and do not depend on the number of threads.
 
+mod bounded;
 mod exact;
 mod fast;
 mod filters;
@@ -57,6 +58,7 @@ mod tests;
 #[cfg(test)]
 pub(crate) mod testutil;
 
+pub use bounded::exact_blob_log;
 pub use fast::BlobDetector;
 pub use gray::GrayF32;
 pub use reference::reference_blob_log;

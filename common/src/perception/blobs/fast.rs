@@ -45,8 +45,8 @@ use super::filters::{
     vertical,
 };
 use super::gray::GrayF32;
-use super::prune::{blob_overlap, prune};
-use super::{Blob, LogSpec, Peak, finish, in_excluded_border, sort_peaks};
+use super::prune::{Survivors, blob_overlap};
+use super::{Blob, LogSpec, Peak, finish, in_excluded_border};
 use rayon::prelude::*;
 use std::collections::{BTreeMap, HashSet};
 
@@ -268,7 +268,7 @@ impl BlobDetector {
                     let level = plan.scales[i].level;
                     let group = group
                         .into_iter()
-                        .filter(|c| !survivors.covers(c, level))
+                        .filter(|c| !covers(&survivors, c, level))
                         .collect();
                     (key, state, group)
                 })
@@ -586,77 +586,27 @@ impl<'a> Cell<'a> {
     }
 }
 
-/// The blobs of the sigmas processed so far that survive pruning among themselves. They
-/// survive the final pruning too (only blobs of larger or equal sigma can drop a blob), and any
-/// smaller blob they overlap by more than `overlap` is dropped.
-struct Survivors<'s> {
-    sigmas: &'s [f64],
-    overlap: f64,
-    /// `(x, y, sigma index)`.
-    blobs: Vec<(f64, f64, usize)>,
-}
-
-impl<'s> Survivors<'s> {
-    fn new(spec: &'s LogSpec) -> Self {
-        Survivors {
-            sigmas: spec.sigmas(),
-            overlap: spec.overlap(),
-            blobs: Vec::new(),
-        }
-    }
-
-    /// Recomputes the survivors among `peaks` (all the peaks of the sigmas processed so far).
-    fn update(&mut self, peaks: &[Peak]) {
-        let mut sorted = peaks.to_vec();
-        sort_peaks(&mut sorted);
-        let keep = prune(&sorted, self.sigmas, self.overlap);
-        self.blobs = sorted
-            .iter()
-            .zip(keep)
-            .filter(|(_, k)| *k)
-            .map(|(p, _)| (f64::from(p.x), f64::from(p.y), p.scale as usize))
-            .collect();
-    }
-
-    /// The survivor, if any, that drops a blob of sigma `i` at `(x, y)`.
-    fn killer(&self, x: f64, y: f64, i: usize) -> Option<usize> {
-        let si = self.sigmas[i];
-        self.blobs.iter().position(|&(bx, by, j)| {
-            let sj = self.sigmas[j];
-            let reach = std::f64::consts::SQRT_2 * (si + sj);
-            sj > si
-                && (bx - x).powi(2) + (by - y).powi(2) < reach * reach
-                && blob_overlap((by, bx, sj), (y, x, si)) > self.overlap
-        })
-    }
-
-    /// Whether a blob of sigma `i` at `(x, y)` would be dropped.
-    fn kills(&self, x: f64, y: f64, i: usize) -> bool {
-        self.killer(x, y, i).is_some()
-    }
-
-    /// Whether one survivor drops every peak that candidate `c` (on `level`) looks for: its
-    /// block widened by a pixel, or the `2^level + 1` pixels around its start. (A climb could
-    /// still leave that area; the maximum it would reach is then another candidate's.)
-    fn covers(&self, c: &Candidate, level: usize) -> bool {
-        let m = if c.block.is_some() {
-            1
-        } else {
-            (1usize << level) + 1
-        };
-        let (x0, x1, y0, y1) = c.block.unwrap_or((c.x, c.x + 1, c.y, c.y + 1));
-        let (x0, x1) = (x0.saturating_sub(m) as f64, (x1 - 1 + m) as f64);
-        let (y0, y1) = (y0.saturating_sub(m) as f64, (y1 - 1 + m) as f64);
-        let Some(k) = self.killer(x0, y0, c.scale) else {
-            return false;
-        };
-        // The region a survivor drops is a disc around it: the corners decide.
-        let corner_killed = |x: f64, y: f64| {
-            let (bx, by, j) = self.blobs[k];
-            blob_overlap((by, bx, self.sigmas[j]), (y, x, self.sigmas[c.scale])) > self.overlap
-        };
-        corner_killed(x1, y0) && corner_killed(x0, y1) && corner_killed(x1, y1)
-    }
+/// Whether one survivor of `s` drops every peak that candidate `c` (on `level`) looks for: its
+/// block widened by a pixel, or the `2^level + 1` pixels around its start. (A climb could
+/// still leave that area; the maximum it would reach is then another candidate's.)
+fn covers(s: &Survivors, c: &Candidate, level: usize) -> bool {
+    let m = if c.block.is_some() {
+        1
+    } else {
+        (1usize << level) + 1
+    };
+    let (x0, x1, y0, y1) = c.block.unwrap_or((c.x, c.x + 1, c.y, c.y + 1));
+    let (x0, x1) = (x0.saturating_sub(m) as f64, (x1 - 1 + m) as f64);
+    let (y0, y1) = (y0.saturating_sub(m) as f64, (y1 - 1 + m) as f64);
+    let Some(k) = s.killer(x0, y0, c.scale) else {
+        return false;
+    };
+    // The region a survivor drops is a disc around it: the corners decide.
+    let corner_killed = |x: f64, y: f64| {
+        let (bx, by, j) = s.blobs[k];
+        blob_overlap((by, bx, s.sigmas[j]), (y, x, s.sigmas[c.scale])) > s.overlap
+    };
+    corner_killed(x1, y0) && corner_killed(x0, y1) && corner_killed(x1, y1)
 }
 
 /// The pixels of the 3x3 neighbourhood of `(x, y)` inside a `w x h` image, with their exact

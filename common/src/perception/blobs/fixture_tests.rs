@@ -4,7 +4,7 @@
 
 use super::exact::ScaleKernels;
 use super::reference::response_plane;
-use super::{BlobDetector, GrayF32, LogParams, reference_blob_log};
+use super::{BlobDetector, GrayF32, LogParams, exact_blob_log, reference_blob_log};
 use std::path::PathBuf;
 
 fn fixture_dir() -> PathBuf {
@@ -28,6 +28,11 @@ fn both_detectors_reproduce_scikit_image() {
         let want: Vec<[f64; 3]> = serde_json::from_value(case["blobs"].clone()).expect("blobs");
         assert!(!want.is_empty(), "{name}: the fixture has blobs");
         let reference = reference_blob_log(&spec, &img);
+        assert_eq!(
+            exact_blob_log(&spec, &img),
+            reference,
+            "{name} {params:?}: exact and reference disagree"
+        );
         let fast = BlobDetector::new(spec).detect(&img);
         assert_eq!(
             fast, reference,

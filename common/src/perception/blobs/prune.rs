@@ -1,7 +1,7 @@
 //! Pruning of overlapping blobs: scikit-image's `_blob_overlap` and `_compute_disk_overlap`,
 //! applied in a fixed, documented order.
 
-use super::Peak;
+use super::{LogSpec, Peak, sort_peaks};
 use std::f64::consts::{PI, SQRT_2};
 
 /// Fraction of the smaller disc's area covered by the other, for discs of radii `r1`, `r2` whose
@@ -95,6 +95,56 @@ pub(crate) fn prune(peaks: &[Peak], sigmas: &[f64], overlap: f64) -> Vec<bool> {
         }
     }
     keep
+}
+
+/// The blobs of the sigmas processed so far that survive pruning among themselves. They
+/// survive the final pruning too (only blobs of larger or equal sigma can drop a blob), and any
+/// smaller blob they overlap by more than `overlap` is dropped.
+pub(crate) struct Survivors<'s> {
+    pub(crate) sigmas: &'s [f64],
+    pub(crate) overlap: f64,
+    /// `(x, y, sigma index)`.
+    pub(crate) blobs: Vec<(f64, f64, usize)>,
+}
+
+impl<'s> Survivors<'s> {
+    pub(crate) fn new(spec: &'s LogSpec) -> Self {
+        Survivors {
+            sigmas: spec.sigmas(),
+            overlap: spec.overlap(),
+            blobs: Vec::new(),
+        }
+    }
+
+    /// Recomputes the survivors among `peaks` (all the peaks of the sigmas processed so far).
+    pub(crate) fn update(&mut self, peaks: &[Peak]) {
+        let mut sorted = peaks.to_vec();
+        sort_peaks(&mut sorted);
+        let keep = prune(&sorted, self.sigmas, self.overlap);
+        self.blobs = sorted
+            .iter()
+            .zip(keep)
+            .filter(|(_, k)| *k)
+            .map(|(p, _)| (f64::from(p.x), f64::from(p.y), p.scale as usize))
+            .collect();
+    }
+
+    /// The survivor, if any, that drops a blob of sigma `i` at `(x, y)`.
+    pub(crate) fn killer(&self, x: f64, y: f64, i: usize) -> Option<usize> {
+        let si = self.sigmas[i];
+        self.blobs.iter().position(|&(bx, by, j)| {
+            let sj = self.sigmas[j];
+            let reach = std::f64::consts::SQRT_2 * (si + sj);
+            sj > si
+                && (bx - x).powi(2) + (by - y).powi(2) < reach * reach
+                && blob_overlap((by, bx, sj), (y, x, si)) > self.overlap
+        })
+    }
+
+    /// Whether a blob of sigma `i` at `(x, y)` would be dropped.
+    pub(crate) fn kills(&self, x: f64, y: f64, i: usize) -> bool {
+        self.killer(x, y, i).is_some()
+    }
 }
 
 #[cfg(test)]

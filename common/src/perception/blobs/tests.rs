@@ -6,9 +6,14 @@ use super::*;
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngSeed};
 
-/// Both detectors on `img`, checked to agree exactly; returns the blobs.
+/// The three detectors on `img`, checked to agree exactly; returns the blobs.
 fn detect_both(spec: &LogSpec, img: &GrayF32) -> Vec<Blob> {
     let reference = reference_blob_log(spec, img);
+    assert_eq!(
+        exact_blob_log(spec, img),
+        reference,
+        "exact and reference detectors disagree"
+    );
     let fast = BlobDetector::new(spec.clone()).detect(img);
     assert_eq!(fast, reference, "fast and reference detectors disagree");
     reference
@@ -469,6 +474,11 @@ fn along_ridges_fast_finds_only_true_peaks_and_nearly_all_blobs() {
         for seed in 0..4u64 {
             let img = ridge_scene(seed + 10 * k as u64);
             let reference = reference_peaks(&spec, &img);
+            assert_eq!(
+                exact_blob_log(&spec, &img),
+                finish(&spec, reference.clone()),
+                "exact and reference detectors disagree on ridges"
+            );
             let fast = det.peaks(&img);
             // Every peak the fast detector reports is a peak of the exact cube, bit for bit.
             for p in &fast {
@@ -536,6 +546,47 @@ fn on_rendered_balls_fast_equals_reference() {
 
 proptest! {
     #![proptest_config(Config {
+        cases: 8,
+        rng_seed: RngSeed::Fixed(20261221),
+        failure_persistence: None,
+        ..Config::default()
+    })]
+
+    /// The exact detector gives the reference's blobs bit for bit on scenes of blobs, discs and
+    /// ridges, with noise, any sigmas and borders, including images above 1 and below 0.
+    #[test]
+    fn exact_equals_the_reference_bit_for_bit(
+        seed in 0u64..1_000_000,
+        w in 40u32..200,
+        h in 30u32..160,
+        n in 1usize..12,
+        noise in 0.0f64..0.2,
+        min_sigma in prop::sample::select(vec![0.5, 1.0, 2.0, 3.0]),
+        num_sigma in 1usize..14,
+        log_scale in any::<bool>(),
+        threshold in prop::sample::select(vec![0.02, 0.05, 0.1, 0.2]),
+        exclude_border in 0u32..4,
+        gain in prop::sample::select(vec![1.0f32, -1.0, 3.0]),
+    ) {
+        let spec = LogParams {
+            min_sigma,
+            max_sigma: 25.0,
+            num_sigma,
+            threshold,
+            log_scale,
+            exclude_border,
+            ..Default::default()
+        }
+        .validate()
+        .expect("valid");
+        let (img, _) = random_scene(seed, w, h, n, (1.0, 20.0), noise);
+        let img = GrayF32::new(w, h, img.data().iter().map(|&v| gain * v).collect()).expect("sizes");
+        prop_assert_eq!(exact_blob_log(&spec, &img), reference_blob_log(&spec, &img));
+    }
+}
+
+proptest! {
+    #![proptest_config(Config {
         cases: 6,
         rng_seed: RngSeed::Fixed(20240611),
         failure_persistence: None,
@@ -582,5 +633,5 @@ fn tiny_and_non_finite_images_do_not_panic() {
     let mut det = BlobDetector::new(spec.clone());
     let first = det.detect(&img);
     assert_eq!(det.detect(&img).len(), first.len());
-    reference_blob_log(&spec, &img);
+    assert_eq!(exact_blob_log(&spec, &img), reference_blob_log(&spec, &img));
 }
