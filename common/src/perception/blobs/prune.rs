@@ -67,10 +67,14 @@ pub(crate) fn prune(peaks: &[Peak], sigmas: &[f64], overlap: f64) -> Vec<bool> {
             (peaks[i].y as f64 / cell) as i64,
         )
     };
-    let mut grid: std::collections::BTreeMap<(i64, i64), Vec<usize>> = Default::default();
-    for i in 0..n {
-        grid.entry(key(i)).or_default().push(i);
-    }
+    // The grid as blob indices sorted by cell: a cell is a run of equal keys.
+    let mut grid: Vec<((i64, i64), usize)> = (0..n).map(|i| (key(i), i)).collect();
+    grid.sort_unstable();
+    let cell_of = |k: (i64, i64)| {
+        let a = grid.partition_point(|e| e.0 < k);
+        let b = a + grid[a..].partition_point(|e| e.0 == k);
+        &grid[a..b]
+    };
     let mut rank = vec![0usize; n];
     for (r, &i) in order.iter().enumerate() {
         rank[i] = r;
@@ -83,10 +87,7 @@ pub(crate) fn prune(peaks: &[Peak], sigmas: &[f64], overlap: f64) -> Vec<bool> {
         let (cx, cy) = key(a);
         for gx in cx - 1..=cx + 1 {
             for gy in cy - 1..=cy + 1 {
-                let Some(cell) = grid.get(&(gx, gy)) else {
-                    continue;
-                };
-                for &b in cell {
+                for &(_, b) in cell_of((gx, gy)) {
                     if rank[b] > rank[a] && keep[b] && blob_overlap(blob(a), blob(b)) > overlap {
                         keep[b] = false;
                     }
@@ -103,8 +104,12 @@ pub(crate) fn prune(peaks: &[Peak], sigmas: &[f64], overlap: f64) -> Vec<bool> {
 pub(crate) struct Survivors<'s> {
     pub(crate) sigmas: &'s [f64],
     pub(crate) overlap: f64,
-    /// `(x, y, sigma index)`.
+    /// `(x, y, sigma index)`, in output order.
     pub(crate) blobs: Vec<(f64, f64, usize)>,
+    /// `(x, index into blobs)`, by increasing `x`.
+    by_x: Vec<(f64, usize)>,
+    /// The largest sigma among `blobs`.
+    max_sigma: f64,
 }
 
 impl<'s> Survivors<'s> {
@@ -113,6 +118,8 @@ impl<'s> Survivors<'s> {
             sigmas: spec.sigmas(),
             overlap: spec.overlap(),
             blobs: Vec::new(),
+            by_x: Vec::new(),
+            max_sigma: 0.0,
         }
     }
 
@@ -127,18 +134,41 @@ impl<'s> Survivors<'s> {
             .filter(|(_, k)| *k)
             .map(|(p, _)| (f64::from(p.x), f64::from(p.y), p.scale as usize))
             .collect();
+        self.by_x = self
+            .blobs
+            .iter()
+            .enumerate()
+            .map(|(k, b)| (b.0, k))
+            .collect();
+        self.by_x
+            .sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        self.max_sigma = self
+            .blobs
+            .iter()
+            .map(|b| self.sigmas[b.2])
+            .fold(0.0, f64::max);
     }
 
-    /// The survivor, if any, that drops a blob of sigma `i` at `(x, y)`.
+    /// The first survivor (in output order), if any, that drops a blob of sigma `i` at
+    /// `(x, y)`.
     pub(crate) fn killer(&self, x: f64, y: f64, i: usize) -> Option<usize> {
         let si = self.sigmas[i];
-        self.blobs.iter().position(|&(bx, by, j)| {
-            let sj = self.sigmas[j];
-            let reach = std::f64::consts::SQRT_2 * (si + sj);
-            sj > si
-                && (bx - x).powi(2) + (by - y).powi(2) < reach * reach
-                && blob_overlap((by, bx, sj), (y, x, si)) > self.overlap
-        })
+        // No survivor farther than this along x can reach the blob (a pixel of slack).
+        let reach_max = std::f64::consts::SQRT_2 * (si + self.max_sigma) + 1.0;
+        let a = self.by_x.partition_point(|e| e.0 < x - reach_max);
+        self.by_x[a..]
+            .iter()
+            .take_while(|e| e.0 <= x + reach_max)
+            .map(|&(_, k)| k)
+            .filter(|&k| {
+                let (bx, by, j) = self.blobs[k];
+                let sj = self.sigmas[j];
+                let reach = std::f64::consts::SQRT_2 * (si + sj);
+                sj > si
+                    && (bx - x).powi(2) + (by - y).powi(2) < reach * reach
+                    && blob_overlap((by, bx, sj), (y, x, si)) > self.overlap
+            })
+            .min()
     }
 
     /// Whether a blob of sigma `i` at `(x, y)` would be dropped.
