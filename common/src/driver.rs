@@ -85,10 +85,11 @@ pub const MAX_DYNAMIXEL_ID: u8 = 252;
 
 /// A driver name that could not be understood.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
-#[error("driver '{spec}': {reason}")]
+#[error("driver '{spec}': expected {expected}")]
 pub struct DriverSpecError {
     pub spec: String,
-    pub reason: String,
+    /// What a driver name of this kind looks like, phrased to follow "expected".
+    pub expected: String,
 }
 
 impl DriverSpec {
@@ -96,9 +97,9 @@ impl DriverSpec {
     /// `dynamixel:DEVICE[@BAUD][#ID]`, `freenect[:INDEX]`, `openni2[:URI]`,
     /// `realsense[:SERIAL]`.
     pub fn parse(spec: &str) -> Result<DriverSpec, DriverSpecError> {
-        let err = |reason: &str| DriverSpecError {
+        let err = |expected: &str| DriverSpecError {
             spec: spec.to_string(),
-            reason: reason.into(),
+            expected: expected.into(),
         };
         let (kind, arg) = match spec.split_once(':') {
             Some((k, a)) => (k, Some(a)),
@@ -108,16 +109,16 @@ impl DriverSpec {
             |arg: Option<&str>, default_baud: u32| -> Result<(String, u32), DriverSpecError> {
                 let arg = arg
                     .filter(|a| !a.is_empty())
-                    .ok_or_else(|| err("expected DEVICE[@BAUD]"))?;
+                    .ok_or_else(|| err("DEVICE[@BAUD]"))?;
                 match arg.rsplit_once('@') {
                     Some((dev, baud)) => {
                         let baud = baud
                             .parse::<u32>()
                             .ok()
                             .filter(|b| *b > 0)
-                            .ok_or_else(|| err("baud rate must be a positive integer"))?;
+                            .ok_or_else(|| err("a positive integer baud rate after '@'"))?;
                         if dev.is_empty() {
-                            return Err(err("expected DEVICE[@BAUD]"));
+                            return Err(err("DEVICE[@BAUD]"));
                         }
                         Ok((dev.to_string(), baud))
                     }
@@ -129,7 +130,7 @@ impl DriverSpec {
             "sim" if arg.is_none() => Ok(DriverSpec::Sim),
             "replay" => match arg.filter(|a| !a.is_empty()) {
                 Some(file) => Ok(DriverSpec::Replay(PathBuf::from(file))),
-                None => Err(err("expected replay:FILE.mcap")),
+                None => Err(err("replay:FILE.mcap")),
             },
             "ptu" => serial(arg, 9600).map(|(device, baud)| DriverSpec::Ptu { device, baud }),
             "grbl" => serial(arg, 115_200).map(|(device, baud)| DriverSpec::Grbl { device, baud }),
@@ -140,9 +141,7 @@ impl DriverSpec {
                             .parse::<u8>()
                             .ok()
                             .filter(|i| *i <= MAX_DYNAMIXEL_ID)
-                            .ok_or_else(|| {
-                                err("servo ID after '#' must be an integer from 0 to 252")
-                            })?;
+                            .ok_or_else(|| err("a servo ID from 0 to 252 after '#'"))?;
                         (Some(rest), id)
                     }
                     None => (arg, DEFAULT_DYNAMIXEL_ID),
@@ -154,14 +153,12 @@ impl DriverSpec {
                 Some(i) => i
                     .parse()
                     .map(|index| DriverSpec::Freenect { index })
-                    .map_err(|_| err("freenect index must be a non-negative integer")),
+                    .map_err(|_| err("a non-negative integer freenect index")),
             },
             "openni2" => Ok(DriverSpec::Openni2 { uri: optional() }),
             "realsense" => Ok(DriverSpec::Realsense { serial: optional() }),
-            _ => Err(err(
-                "expected sim, replay:FILE, ptu:DEV[@BAUD], grbl:DEV[@BAUD], \
-                 dynamixel:DEV[@BAUD][#ID], freenect[:INDEX], openni2[:URI] or realsense[:SERIAL]",
-            )),
+            _ => Err(err("sim, replay:FILE, ptu:DEV[@BAUD], grbl:DEV[@BAUD], \
+                 dynamixel:DEV[@BAUD][#ID], freenect[:INDEX], openni2[:URI] or realsense[:SERIAL]")),
         }
     }
 
@@ -308,7 +305,7 @@ mod tests {
         ] {
             let e = DriverSpec::parse(bad).unwrap_err();
             assert_eq!(e.spec, bad);
-            assert!(!e.reason.is_empty());
+            assert!(!e.expected.is_empty());
         }
         let e = DriverSpec::parse("dynamixel:/dev/x#300").unwrap_err();
         assert!(e.to_string().contains("servo ID"), "{e}");

@@ -21,3 +21,13 @@ mod serial;
 
 pub use actuator::open_actuator;
 pub use camera::open_camera;
+
+/// Cases for a fuzz or property test: `PROPTEST_CASES` when set (a long run, `scripts/fuzz`),
+/// else `default` (the budget the test suite runs).
+#[cfg(test)]
+pub(crate) fn fuzz_cases(default: u32) -> u32 {
+    std::env::var("PROPTEST_CASES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}

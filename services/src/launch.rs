@@ -823,7 +823,7 @@ impl Validator<'_> {
 
     fn driver(&self, key: &str, service: Service, driver: &str) -> R<String> {
         let spec = DriverSpec::parse(driver)
-            .map_err(|e| self.invalid(key, format!("{driver:?}"), &e.reason))?;
+            .map_err(|e| self.invalid(key, format!("{driver:?}"), &e.expected))?;
         let fits = match service {
             Service::Camera => spec.is_camera(),
             Service::Actuator => spec.is_actuator(),

@@ -7,13 +7,19 @@
 //! `imsl_msgs/msg/*`, field for field the structs of `imsl_common::msg` (lossless, NaN
 //! included). Chunks are LZ4-compressed. An MCAP metadata record `imsl` describes the run
 //! (format, world, strategy, seed, the whole run spec as JSON).
+//!
+//! Opening a recording ([`read_info`]) checks every CRC the format has and both magics
+//! ([`verify()`]); the message stream checks the chunk, data-section and summary CRCs again as
+//! it goes, so a corrupted recording is an error naming the record and never replays.
 
 pub mod cdr;
 mod reader;
 pub mod schema;
+mod verify;
 mod writer;
 
 pub use reader::{Recorded, RecordedFrame, RecordingInfo, RecordingReader, Select, read_info};
+pub use verify::{Verified, verify};
 pub use writer::{CAMERA_FRAME, FORMAT_VERSION, METADATA_NAME, RecordingWriter};
 
 use std::path::{Path, PathBuf};

@@ -29,8 +29,9 @@ impl RecordingInfo {
     }
 }
 
-/// Reads the summary section of `path`.
+/// Checks the integrity of `path` ([`super::verify()`]) and reads its summary section.
 pub fn read_info(path: &Path) -> Result<RecordingInfo, RecordingError> {
+    super::verify(path)?;
     let io = |e: std::io::Error| RecordingError::Io {
         path: path.to_path_buf(),
         source: e,
@@ -165,12 +166,27 @@ impl std::fmt::Debug for RecordingReader {
 impl RecordingReader {
     /// Opens `path` for streaming the topics `select` names.
     pub fn open(path: &Path, select: Select) -> Result<RecordingReader, RecordingError> {
-        let file = File::open(path).map_err(|e| RecordingError::Io {
+        let io = |e| RecordingError::Io {
             path: path.to_path_buf(),
             source: e,
-        })?;
+        };
+        let file = File::open(path).map_err(io)?;
+        let len = file.metadata().map_err(io)?.len();
+        // No message of a chunk is given out before the chunk's CRC is checked; the data
+        // section's and the summary's CRCs are checked when the stream reaches them.
+        let options = mcap::sans_io::linear_reader::LinearReaderOptions::default()
+            .with_prevalidate_chunk_crcs(true)
+            .with_validate_data_section_crc(true)
+            .with_validate_summary_section_crc(true)
+            .with_check_finishes_after_end_magic(true)
+            .with_record_length_limit(
+                usize::try_from(super::verify::max_uncompressed("lz4", len)).unwrap_or(usize::MAX),
+            );
         Ok(RecordingReader {
-            messages: mcap::io::MessageReader::new(BufReader::with_capacity(1 << 20, file)),
+            messages: mcap::io::MessageReader::new_with_options(
+                BufReader::with_capacity(1 << 20, file),
+                options,
+            ),
             path: path.to_path_buf(),
             select,
             rgb: None,
@@ -283,7 +299,10 @@ impl Iterator for RecordingReader {
                 Ok(m) => m,
                 Err(e) => {
                     self.failed = true;
-                    return Some(Err(RecordingError::mcap(&self.path, e)));
+                    // The integrity check names the record; the stream's error does not.
+                    return Some(Err(super::verify(&self.path)
+                        .err()
+                        .unwrap_or_else(|| RecordingError::mcap(&self.path, e))));
                 }
             };
             match self.decode(&message) {
