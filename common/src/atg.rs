@@ -6,7 +6,6 @@
 //! changes is the reward `R(s, a)`. Which rows receive reward samples is the documented
 //! [`Reading`] of Algorithm 1; the counts are the same under every reading.
 
-use crate::learner::LearnerConfig;
 use crate::metrics;
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
@@ -259,16 +258,26 @@ fn entropy_from_sums(t: f64, s: f64) -> f64 {
     }
 }
 
+/// What a graph needs of the learner's configuration: the reward's moving-average window, the
+/// initial reward of a new (aspect, action) pair, and which rows receive reward samples.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AtgConfig {
+    pub window: f64,
+    pub initial_reward: f64,
+    pub reading: Reading,
+}
+
 impl Atg {
     /// An empty graph (no aspects yet) over `n_actions` actions, with the window, initial reward
-    /// and reading of `config`.
-    pub fn new(n_actions: usize, config: &LearnerConfig) -> Atg {
+    /// and reading of `config` (a validated learner configuration converts into one).
+    pub fn new(n_actions: usize, config: impl Into<AtgConfig>) -> Atg {
+        let config = config.into();
         Atg {
             n_actions,
             n_aspects: 0,
-            window: config.window(),
-            initial_reward: config.initial_reward(),
-            reading: config.reading(),
+            window: config.window,
+            initial_reward: config.initial_reward,
+            reading: config.reading,
             rows: Vec::new(),
         }
     }
@@ -739,7 +748,7 @@ impl Atg {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::learner::LearnerParams;
+    use crate::learner::{LearnerConfig, LearnerParams};
     use proptest::prelude::*;
 
     fn config(window: f64, reading: Reading) -> LearnerConfig {

@@ -32,7 +32,7 @@
 //! ```
 
 pub use crate::atg::Reading;
-use crate::atg::{Atg, AtgData};
+use crate::atg::{Atg, AtgConfig, AtgData};
 use crate::metrics::M2Stats;
 use crate::snapshot::{self, SnapshotError};
 use crate::strategy::{self, Strategy, UnknownStrategy};
@@ -142,6 +142,16 @@ impl LearnerConfig {
     }
     pub fn max_actions(&self) -> Option<u64> {
         self.max_actions
+    }
+}
+
+impl From<&LearnerConfig> for AtgConfig {
+    fn from(c: &LearnerConfig) -> AtgConfig {
+        AtgConfig {
+            window: c.window,
+            initial_reward: c.initial_reward,
+            reading: c.reading,
+        }
     }
 }
 
