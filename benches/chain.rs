@@ -14,9 +14,12 @@
 use anyhow::{Context, Result, bail};
 use imsl_common::driver::{CameraDriver, DriverFault};
 use imsl_common::msg::FrameHeader;
-use imsl_services::cli::{LoopArgs, Mode};
+use imsl_services::run::config::LoopArgs;
 use imsl_services::run::config::{Run, RunSpec};
-use imsl_services::run::inproc::{Stage, StageHook, actuator_driver, run_inproc_hooked};
+use imsl_services::run::factory::actuator_driver;
+use imsl_services::run::inproc::{Stage, StageHook, run_inproc_hooked};
+use imsl_services::run::mode::Mode;
+use imsl_services::run::replay::ReplayGuard;
 use imsl_sim::Renderer;
 use std::time::Instant;
 
@@ -141,7 +144,13 @@ fn measure(run: &Run, render: Render) -> Result<Measured> {
     });
     let mut clock = CpuClock::default();
     let wall = Instant::now();
-    let result = run_inproc_hooked(run, camera, actuator_driver(run)?, &mut |_| {}, &mut clock)?;
+    let result = run_inproc_hooked(
+        run,
+        camera,
+        actuator_driver(run, &ReplayGuard::default(), None)?,
+        &mut |_| {},
+        &mut clock,
+    )?;
     Ok(Measured {
         cpu: clock.cpu,
         wall: wall.elapsed().as_secs_f64(),

@@ -19,9 +19,9 @@
 //! table's max column shows whether such a write makes a slow cycle. `cargo bench -p imsl
 //! --bench freerun -- WORD` runs only the cases whose label contains WORD (and the baseline).
 
-use imsl_services::cli::Service;
 use imsl_services::node::affinity::pin_to_cores;
 use imsl_services::node::timing::{Spread, TIMING_ENV, TimingLog, read_timing};
+use imsl_services::run::service::Service;
 use imsl_transport::leftover_files;
 use std::collections::BTreeMap;
 use std::path::Path;

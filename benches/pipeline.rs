@@ -13,10 +13,11 @@
 #[path = "transport.rs"]
 mod transport_bench;
 
-use imsl_services::cli::{LoopArgs, Mode};
 use imsl_services::node::timing::{CycleTiming, Spread, TIMING_ENV, TimingLog, read_timing};
+use imsl_services::run::config::LoopArgs;
 use imsl_services::run::config::RunSpec;
 use imsl_services::run::inproc::run_inproc;
+use imsl_services::run::mode::Mode;
 use imsl_transport::leftover_files;
 use std::path::Path;
 use std::process::{Command as Process, Stdio};

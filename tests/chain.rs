@@ -2,9 +2,11 @@
 //! Hough-scored aspects discover exactly the simulator's aspects (ground truth is used only to
 //! check the result).
 
-use imsl_services::cli::{LoopArgs, Mode};
+use imsl_services::report::finish::RunResult;
+use imsl_services::run::config::LoopArgs;
 use imsl_services::run::config::RunSpec;
-use imsl_services::run::inproc::{RunResult, run_inproc};
+use imsl_services::run::inproc::run_inproc;
+use imsl_services::run::mode::Mode;
 use rayon::prelude::*;
 
 fn args(world: &str, actions: u64) -> LoopArgs {

@@ -4,7 +4,7 @@
 
 mod support;
 
-use imsl_services::cli::Service;
+use imsl_services::run::service::Service;
 use imsl_transport::{cleanup_run, leftover_files};
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
@@ -337,7 +337,8 @@ fn a_stopped_service_misses_its_deadline_and_is_handled_by_its_policy() {
     let dir = out.join(".imsl");
     assert_eq!(imsl_services::run::status::run_restarts(&dir).unwrap(), 1);
     let camera =
-        imsl_services::run::status::read_starts(&dir, imsl_services::cli::Service::Camera).unwrap();
+        imsl_services::run::status::read_starts(&dir, imsl_services::run::service::Service::Camera)
+            .unwrap();
     assert_eq!((camera.starts, camera.restarts), (2, 1));
 }
 
@@ -427,7 +428,7 @@ fn services_started_on_their_own_join_one_run_and_write_the_outputs() {
         assert!(status.success(), "{name} ended with {status}");
     }
     let dir = tmp.path().join("out/.imsl");
-    let learner = imsl_services::node::entry::learner_checkpoint(&dir)
+    let learner = imsl_services::node::checkpoint::learner_checkpoint(&dir)
         .expect("read the learner checkpoint")
         .expect("the learner checkpointed");
     assert_eq!(learner.learner.actions_taken(), 30);
@@ -624,7 +625,7 @@ fn a_stopped_learner_writes_everything_it_learned_and_a_restarted_one_continues(
     let dir = tmp.path().join("out/.imsl");
     let out = tmp.path().join("out");
     let actions = || {
-        imsl_services::node::entry::learner_checkpoint(&dir)
+        imsl_services::node::checkpoint::learner_checkpoint(&dir)
             .ok()
             .flatten()
             .map_or(0, |s| s.learner.actions_taken())
@@ -685,7 +686,7 @@ fn a_stopped_learner_writes_everything_it_learned_and_a_restarted_one_continues(
     );
     assert_eq!(summary(&out)["restarts"], 1, "{}", summary(&out));
     let starts = |s| imsl_services::run::status::read_starts(&dir, s).expect("a start record");
-    use imsl_services::cli::Service;
+    use imsl_services::run::service::Service;
     use imsl_services::run::status::StartRecord;
     let record = |starts, restarts| StartRecord {
         starts,

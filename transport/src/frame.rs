@@ -2,7 +2,8 @@
 //! header. The camera loans a frame and renders straight into shared memory; the receiver reads
 //! the same memory.
 
-use super::link::{Keeper, PublisherLink};
+use super::hub::Keeper;
+use super::link::PublisherLink;
 use super::pubsub::{
     SubscriberPort, lockstep_backpressure, open_events, publisher_events, publisher_link,
     send_error,
@@ -101,14 +102,16 @@ struct FramePublisherInner {
 }
 
 impl Keeper for FramePublisherInner {
-    fn link(&self) -> &PublisherLink {
-        &self.link
+    fn control(&self) -> &Listener<ipc::Service> {
+        self.link.control()
     }
 
-    fn update_connections(&self) -> Result<(), TransportError> {
-        self.port
-            .update_connections()
-            .map_err(|e| TransportError::ice("update connections", self.link.name(), e))
+    fn serve(&self) -> Result<(), TransportError> {
+        self.link.serve(|| {
+            self.port
+                .update_connections()
+                .map_err(|e| TransportError::ice("update connections", self.link.name(), e))
+        })
     }
 }
 

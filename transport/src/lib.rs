@@ -38,9 +38,14 @@
 //! on the thread that opened them (they are `!Send`). A process may open several transports.
 
 mod cleanup;
+mod deadline;
 mod error;
 mod frame;
+mod hub;
 pub mod link;
+mod listing;
+mod observe;
+mod poll;
 mod pubsub;
 mod signal;
 pub mod wait;
@@ -50,20 +55,23 @@ mod wire;
 mod tests;
 
 pub use cleanup::{CleanupReport, cleanup_run, leftover_files};
+pub use deadline::{DeadlineEvent, watch_deadlines};
 pub use error::TransportError;
 pub use frame::{FrameLoan, FramePublisher, FrameSample, FrameSubscriber};
+pub use listing::{NodeInfo, TopicInfo, find_runs, live_nodes, run_topics};
+pub use observe::{ObserveError, Observed, Observer, open_run, run_is_live};
 pub use pubsub::{MessageLoan, Publisher, Sample, Subscriber};
 pub use signal::{install_signal_handlers, interrupted, termination_signal};
 pub use wait::Waitable;
 pub use wire::{Message, Wire, WireType};
 
+use hub::Hub;
 use iceoryx2::config::Config;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use imsl_common::msg::{FrameLayout, Topic};
 use std::rc::Rc;
 use std::time::Duration;
-use wait::Hub;
 
 /// Longest run name accepted.
 pub const MAX_RUN_LEN: usize = 64;

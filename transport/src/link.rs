@@ -11,7 +11,8 @@
 //!   send that could overflow an unattached queue, waits until each has acknowledged attaching
 //!   ([`EVENT_ATTACHED`]), bounded by [`ATTACH_TIMEOUT`] for subscribers that never answer.
 
-use super::wait::Hub;
+use super::hub::{Hub, Keeper};
+use super::poll::{fd_of, poll_fds};
 use super::{TransportError, signal};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -28,28 +29,6 @@ pub const EVENT_ATTACHED: EventId = EventId::new(2);
 /// more than their queues hold. Only a subscriber that is alive but does not touch its port for
 /// this long can then lose samples of a burst.
 pub const ATTACH_TIMEOUT: Duration = Duration::from_secs(5);
-
-/// A publisher the waits of its process serve (see the module documentation).
-pub(crate) trait Keeper {
-    fn link(&self) -> &PublisherLink;
-    /// iceoryx2 `update_connections` of the publisher port.
-    fn update_connections(&self) -> Result<(), TransportError>;
-
-    /// Handles pending control events: delivers history to connecting subscribers.
-    fn serve(&self) -> Result<(), TransportError> {
-        if self.link().drain_control()? {
-            self.update_connections()?;
-            self.link().notify_data()?;
-        }
-        Ok(())
-    }
-}
-
-/// A subscriber whose attachment the waits of its process can refresh.
-pub(crate) trait Attacher {
-    /// Attaches to new publishers and acknowledges it.
-    fn attach(&self) -> Result<(), TransportError>;
-}
 
 struct Startup {
     awaiting: usize,
@@ -130,6 +109,19 @@ impl PublisherLink {
         Ok(connected)
     }
 
+    /// Handles pending control events: delivers history to connecting subscribers (through
+    /// `update_connections`, the iceoryx2 port's).
+    pub(crate) fn serve(
+        &self,
+        update_connections: impl FnOnce() -> Result<(), TransportError>,
+    ) -> Result<(), TransportError> {
+        if self.drain_control()? {
+            update_connections()?;
+            self.notify_data()?;
+        }
+        Ok(())
+    }
+
     /// Before a send: while the subscribers present at creation may not have attached and this
     /// send could overflow their queues, wait for their acknowledgements.
     pub(crate) fn before_send(&self, keeper: &dyn Keeper) -> Result<(), TransportError> {
@@ -155,7 +147,7 @@ impl PublisherLink {
             if signal::interrupted() {
                 return Err(TransportError::Interrupted);
             }
-            super::wait::poll_fds(&[super::wait::fd_of(&self.control)], wait_ms, &self.name)?;
+            poll_fds(&[fd_of(&self.control)], wait_ms, &self.name)?;
         }
     }
 

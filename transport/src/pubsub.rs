@@ -1,8 +1,9 @@
 //! Typed lockstep ports for the fixed-size messages: [`Publisher`], [`Subscriber`], and the
 //! in-place [`MessageLoan`] and received [`Sample`] guards.
 
-use super::link::{Attacher, Keeper, PublisherLink, SubscriberLink};
-use super::wait::{self, Hub, Waitable};
+use super::hub::{Attacher, Hub, Keeper};
+use super::link::{PublisherLink, SubscriberLink};
+use super::wait::{self, Waitable};
 use super::{
     Message, SMALL_QOS, Transport, TransportError, Wire, control_name, retry_in_flux, signal,
 };
@@ -108,14 +109,16 @@ struct PublisherInner<T: Message> {
 }
 
 impl<T: Message> Keeper for PublisherInner<T> {
-    fn link(&self) -> &PublisherLink {
-        &self.link
+    fn control(&self) -> &Listener<ipc::Service> {
+        self.link.control()
     }
 
-    fn update_connections(&self) -> Result<(), TransportError> {
-        self.port
-            .update_connections()
-            .map_err(|e| TransportError::ice("update connections", self.link.name(), e))
+    fn serve(&self) -> Result<(), TransportError> {
+        self.link.serve(|| {
+            self.port
+                .update_connections()
+                .map_err(|e| TransportError::ice("update connections", self.link.name(), e))
+        })
     }
 }
 

@@ -110,6 +110,7 @@
 
 mod hough;
 mod model;
+mod observation;
 mod params;
 #[cfg(test)]
 mod tests;
@@ -119,8 +120,9 @@ use serde_json::Value;
 
 use crate::msg::Feature;
 pub use hough::Support;
-use hough::{Observation, Scored, Scratch};
+use hough::{Scored, Scratch};
 pub use model::{Aspect, ModelFeature, PairStats};
+use observation::Observation;
 pub use params::{AspectConfig, AspectError, AspectParams};
 
 /// The result of scoring one observation against the bank, without changing it.

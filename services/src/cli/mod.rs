@@ -1,8 +1,18 @@
-//! The `imsl` command line: argument definitions (clap) shared by `main` and the supervisor.
+//! The `imsl` command line: its argument types (clap; only here), here in `mod.rs`, and the glue
+//! from parsed arguments to the libraries ([`commands`] dispatches; [`run`], [`deploy`] and
+//! [`tools`] hold the longer commands).
 
 pub mod commands;
+pub mod deploy;
+pub mod run;
+pub mod tools;
 
 pub use crate::experiment::timing::ComputeScope;
+use crate::run::clock::ClockArg;
+use crate::run::config::{DEFAULT_FPS, DEFAULT_OUT, DEFAULT_SEED, DEFAULT_STRATEGY, LoopArgs};
+use crate::run::mode::Mode;
+use crate::run::service::Service;
+use clap::builder::PossibleValue;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 
@@ -212,62 +222,83 @@ pub struct DevsimArgs {
     pub faults: Vec<String>,
 }
 
-/// How the five stages are executed.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Mode {
-    /// Five OS processes over iceoryx2 shared memory, in lockstep.
-    Processes,
-    /// All five stages in one process (fast experiment sweeps).
-    Inproc,
+/// The command-line form of [`LoopArgs`] (the parameters shared by every command that runs the
+/// learning loop); its defaults are `LoopArgs::default()`'s.
+#[derive(Clone, Debug, Args)]
+struct LoopArgsCli {
+    /// World: `room`, `turntable`, or a world file (TOML).
+    #[arg(long, default_value_t = LoopArgs::default().world)]
+    world: String,
+    /// Habituation threshold on the largest residual reward (M1).
+    #[arg(long, default_value_t = LoopArgs::default().threshold)]
+    threshold: f64,
+    /// Most actions to take before stopping without habituation.
+    #[arg(long, default_value_t = LoopArgs::default().max_actions)]
+    max_actions: u64,
+    /// Moving-average window of the reward, in units of belief mass.
+    #[arg(long, default_value_t = LoopArgs::default().window)]
+    window: f64,
+    /// Initial (uniformly high) reward of every new (aspect, action) pair.
+    #[arg(long, default_value_t = LoopArgs::default().initial_reward)]
+    initial_reward: f64,
+    /// Which rows of Algorithm 1 receive reward samples: belief-weighted, visited or literal.
+    #[arg(long, default_value_t = LoopArgs::default().reading)]
+    reading: String,
+    /// Sightings of a novel constellation before it becomes an aspect (1 creates aspects at
+    /// once; more keeps actuation noise from creating spurious ones).
+    #[arg(long, default_value_t = LoopArgs::default().confirm_views)]
+    confirm_views: u32,
 }
 
-impl Mode {
-    /// The name used in `summary.json`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Mode::Processes => "processes",
-            Mode::Inproc => "inproc",
+impl From<LoopArgsCli> for LoopArgs {
+    fn from(c: LoopArgsCli) -> LoopArgs {
+        LoopArgs {
+            world: c.world,
+            threshold: c.threshold,
+            max_actions: c.max_actions,
+            window: c.window,
+            initial_reward: c.initial_reward,
+            reading: c.reading,
+            confirm_views: c.confirm_views,
         }
     }
 }
 
-/// Parameters shared by every command that runs the learning loop.
-#[derive(Clone, Debug, Args)]
-pub struct LoopArgs {
-    /// World: `room`, `turntable`, or a world file (TOML).
-    #[arg(long, default_value = "room")]
-    pub world: String,
-    /// Habituation threshold on the largest residual reward (M1).
-    #[arg(long, default_value_t = 0.001)]
-    pub threshold: f64,
-    /// Most actions to take before stopping without habituation.
-    #[arg(long, default_value_t = 100_000)]
-    pub max_actions: u64,
-    /// Moving-average window of the reward, in units of belief mass.
-    #[arg(long, default_value_t = 10.0)]
-    pub window: f64,
-    /// Initial (uniformly high) reward of every new (aspect, action) pair.
-    #[arg(long, default_value_t = 1.0)]
-    pub initial_reward: f64,
-    /// Which rows of Algorithm 1 receive reward samples: belief-weighted, visited or literal.
-    #[arg(long, default_value = "belief-weighted")]
-    pub reading: String,
-    /// Sightings of a novel constellation before it becomes an aspect (1 creates aspects at
-    /// once; more keeps actuation noise from creating spurious ones).
-    #[arg(long, default_value_t = imsl_common::perception::aspects::AspectParams::default().confirm_views)]
-    pub confirm_views: u32,
+impl From<LoopArgs> for LoopArgsCli {
+    fn from(a: LoopArgs) -> LoopArgsCli {
+        LoopArgsCli {
+            world: a.world,
+            threshold: a.threshold,
+            max_actions: a.max_actions,
+            window: a.window,
+            initial_reward: a.initial_reward,
+            reading: a.reading,
+            confirm_views: a.confirm_views,
+        }
+    }
 }
 
-impl Default for LoopArgs {
-    /// The command line's defaults (tests and experiments override the fields they vary).
-    fn default() -> Self {
-        #[derive(clap::Parser)]
-        struct Defaults {
-            #[command(flatten)]
-            common: LoopArgs,
-        }
-        <Defaults as clap::Parser>::parse_from(["imsl"]).common
+// `LoopArgs` is a plain type of the run's configuration; these let commands flatten it.
+impl clap::FromArgMatches for LoopArgs {
+    fn from_arg_matches(matches: &clap::ArgMatches) -> Result<Self, clap::Error> {
+        LoopArgsCli::from_arg_matches(matches).map(LoopArgs::from)
+    }
+
+    fn update_from_arg_matches(&mut self, matches: &clap::ArgMatches) -> Result<(), clap::Error> {
+        let mut cli = LoopArgsCli::from(self.clone());
+        cli.update_from_arg_matches(matches)?;
+        *self = cli.into();
+        Ok(())
+    }
+}
+
+impl Args for LoopArgs {
+    fn augment_args(cmd: clap::Command) -> clap::Command {
+        LoopArgsCli::augment_args(cmd)
+    }
+
+    fn augment_args_for_update(cmd: clap::Command) -> clap::Command {
+        LoopArgsCli::augment_args_for_update(cmd)
     }
 }
 
@@ -276,10 +307,10 @@ pub struct RunArgs {
     #[command(flatten)]
     pub common: LoopArgs,
     /// Exploration strategy: im, random or greedy.
-    #[arg(long, default_value = "im")]
+    #[arg(long, default_value = DEFAULT_STRATEGY)]
     pub strategy: String,
     /// Seed of every random stream of the run.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = DEFAULT_SEED)]
     pub seed: u64,
     /// Execution mode.
     #[arg(long, value_enum, default_value_t = Mode::Processes)]
@@ -294,13 +325,13 @@ pub struct RunArgs {
     /// camera captures --fps frames per second and each cycle uses the first frame taken after
     /// the actuator reported its pose; not bit-reproducible, frames depend on timing), or auto
     /// (free with a hardware camera, lockstep otherwise).
-    #[arg(long, value_enum, default_value_t = crate::node::freerun::ClockArg::Auto)]
-    pub clock: crate::node::freerun::ClockArg,
+    #[arg(long, value_enum, default_value_t = ClockArg::Auto)]
+    pub clock: ClockArg,
     /// Frames per second of a free-running camera.
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, default_value_t = DEFAULT_FPS)]
     pub fps: f64,
     /// Output folder for summary.json, trace.csv, atg.json, atg.dot and metrics.png.
-    #[arg(long, default_value = "imsl-out")]
+    #[arg(long, default_value = DEFAULT_OUT)]
     pub out: PathBuf,
     /// Name of the run: isolates its iceoryx2 services (`imsl/<run>/<topic>`). Default: unique.
     #[arg(long)]
@@ -451,38 +482,6 @@ pub struct BlobsArgs {
     pub fast: bool,
 }
 
-/// The five services of a run.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, ValueEnum)]
-pub enum Service {
-    Camera,
-    FeatureExtraction,
-    AspectInference,
-    Learner,
-    Actuator,
-}
-
-impl Service {
-    /// Every service, in pipeline order.
-    pub const ALL: [Service; 5] = [
-        Service::Camera,
-        Service::FeatureExtraction,
-        Service::AspectInference,
-        Service::Learner,
-        Service::Actuator,
-    ];
-
-    /// The service's command-line name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Service::Camera => "camera",
-            Service::FeatureExtraction => "feature-extraction",
-            Service::AspectInference => "aspect-inference",
-            Service::Learner => "learner",
-            Service::Actuator => "actuator",
-        }
-    }
-}
-
 #[derive(Clone, Debug, Args)]
 pub struct NodeArgs {
     /// Which service to run.
@@ -522,6 +521,46 @@ pub struct LatencyArgs {
     /// How long to observe, in seconds; 0 observes until Ctrl-C or the end of the run.
     #[arg(long, default_value_t = 10.0)]
     pub seconds: f64,
+}
+
+// The run's domain enums as command-line values (their names are the contract's).
+impl ValueEnum for Mode {
+    fn value_variants<'a>() -> &'a [Self] {
+        &[Mode::Processes, Mode::Inproc]
+    }
+
+    fn to_possible_value(&self) -> Option<PossibleValue> {
+        let help = match self {
+            Mode::Processes => "Five OS processes over iceoryx2 shared memory, in lockstep",
+            Mode::Inproc => "All five stages in one process (fast experiment sweeps)",
+        };
+        Some(PossibleValue::new(self.name()).help(help))
+    }
+}
+
+impl ValueEnum for Service {
+    fn value_variants<'a>() -> &'a [Self] {
+        &Service::ALL
+    }
+
+    fn to_possible_value(&self) -> Option<PossibleValue> {
+        Some(PossibleValue::new(self.name()))
+    }
+}
+
+impl ValueEnum for ClockArg {
+    fn value_variants<'a>() -> &'a [Self] {
+        &[ClockArg::Auto, ClockArg::Lockstep, ClockArg::Free]
+    }
+
+    fn to_possible_value(&self) -> Option<PossibleValue> {
+        Some(match self {
+            ClockArg::Auto => PossibleValue::new("auto")
+                .help("Free-running with a hardware camera, lockstep otherwise"),
+            ClockArg::Lockstep => PossibleValue::new("lockstep"),
+            ClockArg::Free => PossibleValue::new("free"),
+        })
+    }
 }
 
 #[cfg(test)]

@@ -514,8 +514,8 @@ pub fn alpha(args: &AlphaArgs) -> Result<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::cli::LoopArgs;
     use crate::experiment::tests::trace;
+    use crate::run::config::LoopArgs;
 
     fn close(a: f64, b: f64) -> bool {
         (a - b).abs() <= 1e-12 * a.abs().max(b.abs()).max(1.0)

@@ -11,9 +11,10 @@ pub use alpha::alpha;
 pub use table1::table1;
 pub use table2::table2;
 
-use crate::cli::{LoopArgs, Mode};
 use crate::report::monitor::TraceRow;
+use crate::run::config::LoopArgs;
 use crate::run::config::{Run, RunSpec};
+use crate::run::mode::Mode;
 use anyhow::{Context, Result};
 use rayon::prelude::*;
 

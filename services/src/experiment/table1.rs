@@ -521,11 +521,11 @@ mod tests {
 
     fn small_args(out: &std::path::Path, same_actions: bool, cap: u64) -> Table1Args {
         Table1Args {
-            common: crate::cli::LoopArgs {
+            common: crate::run::config::LoopArgs {
                 max_actions: cap,
                 // With a short window M1 falls below 1 soon after every pair was tried.
                 window: 2.0,
-                ..crate::cli::LoopArgs::default()
+                ..crate::run::config::LoopArgs::default()
             },
             seeds: 1,
             thresholds: vec![1.0],

@@ -231,7 +231,7 @@ pub fn table2(args: &Table2Args) -> Result<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::cli::LoopArgs;
+    use crate::run::config::LoopArgs;
 
     #[test]
     fn the_last_new_aspect_is_the_last_growth_of_the_count() {

@@ -5,8 +5,10 @@
 //! The loop is the one of `run_inproc` itself (`run_inproc_hooked` with a clock as the stage
 //! hook), which the tests check by comparing the traces of both.
 
+use crate::report::finish::RunResult;
 use crate::run::config::Run;
-use crate::run::inproc::{RunResult, Stage, StageHook, drivers, run_inproc_hooked};
+use crate::run::factory::drivers;
+use crate::run::inproc::{Stage, StageHook, run_inproc_hooked};
 use anyhow::Result;
 use std::time::Instant;
 
@@ -106,9 +108,10 @@ pub fn run_timed(run: &Run) -> Result<TimedRun> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::cli::{LoopArgs, Mode};
+    use crate::run::config::LoopArgs;
     use crate::run::config::RunSpec;
     use crate::run::inproc::run_inproc;
+    use crate::run::mode::Mode;
 
     pub(crate) fn small_run(strategy: &str, actions: u64) -> Run {
         let args = LoopArgs {

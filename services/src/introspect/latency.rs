@@ -1,16 +1,16 @@
 //! `imsl latency --run NAME`: live per-hop and end-to-end latency of a running run, from the
-//! `t_ns` publish stamps of its messages, observed read-only (see [`crate::introspect::observe`]).
+//! `t_ns` publish stamps of its messages, observed read-only (see [`imsl_transport::Observer`]).
 //!
 //! Two kinds of figures: for each stage, the time from the publish of its input to the publish
 //! of its output (the input hop plus the stage's work), with frame-to-command and the whole
 //! cycle end to end; and for each topic, the publish-to-receive delivery latency to this
 //! observer (a subscriber woken by the same notification as the pipeline's own).
 
-use crate::introspect::observe::{Observed, Observer};
 use crate::node::clock::{Clock, MonotonicClock};
 use crate::node::timing::Spread;
 use anyhow::{Result, bail};
 use imsl_common::msg::{Topic, flags};
+use imsl_transport::{Observed, Observer};
 use std::collections::BTreeMap;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};

@@ -8,18 +8,16 @@
 //! every subscriber) is not slowed by a slow terminal.
 
 pub mod latency;
-pub mod observe;
 
-use crate::cli::{EchoArgs, HzArgs, StatusArgs, TopicsArgs};
 use crate::run::status::{self, RunStatus};
 use anyhow::{Context, Result, anyhow, bail};
-use iceoryx2::node::NodeView;
-use iceoryx2::prelude::*;
 use imsl_common::msg::{
     ActuatorState, Belief, Command, Fault, FeatureSet, FrameHeader, NO_ACTION, Stamp, Topic, flags,
 };
-use imsl_transport::{Message, Transport, TransportError, Wire, run_config};
-use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use imsl_transport::{
+    Message, NodeInfo, TopicInfo, Transport, TransportError, find_runs, live_nodes, run_topics,
+};
+use std::collections::VecDeque;
 use std::io::Write;
 use std::process::ExitCode;
 use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
@@ -336,10 +334,10 @@ fn finish(handle: std::thread::JoinHandle<Result<ObserveEnd>>, what: &str) -> Re
 }
 
 /// `imsl echo TOPIC --run NAME`.
-pub fn echo(args: &EchoArgs) -> Result<ExitCode> {
-    let topic = parse_topic(&args.topic)?;
-    let idle = seconds(args.timeout, "timeout")?;
-    let (rx, handle) = observe_in_background(&args.run, topic, "echo", idle);
+pub fn echo(run: &str, topic: &str, count: Option<u64>, timeout: Option<f64>) -> Result<ExitCode> {
+    let topic = parse_topic(topic)?;
+    let idle = seconds(timeout, "timeout")?;
+    let (rx, handle) = observe_in_background(run, topic, "echo", idle);
     let mut out = std::io::stdout().lock();
     let mut printed = 0u64;
     for obs in rx.iter() {
@@ -354,12 +352,12 @@ pub fn echo(args: &EchoArgs) -> Result<ExitCode> {
             break;
         }
         printed += 1;
-        if args.count.is_some_and(|n| printed >= n) || obs.done {
+        if count.is_some_and(|n| printed >= n) || obs.done {
             break;
         }
     }
     drop(rx);
-    finish(handle, &topic.service_name(&args.run))
+    finish(handle, &topic.service_name(run))
 }
 
 /// The rate statistics of a window of arrival times.
@@ -402,14 +400,20 @@ pub fn rate(times: &VecDeque<Instant>) -> Option<Rate> {
 }
 
 /// `imsl hz TOPIC --run NAME`: a report a second.
-pub fn hz(args: &HzArgs) -> Result<ExitCode> {
-    let topic = parse_topic(&args.topic)?;
-    if args.window < 2 {
-        bail!("--window {}: expected at least 2 messages", args.window);
+pub fn hz(
+    run: &str,
+    topic: &str,
+    window: usize,
+    count: Option<u64>,
+    timeout: Option<f64>,
+) -> Result<ExitCode> {
+    let topic = parse_topic(topic)?;
+    if window < 2 {
+        bail!("--window {}: expected at least 2 messages", window);
     }
-    let idle = seconds(args.timeout, "timeout")?;
-    let (rx, handle) = observe_in_background(&args.run, topic, "hz", idle);
-    let mut times: VecDeque<Instant> = VecDeque::with_capacity(args.window);
+    let idle = seconds(timeout, "timeout")?;
+    let (rx, handle) = observe_in_background(run, topic, "hz", idle);
+    let mut times: VecDeque<Instant> = VecDeque::with_capacity(window);
     let mut first_k = None;
     let mut next_report = Instant::now() + Duration::from_secs(1);
     let mut reports = 0u64;
@@ -421,7 +425,7 @@ pub fn hz(args: &HzArgs) -> Result<ExitCode> {
             match first_k {
                 None => first_k = Some(obs.k),
                 Some(_) => {
-                    if times.len() == args.window {
+                    if times.len() == window {
                         times.pop_front();
                     }
                     times.push_back(obs.at);
@@ -448,162 +452,16 @@ pub fn hz(args: &HzArgs) -> Result<ExitCode> {
             break;
         }
         reports += 1;
-        if args.count.is_some_and(|n| reports >= n) || obs.done {
+        if count.is_some_and(|n| reports >= n) || obs.done {
             break;
         }
     }
     drop(rx);
-    finish(handle, &topic.service_name(&args.run))
+    finish(handle, &topic.service_name(run))
 }
 
 // ---------------------------------------------------------------------------------------------
 // Topics.
-
-/// A live iceoryx2 node of a run.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct NodeInfo {
-    pub name: String,
-    pub pid: u32,
-}
-
-/// The live nodes of run `run`, sorted by name.
-pub fn live_nodes(run: &str) -> Result<Vec<NodeInfo>> {
-    let config = run_config(run)?;
-    let mut nodes = Vec::new();
-    Node::<ipc::Service>::list(&config, |state| {
-        if let NodeState::Alive(view) = state
-            && let Some(details) = view.details().as_ref()
-        {
-            nodes.push(NodeInfo {
-                name: details.name().as_str().to_string(),
-                pid: details.process_id().value() as u32,
-            });
-        }
-        CallbackProgression::Continue
-    })
-    .map_err(|e| anyhow!("listing the nodes of run {run}: {e:?}"))?;
-    nodes.sort_by(|a, b| (&a.name, a.pid).cmp(&(&b.name, b.pid)));
-    Ok(nodes)
-}
-
-/// The runs with iceoryx2 resources on this machine (from the `imsl_<run>_` file prefixes).
-pub fn find_runs() -> BTreeSet<String> {
-    let mut runs = BTreeSet::new();
-    let root = iceoryx2::config::Config::default()
-        .global
-        .root_path()
-        .to_string();
-    for dir in ["/dev/shm".to_string(), root] {
-        let Ok(entries) = std::fs::read_dir(&dir) else {
-            continue;
-        };
-        for entry in entries.flatten() {
-            let name = entry.file_name().to_string_lossy().into_owned();
-            if let Some(rest) = name.strip_prefix("imsl_")
-                && let Some((run, _)) = rest.split_once('_')
-                && imsl_transport::validate_run_name(run).is_ok()
-            {
-                runs.insert(run.to_string());
-            }
-        }
-    }
-    runs
-}
-
-/// One topic of a run as `imsl topics` shows it.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct TopicInfo {
-    pub topic: Topic,
-    pub service: String,
-    pub publishers: usize,
-    pub subscribers: usize,
-    /// Names of the live nodes using the service.
-    pub nodes: Vec<String>,
-}
-
-fn open_counts<T: Message>(
-    node: &Node<ipc::Service>,
-    name: &ServiceName,
-) -> Option<(usize, usize)> {
-    let service = node
-        .service_builder(name)
-        .publish_subscribe::<Wire<T>>()
-        .open()
-        .ok()?;
-    let d = service.dynamic_config();
-    Some((d.number_of_publishers(), d.number_of_subscribers()))
-}
-
-fn frame_counts(node: &Node<ipc::Service>, name: &ServiceName) -> Option<(usize, usize)> {
-    let service = node
-        .service_builder(name)
-        .publish_subscribe::<[u8]>()
-        .user_header::<Wire<FrameHeader>>()
-        .open()
-        .ok()?;
-    let d = service.dynamic_config();
-    Some((d.number_of_publishers(), d.number_of_subscribers()))
-}
-
-/// The topics of run `run` that exist, with their port counts and nodes.
-pub fn run_topics(run: &str) -> Result<Vec<TopicInfo>> {
-    let config = run_config(run)?;
-    // Which nodes use which service.
-    let mut users: BTreeMap<String, Vec<String>> = BTreeMap::new();
-    ipc::Service::list(&config, |details| {
-        let name = details.static_details.name().to_string();
-        if let Some(dynamic) = &details.dynamic_details {
-            let entry = users.entry(name).or_default();
-            for node in &dynamic.nodes {
-                if let NodeState::Alive(view) = node
-                    && let Some(d) = view.details().as_ref()
-                {
-                    let n = d.name().as_str().to_string();
-                    if !entry.contains(&n) {
-                        entry.push(n);
-                    }
-                }
-            }
-        }
-        CallbackProgression::Continue
-    })
-    .map_err(|e| anyhow!("listing the services of run {run}: {e:?}"))?;
-    let node = NodeBuilder::new()
-        .name(&NodeName::new("topics").map_err(|e| anyhow!("node name: {e:?}"))?)
-        .config(&config)
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
-        .map_err(|e| anyhow!("opening run {run}: {e:?}"))?;
-    let mut topics = Vec::new();
-    for topic in Topic::ALL {
-        let service = topic.service_name(run);
-        if !users.contains_key(&service) {
-            continue;
-        }
-        let name = ServiceName::new(&service).map_err(|e| anyhow!("{service}: {e:?}"))?;
-        let counts = match topic {
-            Topic::ActuatorState => open_counts::<ActuatorState>(&node, &name),
-            Topic::Frame => frame_counts(&node, &name),
-            Topic::Features => open_counts::<FeatureSet>(&node, &name),
-            Topic::Belief => open_counts::<Belief>(&node, &name),
-            Topic::Command => open_counts::<Command>(&node, &name),
-        };
-        let Some((publishers, subscribers)) = counts else {
-            continue;
-        };
-        let mut nodes = users.remove(&service).unwrap_or_default();
-        nodes.retain(|n| n != "topics");
-        nodes.sort();
-        topics.push(TopicInfo {
-            topic,
-            service,
-            publishers,
-            subscribers,
-            nodes,
-        });
-    }
-    Ok(topics)
-}
 
 /// The `imsl topics` table of one run.
 pub fn topics_table(run: &str, nodes: &[NodeInfo], topics: &[TopicInfo]) -> String {
@@ -631,10 +489,11 @@ pub fn topics_table(run: &str, nodes: &[NodeInfo], topics: &[TopicInfo]) -> Stri
 }
 
 /// `imsl topics [--run NAME]`.
-pub fn topics(args: &TopicsArgs) -> Result<ExitCode> {
+pub fn topics(run: Option<&str>) -> Result<ExitCode> {
     imsl_transport::quiet_iceoryx2_logs();
-    let runs: Vec<String> = match &args.run {
-        Some(run) => vec![run.clone()],
+    let chosen = run;
+    let runs: Vec<String> = match chosen {
+        Some(run) => vec![run.to_string()],
         None => find_runs().into_iter().collect(),
     };
     if runs.is_empty() {
@@ -644,7 +503,7 @@ pub fn topics(args: &TopicsArgs) -> Result<ExitCode> {
     for run in runs {
         let nodes = live_nodes(&run)?;
         let topics = run_topics(&run)?;
-        if topics.is_empty() && args.run.is_some() {
+        if topics.is_empty() && chosen.is_some() {
             bail!("run {run} has no topics (is it running?)");
         }
         print!("{}", topics_table(&run, &nodes, &topics));
@@ -734,19 +593,18 @@ pub fn status_text(s: &RunStatus, age: Duration, supervisor_alive: bool) -> Stri
 }
 
 /// `imsl status --run NAME`.
-pub fn status(args: &StatusArgs) -> Result<ExitCode> {
-    imsl_transport::validate_run_name(&args.run)?;
-    let dir = args
-        .dir
-        .clone()
-        .or_else(|| status::registered_dir(&args.run));
+pub fn status(run: &str, dir: Option<&std::path::Path>, json: bool) -> Result<ExitCode> {
+    imsl_transport::validate_run_name(run)?;
+    let dir = dir
+        .map(std::path::Path::to_path_buf)
+        .or_else(|| status::registered_dir(run));
     let Some(dir) = dir else {
         // No supervisor: a process set started by hand or by systemd.
-        let nodes = live_nodes(&args.run)?;
+        let nodes = live_nodes(run)?;
         if nodes.is_empty() {
             bail!(
                 "run {}: no supervisor registered and no live process (give --dir RUN_DIR for a finished run)",
-                args.run
+                run
             );
         }
         let list: Vec<String> = nodes
@@ -755,22 +613,21 @@ pub fn status(args: &StatusArgs) -> Result<ExitCode> {
             .collect();
         println!(
             "run {}: no supervisor; live processes: {}",
-            args.run,
+            run,
             list.join(", ")
         );
         return Ok(ExitCode::SUCCESS);
     };
-    let s =
-        status::read_status(&dir).with_context(|| format!("run {}: no status yet", args.run))?;
-    if s.run != args.run {
+    let s = status::read_status(&dir).with_context(|| format!("run {}: no status yet", run))?;
+    if s.run != run {
         bail!(
             "{} holds the status of run {}, not {}",
             dir.display(),
             s.run,
-            args.run
+            run
         );
     }
-    if args.json {
+    if json {
         println!(
             "{}",
             serde_json::to_string_pretty(&s).context("encoding the status")?

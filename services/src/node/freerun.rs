@@ -2,8 +2,7 @@
 //! state, and the frame used for cycle k is the first one taken after the actuator reported the
 //! pose of cycle k (the contract's rule for hardware drivers).
 //!
-//! - [`ClockSpec`] is the choice stored in `run.json` (`lockstep`, the default with simulated
-//!   drivers, or `free` at some frames per second); [`Pacing`] is its validated form.
+//! - The choice of clock is [`crate::run::clock`]'s.
 //! - [`FrameChooser`] tags each capture with the cycle it belongs to and its sequence number
 //!   within that cycle ([`FrameHeader::seq`]; 0 is the cycle's frame).
 //! - [`run_camera_free`] and [`run_features_free`] are the camera and feature-extraction loops
@@ -14,106 +13,12 @@
 //! simulated camera the frames of one cycle are identical, so in practice they are; with real
 //! cameras they are not).
 
-use crate::cli::Mode;
 use crate::node::clock::Clock;
 use crate::node::loops::{Exit, NodeError, done_stamp, publish_done_frame};
-use crate::node::ports::{FrameInbox, FrameOutbox, Outbox, PortError};
-use imsl_common::driver::DriverSpec;
-use imsl_common::msg::{ActuatorState, FeatureSet, PlainMessage, flags};
+use crate::node::ports::{FrameInbox, FrameOutbox, Outbox, PollInbox};
+use imsl_common::msg::{ActuatorState, FeatureSet, flags};
 use imsl_common::pipeline::{CameraStage, FeatureStage};
-use serde::{Deserialize, Serialize};
 use std::time::Duration;
-
-/// Highest frame rate accepted.
-pub const MAX_FPS: f64 = 1000.0;
-
-/// How the camera is paced, as stored in `run.json`.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase", tag = "mode", deny_unknown_fields)]
-pub enum ClockSpec {
-    /// One frame per actuator state; the run is a pure function of its inputs.
-    #[default]
-    Lockstep,
-    /// The camera captures `fps` frames per second on its own.
-    Free { fps: f64 },
-}
-
-/// The `--clock` choice on the command line.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
-pub enum ClockArg {
-    /// Free-running with a hardware camera, lockstep otherwise.
-    #[default]
-    Auto,
-    Lockstep,
-    Free,
-}
-
-/// Why a clock choice is invalid.
-#[derive(Debug, PartialEq, thiserror::Error)]
-pub enum ClockError {
-    #[error("clock.fps (--fps): {0} is not a frame rate; expected a number in (0, {MAX_FPS}]")]
-    Fps(f64),
-    #[error("--clock free needs --mode processes (the in-process mode is lockstep only)")]
-    Inproc,
-}
-
-/// A validated [`ClockSpec`].
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Pacing {
-    Lockstep,
-    /// Free-running with this frame period.
-    Free {
-        period_ns: u64,
-    },
-}
-
-impl ClockSpec {
-    /// The spec `--clock`/`--fps` ask for with camera driver `camera` in `mode`: `auto` is
-    /// free-running for hardware cameras (freenect, openni2, realsense) in the process set,
-    /// lockstep for sim and replay and in-process.
-    pub fn from_args(clock: ClockArg, fps: f64, camera: &DriverSpec, mode: Mode) -> ClockSpec {
-        let hardware = matches!(
-            camera,
-            DriverSpec::Freenect { .. } | DriverSpec::Openni2 { .. } | DriverSpec::Realsense { .. }
-        );
-        match clock {
-            ClockArg::Free => ClockSpec::Free { fps },
-            ClockArg::Auto if hardware && mode == Mode::Processes => ClockSpec::Free { fps },
-            ClockArg::Auto | ClockArg::Lockstep => ClockSpec::Lockstep,
-        }
-    }
-
-    /// Checks the frame rate.
-    pub fn validate(self) -> Result<Pacing, ClockError> {
-        match self {
-            ClockSpec::Lockstep => Ok(Pacing::Lockstep),
-            ClockSpec::Free { fps } if fps.is_finite() && fps > 0.0 && fps <= MAX_FPS => {
-                Ok(Pacing::Free {
-                    period_ns: (1e9 / fps).round() as u64,
-                })
-            }
-            ClockSpec::Free { fps } => Err(ClockError::Fps(fps)),
-        }
-    }
-}
-
-impl Pacing {
-    /// Whether the camera is free-running.
-    pub fn is_free(self) -> bool {
-        matches!(self, Pacing::Free { .. })
-    }
-}
-
-/// A subscription that can wait a bounded time.
-pub trait PollInbox<T: PlainMessage> {
-    /// Waits at most `timeout` for a message (zero: only looks) and passes it to `f`;
-    /// `Ok(None)` if none came.
-    fn recv_timeout_with<R>(
-        &mut self,
-        timeout: Duration,
-        f: impl FnOnce(&T) -> R,
-    ) -> Result<Option<R>, PortError>;
-}
 
 /// A capture's place in the run: the actuator state it belongs to and its sequence number
 /// among that cycle's frames.
@@ -275,8 +180,10 @@ pub fn run_features_free(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::node::ports::PortError;
     use crate::node::ports::memory::{Frame, MemInbox, sink};
-    use crate::run::inproc::camera_driver;
+    use crate::run::factory::camera_driver;
+    use crate::run::replay::ReplayGuard;
     use imsl_common::msg::Stamp;
     use imsl_common::perception::features::FeatureExtractor;
     use proptest::prelude::*;
@@ -402,7 +309,7 @@ mod tests {
 
     fn room_camera() -> CameraStage {
         let run = crate::run::config::test_room(5, 0);
-        CameraStage::new(camera_driver(&run).unwrap())
+        CameraStage::new(camera_driver(&run, &ReplayGuard::default()).unwrap())
     }
 
     /// The free camera captures every period at the latest pose, tags frames by the rule, and
@@ -480,41 +387,5 @@ mod tests {
         let ks: Vec<u64> = run_features.iter().map(|f| f.stamp.k).collect();
         assert_eq!(ks, vec![0, 2, 3]);
         assert!(run_features[2].stamp.has(flags::DONE));
-    }
-
-    #[test]
-    fn clock_choice_and_validation() {
-        let sim = DriverSpec::Sim;
-        let rs = DriverSpec::Realsense { serial: None };
-        assert_eq!(
-            ClockSpec::from_args(ClockArg::Auto, 30.0, &sim, Mode::Processes),
-            ClockSpec::Lockstep
-        );
-        assert_eq!(
-            ClockSpec::from_args(ClockArg::Auto, 30.0, &rs, Mode::Processes),
-            ClockSpec::Free { fps: 30.0 }
-        );
-        assert_eq!(
-            ClockSpec::from_args(ClockArg::Auto, 30.0, &rs, Mode::Inproc),
-            ClockSpec::Lockstep
-        );
-        assert_eq!(
-            ClockSpec::from_args(ClockArg::Lockstep, 30.0, &rs, Mode::Processes),
-            ClockSpec::Lockstep
-        );
-        assert_eq!(
-            ClockSpec::Free { fps: 40.0 }.validate(),
-            Ok(Pacing::Free {
-                period_ns: 25_000_000
-            })
-        );
-        for bad in [0.0, -1.0, f64::NAN, 2000.0] {
-            let e = ClockSpec::Free { fps: bad }.validate().unwrap_err();
-            assert!(e.to_string().contains("--fps"), "{e}");
-        }
-        let json = serde_json::to_string(&ClockSpec::Free { fps: 15.0 }).unwrap();
-        assert_eq!(json, r#"{"mode":"free","fps":15.0}"#);
-        let back: ClockSpec = serde_json::from_str(&json).unwrap();
-        assert_eq!(back, ClockSpec::Free { fps: 15.0 });
     }
 }

@@ -217,7 +217,9 @@ mod tests {
     use super::*;
     use crate::node::ports::memory::{recorded_topic, sink, topic};
     use crate::run::config::Run;
-    use crate::run::inproc::{actuator_driver, camera_driver, learner_stage, run_inproc};
+    use crate::run::factory::{actuator_driver, camera_driver, learner_stage};
+    use crate::run::inproc::run_inproc;
+    use crate::run::replay::ReplayGuard;
     use imsl_common::perception::aspects::AspectBank;
     use imsl_common::perception::features::FeatureExtractor;
 
@@ -242,11 +244,12 @@ mod tests {
         let (mut features_out, mut features_in) = topic::<FeatureSet>();
         let (mut belief_out, mut belief_in) = topic::<Belief>();
         let (mut command_out, mut command_in) = recorded_topic::<Command>();
-        let mut camera = CameraStage::new(camera_driver(&run).unwrap());
+        let guard = ReplayGuard::default();
+        let mut camera = CameraStage::new(camera_driver(&run, &guard).unwrap());
         let mut features = FeatureStage::new(FeatureExtractor::new(run.features.clone()));
         let mut aspects = AspectStage::new(AspectBank::new(run.aspects.clone()));
-        let mut learner = learner_stage(&run).unwrap();
-        let mut actuator = ActuatorStage::new(actuator_driver(&run).unwrap());
+        let mut learner = learner_stage(&run, None).unwrap();
+        let mut actuator = ActuatorStage::new(actuator_driver(&run, &guard, None).unwrap());
         let commands = std::thread::scope(|s| {
             s.spawn(|| {
                 run_camera(&mut camera, &mut state_in, &mut frame_out, &mut |_| {}).unwrap()

@@ -1,14 +1,20 @@
-//! One service process (`imsl node SERVICE`): its ports, the five receive-step-publish loops
-//! (lockstep and free-running), per-cycle timing and the clock, the outputs a deployed learner
-//! writes, systemd notification, and CPU placement.
+//! One service process (`imsl node SERVICE`): its setup and entry, its ports (the loops' port
+//! traits, their timed implementations over the transport, the replay guard's wrapper), the
+//! five receive-step-publish loops (lockstep and free-running), checkpoints, per-cycle timing
+//! and the clock, the outputs a deployed learner writes, systemd notification, and CPU
+//! placement.
 
 pub mod affinity;
+pub mod checkpoint;
 pub mod clock;
 pub mod entry;
 pub mod freerun;
+pub mod guarded;
 pub mod loops;
 pub mod outputs;
 pub mod placement;
 pub mod ports;
 pub mod sd_notify;
+pub mod setup;
+pub mod timed;
 pub mod timing;

@@ -210,7 +210,7 @@ fn write_snapshot(
     trace: (&[TraceRow], u64),
     learner: &Learner,
 ) -> Result<Summary> {
-    let bank = match crate::node::entry::aspects_checkpoint(dir)? {
+    let bank = match crate::node::checkpoint::aspects_checkpoint(dir)? {
         Some(state) => state.bank,
         None => AspectBank::new(run.aspects.clone()),
     };
@@ -249,7 +249,7 @@ impl NodeOutputs {
         resumed: Option<&LearnerState>,
     ) -> Result<(NodeOutputs, OutputWriter<'a>)> {
         let journal_path = dir.join(JOURNAL_FILE);
-        let mut monitor = crate::run::inproc::monitor(run);
+        let mut monitor = crate::run::factory::monitor(run);
         let mut keep = 0u64;
         if let Some(last_k) = resumed.and_then(|s| s.last_command).map(|c| c.k)
             && journal_path.exists()
@@ -450,7 +450,7 @@ mod tests {
         let tmp = std::env::temp_dir().join(format!("imsl-node-outputs-{}", std::process::id()));
         let (dir, out) = (tmp.join("run"), tmp.join("out"));
         std::fs::create_dir_all(&dir).unwrap();
-        let learner = crate::run::inproc::learner_stage(&run)
+        let learner = crate::run::factory::learner_stage(&run, None)
             .unwrap()
             .learner()
             .clone();

@@ -2,7 +2,7 @@
 //! `sched_setscheduler`), applied at startup before any thread exists, so every thread the
 //! service creates inherits them.
 
-use crate::run::launch::{CpuSet, SchedPolicy, Scheduling};
+use crate::run::launch::plan::{CpuSet, SchedPolicy, Scheduling};
 
 /// Why a placement could not be applied.
 #[derive(Debug, thiserror::Error)]

@@ -5,6 +5,7 @@
 //! iceoryx2), never copied onto the stack.
 
 use imsl_common::msg::{FrameHeader, PlainMessage};
+use std::time::Duration;
 
 /// Why a port stopped delivering.
 #[derive(Debug, thiserror::Error)]
@@ -44,6 +45,17 @@ pub trait FrameOutbox {
         len: usize,
         f: impl FnOnce(&mut FrameHeader, &mut [u8]) -> R,
     ) -> Result<R, PortError>;
+}
+
+/// A subscription that can wait a bounded time.
+pub trait PollInbox<T: PlainMessage> {
+    /// Waits at most `timeout` for a message (zero: only looks) and passes it to `f`;
+    /// `Ok(None)` if none came.
+    fn recv_timeout_with<R>(
+        &mut self,
+        timeout: Duration,
+        f: impl FnOnce(&T) -> R,
+    ) -> Result<Option<R>, PortError>;
 }
 
 /// In-memory ports over channels: the service loops' test double (and a way to run the loops

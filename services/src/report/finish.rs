@@ -9,6 +9,13 @@ use imsl_common::learner::Learner;
 use imsl_common::perception::aspects::AspectBank;
 use std::path::Path;
 
+/// What a finished (or interrupted) run leaves behind, in either mode.
+pub struct RunResult {
+    pub monitor: Monitor,
+    pub learner: Learner,
+    pub bank: AspectBank,
+}
+
 /// Writes summary.json, trace.csv, atg.json, atg.dot and metrics.png under `out`.
 pub fn write_outputs(
     out: &Path,

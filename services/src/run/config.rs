@@ -1,8 +1,9 @@
-//! A run's configuration: `RunSpec` is what `imsl run` writes to `run.json` for its services;
-//! `Run` is the validated form every mode and service builds its stages from.
+//! A run's configuration: the parameters and their defaults ([`LoopArgs`], `DEFAULT_*`),
+//! [`RunSpec`] (what `imsl run` writes to `run.json` for its services) and [`Run`], the
+//! validated form every mode and service builds its stages from.
 
-use crate::cli::{LoopArgs, Mode};
-use crate::node::freerun::{ClockError, ClockSpec, Pacing};
+use crate::run::clock::{ClockError, ClockSpec, Pacing};
+use crate::run::mode::Mode;
 use anyhow::{Context, Result, bail};
 use imsl_common::driver::DriverSpec;
 use imsl_common::learner::{LearnerConfig, LearnerParams};
@@ -12,6 +13,53 @@ use imsl_common::strategy;
 use imsl_sim::world::World;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
+
+/// The exploration strategy of a run given none.
+pub const DEFAULT_STRATEGY: &str = "im";
+/// The seed of a run given none.
+pub const DEFAULT_SEED: u64 = 0;
+/// The output folder of a run given none.
+pub const DEFAULT_OUT: &str = "imsl-out";
+/// The frame rate of a free-running camera given none on the command line.
+pub const DEFAULT_FPS: f64 = 30.0;
+/// The run folder's description of the run, written by `imsl run` for its services.
+pub const RUN_FILE: &str = "run.json";
+
+/// Parameters shared by every command that runs the learning loop (`imsl run`, the experiments;
+/// `cli` gives them their command-line form).
+#[derive(Clone, Debug, PartialEq)]
+pub struct LoopArgs {
+    /// World: `room`, `turntable`, or a world file (TOML).
+    pub world: String,
+    /// Habituation threshold on the largest residual reward (M1).
+    pub threshold: f64,
+    /// Most actions to take before stopping without habituation.
+    pub max_actions: u64,
+    /// Moving-average window of the reward, in units of belief mass.
+    pub window: f64,
+    /// Initial (uniformly high) reward of every new (aspect, action) pair.
+    pub initial_reward: f64,
+    /// Which rows of Algorithm 1 receive reward samples: belief-weighted, visited or literal.
+    pub reading: String,
+    /// Sightings of a novel constellation before it becomes an aspect.
+    pub confirm_views: u32,
+}
+
+impl Default for LoopArgs {
+    /// The defaults of the command line and of launch files (tests and experiments override
+    /// the fields they vary).
+    fn default() -> Self {
+        LoopArgs {
+            world: "room".into(),
+            threshold: 0.001,
+            max_actions: 100_000,
+            window: 10.0,
+            initial_reward: 1.0,
+            reading: "belief-weighted".into(),
+            confirm_views: AspectParams::default().confirm_views,
+        }
+    }
+}
 
 /// Everything that determines a run, as written to `run.json`.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -64,6 +112,17 @@ pub fn world_text(arg: &str) -> Result<String> {
             path.display()
         )
     })
+}
+
+/// Reads and validates the run folder's `run.json`.
+pub fn load_run(dir: &Path) -> Result<Run> {
+    let path = dir.join(RUN_FILE);
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let spec: RunSpec =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    spec.validate()
+        .with_context(|| format!("validating {}", path.display()))
 }
 
 impl RunSpec {

@@ -1,9 +1,11 @@
 //! Tests of the fault flow through the real chain (render, blobs, aspects, learner): drivers
 //! that fail for a while and come back, against the same run without faults.
 
-use crate::cli::{LoopArgs, Mode};
+use crate::report::finish::RunResult;
+use crate::run::config::LoopArgs;
 use crate::run::config::{Run, RunSpec};
-use crate::run::inproc::{RunResult, run_inproc_with};
+use crate::run::inproc::run_inproc_with;
+use crate::run::mode::Mode;
 use imsl_common::driver::{ActuatorDriver, CameraDriver, DriverFault};
 use imsl_common::msg::{Fault, FrameHeader};
 use imsl_sim::drivers::{SimActuator, SimCamera};

@@ -1,91 +1,24 @@
 //! `--mode inproc`: the five stages called in a loop in one process, with the same stage code
 //! and the same per-cycle random streams as the process set, so both modes give identical runs.
 
-use crate::report::monitor::{Monitor, Progress};
+use crate::report::finish::RunResult;
+use crate::report::monitor::Progress;
 use crate::run::config::Run;
-use anyhow::{Context, Result, bail};
-use imsl_common::driver::{ActuatorDriver, CameraDriver, DriverSpec};
-use imsl_common::learner::Learner;
+use crate::run::factory;
+use crate::run::replay::ReplayGuard;
+use anyhow::{Result, bail};
+use imsl_common::driver::{ActuatorDriver, CameraDriver};
 use imsl_common::msg::{Belief, FeatureSet, FrameHeader, flags};
-use imsl_common::perception::aspects::AspectBank;
-use imsl_common::perception::features::FeatureExtractor;
-use imsl_common::pipeline::{ActuatorStage, AspectStage, CameraStage, FeatureStage, LearnerStage};
-use imsl_sim::drivers::{SimActuator, SimCamera};
-use imsl_sim::truth::Truth;
-
-/// What a finished run leaves behind.
-pub struct RunResult {
-    pub monitor: Monitor,
-    pub learner: Learner,
-    pub bank: AspectBank,
-}
-
-/// The camera driver a run asks for.
-pub fn camera_driver(run: &Run) -> Result<Box<dyn CameraDriver>> {
-    match &run.camera {
-        DriverSpec::Sim => Ok(Box::new(SimCamera::new(&run.world, run.spec.seed))),
-        DriverSpec::Replay(path) => Ok(Box::new(crate::run::replay::open_camera(path)?)),
-        hw => imsl_hw::open_camera(hw).with_context(|| format!("--camera {hw}")),
-    }
-}
-
-/// The actuator driver a run asks for.
-pub fn actuator_driver(run: &Run) -> Result<Box<dyn ActuatorDriver>> {
-    actuator_driver_at(run, None)
-}
-
-/// The actuator driver a run asks for; a simulated actuator resumes at `pose` if given (a
-/// hardware actuator is where it is).
-pub fn actuator_driver_at(run: &Run, pose: Option<f64>) -> Result<Box<dyn ActuatorDriver>> {
-    match &run.actuator {
-        DriverSpec::Sim => {
-            let mut sim = SimActuator::new(&run.world, run.spec.seed);
-            if let Some(theta) = pose {
-                sim.set_pose(theta)
-                    .with_context(|| format!("restoring the actuator pose {theta}"))?;
-            }
-            Ok(Box::new(sim))
-        }
-        DriverSpec::Replay(path) => {
-            let source = imsl_hw::replay::ReplaySource::parse(path)?;
-            let driver = imsl_hw::replay::ReplayActuator::open(&source)
-                .with_context(|| format!("--actuator {}", run.actuator))?;
-            Ok(Box::new(driver))
-        }
-        hw => imsl_hw::open_actuator(hw).with_context(|| format!("--actuator {hw}")),
-    }
-}
-
-/// A fresh learner stage for a run.
-pub fn learner_stage(run: &Run) -> Result<LearnerStage> {
-    let thetas = run.world.actions().to_vec();
-    let learner = Learner::new(thetas.len(), run.learner, &run.spec.strategy)
-        .context("creating the learner")?;
-    Ok(LearnerStage::new(learner, run.spec.seed, thetas))
-}
-
-/// A monitor for a run (with ground truth where the world has it).
-pub fn monitor(run: &Run) -> Monitor {
-    let truth = run.world.has_ground_truth().then(|| Truth::new(&run.world));
-    Monitor::new(run.world.actions().len(), &run.learner, truth)
-}
+use imsl_common::pipeline::{ActuatorStage, CameraStage};
 
 /// Runs all five stages in this process until the learner is done.
 ///
 /// `on_cycle` sees the progress after every cycle (for progress lines).
 pub fn run_inproc(run: &Run, on_cycle: &mut dyn FnMut(&Progress)) -> Result<RunResult> {
-    let guard = crate::run::replay::ReplayGuard::for_run(run)?;
-    let camera = guard.camera_driver(run)?;
-    let actuator = guard.actuator_driver(run, None)?;
+    let guard = ReplayGuard::for_run(run)?;
+    let camera = factory::camera_driver(run, &guard)?;
+    let actuator = factory::actuator_driver(run, &guard, None)?;
     run_guarded(run, &guard, camera, actuator, on_cycle, &mut NoHook)
-}
-
-/// The camera and actuator drivers of a run, opened through the run's replay guard (which
-/// loads the recording a replay actuator answers from). The timed loops use them; a paced
-/// replay's end is watched only by the guard [`run_inproc`] keeps.
-pub fn drivers(run: &Run) -> Result<(Box<dyn CameraDriver>, Box<dyn ActuatorDriver>)> {
-    let guard = crate::run::replay::ReplayGuard::for_run(run)?;
-    Ok((guard.camera_driver(run)?, guard.actuator_driver(run, None)?))
 }
 
 /// The stages of one control cycle, as a [`StageHook`] sees them, in the order they run.
@@ -144,7 +77,7 @@ pub fn run_inproc_hooked<H: StageHook>(
     on_cycle: &mut dyn FnMut(&Progress),
     hook: &mut H,
 ) -> Result<RunResult> {
-    let guard = crate::run::replay::ReplayGuard::for_run(run)?;
+    let guard = ReplayGuard::for_run(run)?;
     run_guarded(run, &guard, camera, actuator, on_cycle, hook)
 }
 
@@ -152,18 +85,18 @@ pub fn run_inproc_hooked<H: StageHook>(
 /// paced replay whose end it watches).
 fn run_guarded<H: StageHook>(
     run: &Run,
-    guard: &crate::run::replay::ReplayGuard,
+    guard: &ReplayGuard,
     camera: Box<dyn CameraDriver>,
     actuator: Box<dyn ActuatorDriver>,
     on_cycle: &mut dyn FnMut(&Progress),
     hook: &mut H,
 ) -> Result<RunResult> {
     let mut camera = CameraStage::new(camera);
-    let mut features = FeatureStage::new(FeatureExtractor::new(run.features.clone()));
-    let mut aspects = AspectStage::new(AspectBank::new(run.aspects.clone()));
-    let mut learner = learner_stage(run)?;
+    let mut features = factory::feature_stage(run);
+    let mut aspects = factory::aspect_stage(run, None);
+    let mut learner = factory::learner_stage(run, None)?;
     let mut actuator = ActuatorStage::new(actuator);
-    let mut monitor = monitor(run);
+    let mut monitor = factory::monitor(run);
     let mut recorder = match &run.record {
         Some(path) => Some(crate::run::record::Recorder::for_run(path, run)?),
         None => None,
@@ -227,8 +160,9 @@ fn run_guarded<H: StageHook>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::cli::{LoopArgs, Mode};
+    use crate::run::config::LoopArgs;
     use crate::run::config::RunSpec;
+    use crate::run::mode::Mode;
 
     /// Records the stages it is called around.
     struct Recorder(Vec<Stage>);
@@ -251,7 +185,7 @@ mod tests {
         let run = RunSpec::from_args(&args, "t".into(), "random", 3, Mode::Inproc, "sim", "sim")
             .and_then(RunSpec::validate)
             .expect("valid run");
-        let (camera, actuator) = drivers(&run).expect("drivers");
+        let (camera, actuator) = crate::run::factory::drivers(&run).expect("drivers");
         let mut hook = Recorder(Vec::new());
         let hooked =
             run_inproc_hooked(&run, camera, actuator, &mut |_| {}, &mut hook).expect("hooked run");

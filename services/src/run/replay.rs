@@ -1,33 +1,29 @@
-//! Replay drivers in a run (`--camera replay:FILE`, `--actuator replay:FILE`): opening them, and
-//! the guard that ends a run when the recording can no longer answer it.
+//! Replay drivers in a run (`--camera replay:FILE`, `--actuator replay:FILE`): opening a replay
+//! camera, and the guard that ends a run when the recording can no longer answer it (the
+//! drivers are opened by [`crate::run::factory`], which sets up the watches).
 //!
 //! A replay driver reports a divergence or the end of its recording as a driver fault, which
 //! alone would only make the learner skip a cycle. Both conditions are permanent, so the
 //! [`ReplayGuard`] checks each command and actuator state before the stage acts on it: the
 //! in-process loop stops with the error, and a service returns it from its receive (so it
 //! neither executes nor publishes anything for that cycle). A paced replay camera's end is
-//! known only when it happens: the camera the guard opens ([`ReplayGuard::camera_driver`])
-//! signals it, and the guard's next check of an actuator state stops the run. A fakenect dump
+//! known only when it happens: the camera the factory opens signals it to the guard
+//! ([`ReplayGuard::watch_paced`]), and the guard's next check of an actuator state stops the run. A fakenect dump
 //! (`--camera freenect` with Debian's fakenect library) ends the same way: the freenect camera
-//! the guard opens signals the end of the dump. The check is the same in a lockstep and a
+//! signals the end of the dump ([`ReplayGuard::watch_dump`]). The check is the same in a lockstep and a
 //! free-running camera (`--clock free`), whose polling inbox the guard wraps too. The first
 //! such error is kept ([`ReplayGuard::fatal`]) so that a service can exit with it as a
 //! configuration error, which its supervisor does not restart.
 
-use crate::node::freerun::PollInbox;
-use crate::node::ports::{Inbox, PortError};
 use crate::run::config::Run;
 use anyhow::{Context, Result};
-use imsl_common::driver::{ActuatorDriver, CameraDriver, DriverSpec};
-use imsl_common::msg::{ActuatorState, Command, PlainMessage, flags};
-use imsl_hw::camera::freenect::{DumpEnd, FreenectCamera};
+use imsl_common::driver::DriverSpec;
+use imsl_common::msg::{ActuatorState, Command, flags};
+use imsl_hw::camera::freenect::DumpEnd;
 use imsl_hw::mcap_io::{read_info, topics};
-use imsl_hw::replay::{
-    EndSignal, Pace, ReplayActuator, ReplayCamera, ReplayError, ReplayScript, ReplaySource,
-};
+use imsl_hw::replay::{EndSignal, Pace, ReplayCamera, ReplayError, ReplayScript, ReplaySource};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, OnceLock};
-use std::time::Duration;
 
 /// Why a guarded run cannot go on.
 #[derive(Debug, thiserror::Error)]
@@ -83,34 +79,19 @@ impl ReplayGuard {
         Ok(guard)
     }
 
-    /// The run's actuator driver, the replay one built from the script already loaded.
-    pub fn actuator_driver(&self, run: &Run, pose: Option<f64>) -> Result<Box<dyn ActuatorDriver>> {
-        match &self.script {
-            Some(script) => Ok(Box::new(ReplayActuator::from_script(script.clone()))),
-            None => crate::run::inproc::actuator_driver_at(run, pose),
-        }
+    /// The recorded commands a replay actuator answers from, if the run has one.
+    pub fn script(&self) -> Option<&Arc<ReplayScript>> {
+        self.script.as_ref()
     }
 
-    /// The run's camera driver; a paced replay camera is watched for the end of its recording,
-    /// a freenect camera for the end of the fakenect dump it may replay.
-    pub fn camera_driver(&self, run: &Run) -> Result<Box<dyn CameraDriver>> {
-        match &run.camera {
-            DriverSpec::Replay(path) => {
-                let camera = open_camera(path)?;
-                if camera.pace() == Pace::Recorded {
-                    let file = ReplaySource::parse(path)?.path;
-                    let _ = self.paced.set((file, camera.end_signal()));
-                }
-                Ok(Box::new(camera))
-            }
-            spec @ DriverSpec::Freenect { index } => {
-                let camera =
-                    FreenectCamera::open(*index).with_context(|| format!("--camera {spec}"))?;
-                let _ = self.dump.set((camera.describe(), camera.end_signal()));
-                Ok(Box::new(camera))
-            }
-            _ => crate::run::inproc::camera_driver(run),
-        }
+    /// Watches a paced replay camera reading `file` for the end of its recording.
+    pub fn watch_paced(&self, file: PathBuf, signal: EndSignal) {
+        let _ = self.paced.set((file, signal));
+    }
+
+    /// Watches a camera playing a finite source (`describe` names it) for its end.
+    pub fn watch_dump(&self, describe: String, signal: DumpEnd) {
+        let _ = self.dump.set((describe, signal));
     }
 
     /// The error a guarded inbox stopped on, if one did: the divergence or the end of a
@@ -169,58 +150,10 @@ impl ReplayGuard {
         }
     }
 
-    /// Wraps a service's inbox (blocking, or polling as a free-running camera's) so that a
-    /// message the replay cannot answer ends the service.
-    pub fn guard_inbox<'g, T: PlainMessage, I>(
-        &'g self,
-        inner: I,
-        check: fn(&ReplayGuard, &T) -> Result<(), GuardError>,
-    ) -> GuardedInbox<'g, T, I> {
-        GuardedInbox {
-            inner,
-            guard: self,
-            check,
-        }
-    }
-
-    /// Keeps the first error a guarded inbox stopped on and turns it into the port error that
-    /// ends the service's loop.
-    fn stop(&self, e: GuardError) -> PortError {
+    /// Keeps the first error a check stopped a service on, and returns its message.
+    pub fn fail(&self, e: GuardError) -> String {
         let message = e.to_string();
         let _ = self.fatal.set(message.clone());
-        PortError::Transport(message)
-    }
-}
-
-/// An inbox whose messages pass a [`ReplayGuard`] check first.
-pub struct GuardedInbox<'g, T: PlainMessage, I> {
-    inner: I,
-    guard: &'g ReplayGuard,
-    check: fn(&ReplayGuard, &T) -> Result<(), GuardError>,
-}
-
-impl<T: PlainMessage, I: Inbox<T>> Inbox<T> for GuardedInbox<'_, T, I> {
-    fn recv_with<R>(&mut self, f: impl FnOnce(&T) -> R) -> Result<R, PortError> {
-        let (guard, check) = (self.guard, self.check);
-        self.inner
-            .recv_with(|m| check(guard, m).map(|()| f(m)))?
-            .map_err(|e| guard.stop(e))
-    }
-}
-
-impl<T: PlainMessage, I: PollInbox<T>> PollInbox<T> for GuardedInbox<'_, T, I> {
-    fn recv_timeout_with<R>(
-        &mut self,
-        timeout: Duration,
-        f: impl FnOnce(&T) -> R,
-    ) -> Result<Option<R>, PortError> {
-        let (guard, check) = (self.guard, self.check);
-        match self
-            .inner
-            .recv_timeout_with(timeout, |m| check(guard, m).map(|()| f(m)))?
-        {
-            None => Ok(None),
-            Some(checked) => checked.map(Some).map_err(|e| guard.stop(e)),
-        }
+        message
     }
 }

@@ -4,7 +4,7 @@
 //! keeps in the run folder (`<service>.starts`), from which a run's restarts are counted with
 //! or without a supervisor.
 
-use crate::cli::Service;
+use crate::run::service::Service;
 use anyhow::{Context, Result};
 use imsl_common::snapshot::{Durability, write_replace};
 use serde::{Deserialize, Serialize};
@@ -204,6 +204,25 @@ pub fn run_restarts(dir: &Path) -> Result<u64> {
     Service::ALL
         .iter()
         .try_fold(0, |sum, &s| Ok(sum + read_starts(dir, s)?.restarts))
+}
+
+/// The exit status of a service that cannot run with the configuration it was given (a
+/// required real-time priority that is not permitted, a replay that diverged): supervisors do
+/// not restart it (`RestartPreventExitStatus=` in the systemd units), since a restart would fail
+/// the same way.
+pub const EXIT_CONFIG: u8 = 78;
+
+/// The file in a run folder where `service` leaves the error it exits with as a configuration
+/// error ([`EXIT_CONFIG`]), for its supervisor to report.
+pub fn fatal_file(dir: &Path, service: Service) -> PathBuf {
+    dir.join(format!("{}.fatal", service.name()))
+}
+
+/// Writes `message` (one line) to `service`'s [`fatal_file`]; the exit status says the rest
+/// if the folder is not writable.
+pub fn write_fatal(dir: &Path, service: Service, message: &str) {
+    let line = message.replace('\n', " ");
+    let _ = std::fs::write(fatal_file(dir, service), format!("{line}\n"));
 }
 
 #[cfg(test)]

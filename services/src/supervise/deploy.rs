@@ -2,9 +2,10 @@
 //! one `imsl-<run>-<service>.service` per service (restart policy, CPU affinity and scheduling
 //! from the launch file) plus `imsl-<run>.target` that pulls them all in.
 
-use crate::cli::Service;
-use crate::node::freerun::ClockSpec;
-use crate::run::launch::{EXIT_CONFIG, Launch, Restart};
+use crate::run::clock::ClockSpec;
+use crate::run::launch::plan::{Launch, Restart};
+use crate::run::service::Service;
+use crate::run::status::EXIT_CONFIG;
 use crate::supervise::health::producer;
 use imsl_common::msg::Topic;
 use std::fmt::Write;

@@ -1,18 +1,15 @@
-//! Topic deadlines of a run: a thread that listens, read-only, on the data event service of every
-//! topic (publishers notify it after each send) and lets an iceoryx2 `WaitSet` deadline per topic
-//! report a topic that stops. A listener only receives notifications: it has no queue a
-//! publisher could block on, so watching cannot slow the lockstep pipeline.
+//! Topic deadlines of a run: a thread that watches, read-only, every topic's notifications with a
+//! deadline per topic ([`imsl_transport::watch_deadlines`], an iceoryx2 `WaitSet`), and the
+//! bookkeeping of what it sees ([`Tracker`]). Watching cannot slow the lockstep pipeline.
 //!
 //! A stall is attributed to the service that received input but did not produce: in the ring,
 //! the producer of a silent topic whose own input topic was active more recently.
 
-use crate::cli::Service;
-use crate::run::launch::{Health, topic_index};
+use crate::run::launch::plan::{Health, topic_index};
+use crate::run::service::Service;
 use anyhow::{Context, Result, anyhow};
-use iceoryx2::port::listener::Listener;
-use iceoryx2::prelude::*;
 use imsl_common::msg::Topic;
-use imsl_transport::Transport;
+use imsl_transport::{DeadlineEvent, watch_deadlines};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -217,57 +214,27 @@ fn watch(
     stop: &AtomicBool,
     ready: std::sync::mpsc::Sender<()>,
 ) -> Result<()> {
-    let transport = Transport::open(run, "health")?;
-    let mut services = Vec::with_capacity(5);
-    let mut listeners: Vec<Listener<ipc::Service>> = Vec::with_capacity(5);
-    for topic in Topic::ALL {
-        let name = topic.service_name(run);
-        let events = transport.event(&name)?;
-        listeners.push(
-            events
-                .listener_builder()
-                .create()
-                .map_err(|e| anyhow!("health listener on {name}: {e:?}"))?,
-        );
-        services.push(events);
-    }
-    let waitset = WaitSetBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
-        .map_err(|e| anyhow!("health waitset: {e:?}"))?;
-    let mut guards = Vec::with_capacity(5);
-    for (topic, listener) in Topic::ALL.iter().zip(&listeners) {
-        guards.push(
-            waitset
-                .attach_deadline(listener, health.deadline(*topic))
-                .map_err(|e| anyhow!("health deadline on {}: {e:?}", topic.name()))?,
-        );
-    }
-    let _ = ready.send(());
-    while !stop.load(Ordering::SeqCst) {
-        let outcome = waitset.wait_and_process_once_with_timeout(
-            |id| {
-                let now = Instant::now();
-                let mut t = tracker
-                    .lock()
-                    .unwrap_or_else(std::sync::PoisonError::into_inner);
-                for (i, guard) in guards.iter().enumerate() {
-                    if id.has_event_from(guard) {
-                        let _ = listeners[i].try_wait(|_| {});
-                        t.message(Topic::ALL[i], now);
-                    } else if id.has_missed_deadline(guard) {
-                        t.missed(Topic::ALL[i], now);
-                    }
-                }
-                CallbackProgression::Continue
-            },
-            POLL,
-        );
-        if let Err(e) = outcome {
-            return Err(anyhow!("health wait: {e:?}"));
+    let deadlines = Topic::ALL.map(|t| health.deadline(t));
+    let on = |event| {
+        let now = Instant::now();
+        let mut t = tracker
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        match event {
+            DeadlineEvent::Message(topic) => t.message(topic, now),
+            DeadlineEvent::Missed(topic) => t.missed(topic, now),
         }
-    }
-    drop(guards);
+    };
+    watch_deadlines(
+        run,
+        deadlines,
+        POLL,
+        stop,
+        || {
+            let _ = ready.send(());
+        },
+        on,
+    )?;
     Ok(())
 }
 

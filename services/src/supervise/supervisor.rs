@@ -8,12 +8,15 @@
 //! supervisor only subscribes to the belief and command topics (like `ros2 topic echo`), listens
 //! to the topics' notifications for their deadlines, and checks its children between messages.
 
-use crate::cli::Service;
-use crate::node::entry::{RUN_FILE, aspects_checkpoint, learner_checkpoint};
+use crate::node::checkpoint::{aspects_checkpoint, learner_checkpoint};
+use crate::report::finish::RunResult;
 use crate::report::monitor::{Monitor, Progress};
+use crate::run::config::RUN_FILE;
 use crate::run::config::Run;
-use crate::run::inproc::{RunResult, monitor};
-use crate::run::launch::{EXIT_CONFIG, Launch, Restart, ServicePlan};
+use crate::run::factory::monitor;
+use crate::run::launch::plan::{Launch, Restart, ServicePlan};
+use crate::run::service::Service;
+use crate::run::status::EXIT_CONFIG;
 use crate::run::status::{self, FatalStatus, RunStatus, ServiceStatus, TopicStatus};
 use crate::supervise::health::{HealthEvent, HealthWatch, producer};
 use anyhow::{Context, Result, bail};
@@ -170,7 +173,7 @@ impl Children {
             if status.code() == Some(i32::from(EXIT_CONFIG)) {
                 // The service left its one-line error in the run folder (a replay divergence,
                 // the end of a recording, a placement that is not permitted).
-                let fatal = crate::node::entry::fatal_file(&self.dir, slot.plan.service);
+                let fatal = crate::run::status::fatal_file(&self.dir, slot.plan.service);
                 if let Ok(message) = std::fs::read_to_string(&fatal)
                     && !message.trim().is_empty()
                 {

@@ -7,13 +7,11 @@
 //! pairs within the largest difference, closest first, each image used once. Depth is
 //! converted to millimetres (rounded), the recording's depth unit.
 
-use crate::cli::TumArgs;
 use anyhow::Result;
 use imsl_common::msg::{FrameHeader, FrameLayout, NO_ACTION, Stamp};
 use imsl_hw::mcap_io::{RecordingError, RecordingWriter};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::ExitCode;
 
 /// TUM depth units per metre.
 pub const TUM_DEPTH_FACTOR: u32 = 5000;
@@ -377,37 +375,6 @@ pub fn import_tum(
         unpaired,
         intrinsics: i,
     })
-}
-
-/// `imsl import tum`.
-pub fn tum_command(args: &TumArgs) -> Result<ExitCode> {
-    let options = TumOptions {
-        intrinsics: Intrinsics::parse(&args.intrinsics, &args.dir)?,
-        max_difference_s: args.max_difference,
-        max_frames: args.max_frames,
-    };
-    let s = import_tum(&args.dir, &args.out, &options)?;
-    println!(
-        "imported {} frames ({}x{}, fx {} fy {} cx {} cy {}) from {} into {}{}",
-        s.frames,
-        s.width,
-        s.height,
-        s.intrinsics.fx,
-        s.intrinsics.fy,
-        s.intrinsics.cx,
-        s.intrinsics.cy,
-        args.dir.display(),
-        args.out.display(),
-        if s.unpaired > 0 {
-            format!(
-                "; {} colour images had no depth image within {} s",
-                s.unpaired, args.max_difference
-            )
-        } else {
-            String::new()
-        }
-    );
-    Ok(ExitCode::SUCCESS)
 }
 
 #[cfg(test)]

@@ -4,92 +4,9 @@
 
 use serde::Serialize;
 
-use super::model::{Aspect, Colour};
+use super::model::Aspect;
+use super::observation::{Colour, Observation};
 use super::params::AspectConfig;
-use crate::msg::Feature;
-
-/// The usable part of one frame's features: those with depth and a finite colour, at most
-/// `max_features` of them, with their pairwise distances.
-#[derive(Clone, Debug)]
-pub(crate) struct Observation {
-    /// Index of each kept feature in the input slice.
-    source: Vec<usize>,
-    rgb: Vec<[f64; 3]>,
-    colour: Vec<Colour>,
-    /// Full `n x n` distance matrix (m), row-major.
-    dist: Vec<f64>,
-}
-
-impl Observation {
-    /// Keeps the features with finite `xyz` and `rgb` (colour clamped to [0, 1]); beyond
-    /// `max_features`, those with the strongest responses (NaN counts as weakest, ties by
-    /// index), in input order.
-    pub fn new(features: &[Feature], config: &AspectConfig) -> Observation {
-        let mut keep: Vec<usize> = (0..features.len())
-            .filter(|&i| {
-                let f = &features[i];
-                f.xyz.iter().all(|v| v.is_finite()) && f.rgb.iter().all(|v| v.is_finite())
-            })
-            .collect();
-        let max = config.params.max_features;
-        if keep.len() > max {
-            let strength = |i: usize| {
-                let r = features[i].response;
-                if r.is_nan() { f32::NEG_INFINITY } else { r }
-            };
-            keep.sort_by(|&a, &b| strength(b).total_cmp(&strength(a)).then(a.cmp(&b)));
-            keep.truncate(max);
-            keep.sort_unstable();
-        }
-        let n = keep.len();
-        let xyz: Vec<[f64; 3]> = keep
-            .iter()
-            .map(|&i| features[i].xyz.map(f64::from))
-            .collect();
-        let rgb: Vec<[f64; 3]> = keep
-            .iter()
-            .map(|&i| features[i].rgb.map(|c| f64::from(c).clamp(0.0, 1.0)))
-            .collect();
-        let colour = rgb.iter().map(|&c| Colour::of(c)).collect();
-        let mut dist = vec![0.0; n * n];
-        for a in 0..n {
-            for b in a + 1..n {
-                let d = (0..3)
-                    .map(|c| (xyz[a][c] - xyz[b][c]).powi(2))
-                    .sum::<f64>()
-                    .sqrt();
-                dist[a * n + b] = d;
-                dist[b * n + a] = d;
-            }
-        }
-        Observation {
-            source: keep,
-            rgb,
-            colour,
-            dist,
-        }
-    }
-
-    /// Number of kept features.
-    pub fn len(&self) -> usize {
-        self.source.len()
-    }
-
-    /// Distance between kept features `a` and `b` (m).
-    pub fn dist(&self, a: usize, b: usize) -> f64 {
-        self.dist[a * self.len() + b]
-    }
-
-    /// Colour of kept feature `a`.
-    pub fn rgb(&self, a: usize) -> [f64; 3] {
-        self.rgb[a]
-    }
-
-    /// Index in the input slice of kept feature `a`.
-    pub fn source(&self, a: usize) -> usize {
-        self.source[a]
-    }
-}
 
 /// How well one aspect is supported by one observation: the best consistent assignment found.
 #[derive(Clone, Debug, PartialEq, Serialize)]

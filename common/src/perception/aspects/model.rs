@@ -1,47 +1,11 @@
-//! The aspect model: model features with running-mean colours, Welford statistics of every
-//! pairwise 3D distance, and the brightness-robust colour distance both sides are compared with.
+//! The aspect model: model features with running-mean colours and Welford statistics of every
+//! pairwise 3D distance.
 
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
-use super::hough::Observation;
-use super::params::{AspectConfig, AspectError};
-
-/// Regularizer of chromaticity and brightness (same units as `r + g + b`): keeps near-black
-/// colours from producing arbitrary chromaticities, and their log brightness finite.
-pub(crate) const COLOUR_EPS: f64 = 0.01;
-
-/// A colour as it is compared: chromaticity and log brightness.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub(crate) struct Colour {
-    /// `(rgb + eps/3) / (r + g + b + eps)`; sums to 1.
-    pub chroma: [f64; 3],
-    /// `ln(r + g + b + eps)`.
-    pub ln_brightness: f64,
-}
-
-impl Colour {
-    /// The comparison form of a colour with channels in [0, 1].
-    pub fn of(rgb: [f64; 3]) -> Colour {
-        let s = rgb[0] + rgb[1] + rgb[2] + COLOUR_EPS;
-        let e = COLOUR_EPS / 3.0;
-        Colour {
-            chroma: [(rgb[0] + e) / s, (rgb[1] + e) / s, (rgb[2] + e) / s],
-            ln_brightness: s.ln(),
-        }
-    }
-
-    /// Squared normalized colour distance: chromaticity distance over `chroma_tol` plus log
-    /// brightness ratio over `brightness_tol`, each squared. A uniform brightness scaling moves
-    /// only the second (loose) term, up to the small regularizer.
-    pub fn d2(&self, other: &Colour, config: &AspectConfig) -> f64 {
-        let dc = (0..3)
-            .map(|c| (self.chroma[c] - other.chroma[c]).powi(2))
-            .sum::<f64>();
-        let db = (self.ln_brightness - other.ln_brightness).powi(2);
-        dc / config.chroma_var + db / config.brightness_var
-    }
-}
+use super::observation::Observation;
+use super::params::AspectError;
 
 /// Welford running mean and variance of one pairwise distance.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -5,8 +5,8 @@
 use proptest::prelude::*;
 use rand::RngExt;
 
-use super::hough::{Observation, Scratch, score_with_table_limit};
-use super::model::Colour;
+use super::hough::{Scratch, score_with_table_limit};
+use super::observation::{Colour, Observation};
 use super::*;
 use crate::rng::{ChaCha8Rng, Stream, standard_normal, stream_rng};
 

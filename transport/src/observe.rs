@@ -1,16 +1,16 @@
 //! Read-only access to a running run's topics, for the introspection commands (`imsl latency`,
-//! and for `imsl topics/echo/hz`): check that a run is live, open its transport as an extra
+//! `imsl echo`, `imsl hz`): check that a run is live, open its transport as an extra
 //! observer node, subscribe to some of its topics and drain what arrives.
 //!
 //! An observer only subscribes. Under the lockstep QoS a subscriber whose queue is full would
 //! hold its publisher back, so an observer must drain promptly (it reads headers in place and
 //! never blocks between waits); it never publishes, so the pipeline never waits for it.
 
-use iceoryx2::prelude::*;
-use imsl_common::msg::{ActuatorState, Belief, Command, FeatureSet, FrameHeader, Stamp, Topic};
-use imsl_transport::{
+use super::{
     FrameSubscriber, Subscriber, Transport, TransportError, Waitable, cleanup_run, run_config,
 };
+use iceoryx2::prelude::*;
+use imsl_common::msg::{ActuatorState, Belief, Command, FeatureSet, FrameHeader, Stamp, Topic};
 use std::time::Duration;
 
 /// Why a run could not be observed.
@@ -248,7 +248,7 @@ mod tests {
             obs.close().unwrap();
         }
         assert_eq!(
-            imsl_transport::leftover_files(&run).unwrap(),
+            crate::leftover_files(&run).unwrap(),
             Vec::<std::path::PathBuf>::new()
         );
     }

@@ -1,40 +1,26 @@
-//! Launch files: the process set of a run as TOML (the five services with their drivers, the
-//! run's parameters, restart policies, CPU affinity, scheduling, topic deadlines), validated on
-//! load into typed values. `imsl run` builds the same [`Launch`] from its arguments, so both go
-//! through one supervisor.
-//!
-//! Relative paths in a launch file (a world file, `replay:FILE`, `out`) are relative to the
-//! folder of the launch file, so a unit started from any working directory finds them.
+//! Reading a launch file: TOML text to a validated [`Launch`], every error one line naming the
+//! file, the key, the value and what was expected.
 
-use crate::cli::{Command, RunArgs, Service};
-use crate::node::freerun::{ClockArg, ClockSpec};
-use crate::run::config::{Run, RunSpec};
+use crate::run::clock::{ClockArg, for_camera};
+use crate::run::config::{DEFAULT_OUT, DEFAULT_SEED, DEFAULT_STRATEGY, LoopArgs};
+use crate::run::launch::plan::{
+    Backoff, CpuSet, DEFAULT_BACKOFF, DEFAULT_DEADLINE, FILE_FPS, Health, Launch, Restart,
+    Scheduling, ServicePlan,
+};
+use crate::run::launch::schema::{
+    HealthToml, LaunchToml, RestartPolicyToml, RestartToml, SchedulingToml,
+};
+use crate::run::mode::Mode;
+use crate::run::service::Service;
 use imsl_common::driver::DriverSpec;
 use imsl_common::learner::{LearnerParams, Reading};
 use imsl_common::msg::Topic;
 use imsl_common::perception::aspects::AspectParams;
-use imsl_common::perception::features::FeatureParams;
 use imsl_sim::world::World;
 use imsl_transport::validate_run_name;
-use serde::Deserialize;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-/// Highest CPU index an affinity list may name (the size of the kernel's default `cpu_set_t`).
-pub const MAX_CPU: usize = 1023;
-/// The exit status of a service that cannot run with the configuration it was given (a
-/// required real-time priority that is not permitted): supervisors do not restart it
-/// (`RestartPreventExitStatus=` in the systemd units), since a restart would fail the same way.
-pub const EXIT_CONFIG: u8 = 78;
-/// Restart policy of `imsl run`: on failure, 100 ms doubling up to 5 s, 20 restarts.
-pub const DEFAULT_BACKOFF: Backoff = Backoff {
-    initial: Duration::from_millis(100),
-    max: Duration::from_secs(5),
-    max_restarts: 20,
-};
-/// Deadline of every topic unless the launch file sets one: a cycle taking longer than this
-/// counts as a stall.
-pub const DEFAULT_DEADLINE: Duration = Duration::from_secs(10);
 /// Shortest deadline a launch file may set.
 const MIN_DEADLINE_MS: u64 = 10;
 /// Longest backoff or deadline a launch file may set (one day).
@@ -76,369 +62,6 @@ impl LaunchError {
     }
 }
 
-// ---------------------------------------------------------------------------------------------
-// The file as written.
-
-#[derive(Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct LaunchToml {
-    #[serde(default)]
-    run: RunToml,
-    #[serde(default)]
-    defaults: PlacementToml,
-    #[serde(default)]
-    services: ServicesToml,
-    #[serde(default)]
-    health: HealthToml,
-}
-
-#[derive(Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RunToml {
-    name: Option<String>,
-    world: Option<String>,
-    strategy: Option<String>,
-    threshold: Option<f64>,
-    seed: Option<u64>,
-    max_actions: Option<u64>,
-    reading: Option<String>,
-    window: Option<f64>,
-    initial_reward: Option<f64>,
-    confirm_views: Option<u32>,
-    out: Option<PathBuf>,
-    clock: Option<ClockToml>,
-    fps: Option<f64>,
-}
-
-/// `run.clock`: as `imsl run --clock`.
-#[derive(Clone, Copy, Debug, Deserialize)]
-#[serde(rename_all = "lowercase")]
-enum ClockToml {
-    Auto,
-    Lockstep,
-    Free,
-}
-
-impl From<ClockToml> for ClockArg {
-    fn from(c: ClockToml) -> ClockArg {
-        match c {
-            ClockToml::Auto => ClockArg::Auto,
-            ClockToml::Lockstep => ClockArg::Lockstep,
-            ClockToml::Free => ClockArg::Free,
-        }
-    }
-}
-
-/// Settings every service may have (`[defaults]` and each `[services.X]`).
-#[derive(Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct PlacementToml {
-    restart: Option<RestartToml>,
-    affinity: Option<Vec<i64>>,
-    scheduling: Option<SchedulingToml>,
-}
-
-#[derive(Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct ServiceToml {
-    driver: Option<String>,
-    restart: Option<RestartToml>,
-    affinity: Option<Vec<i64>>,
-    scheduling: Option<SchedulingToml>,
-}
-
-#[derive(Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct ServicesToml {
-    camera: Option<ServiceToml>,
-    #[serde(rename = "feature-extraction", alias = "features")]
-    feature_extraction: Option<ServiceToml>,
-    #[serde(rename = "aspect-inference", alias = "aspects")]
-    aspect_inference: Option<ServiceToml>,
-    learner: Option<ServiceToml>,
-    actuator: Option<ServiceToml>,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-enum RestartPolicyToml {
-    Never,
-    OnFailure,
-}
-
-#[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RestartToml {
-    policy: RestartPolicyToml,
-    initial_backoff_ms: Option<u64>,
-    max_backoff_ms: Option<u64>,
-    max_restarts: Option<u32>,
-}
-
-#[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct SchedulingToml {
-    policy: SchedPolicy,
-    priority: i64,
-    #[serde(default)]
-    required: bool,
-}
-
-#[derive(Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct HealthToml {
-    deadline_ms: Option<u64>,
-    #[serde(default)]
-    deadlines: DeadlinesToml,
-}
-
-#[derive(Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct DeadlinesToml {
-    actuator_state: Option<u64>,
-    frame: Option<u64>,
-    features: Option<u64>,
-    belief: Option<u64>,
-    command: Option<u64>,
-}
-
-// ---------------------------------------------------------------------------------------------
-// The validated launch.
-
-/// What the supervisor does when a service exits with a failure (or stops producing).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Restart {
-    /// Leave it stopped (a stall is reported only).
-    Never,
-    /// Restart it after a backoff.
-    OnFailure(Backoff),
-}
-
-/// Delays between restarts: `initial`, doubling per consecutive failure up to `max`; the run is
-/// abandoned after `max_restarts` restarts of one service.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Backoff {
-    pub initial: Duration,
-    pub max: Duration,
-    pub max_restarts: u32,
-}
-
-impl Backoff {
-    /// The delay before restart number `consecutive` (1 for the first after a healthy run).
-    pub fn delay(&self, consecutive: u32) -> Duration {
-        let doublings = consecutive.saturating_sub(1).min(31);
-        self.initial
-            .checked_mul(1u32 << doublings)
-            .unwrap_or(self.max)
-            .min(self.max)
-    }
-}
-
-/// A real-time scheduling policy.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum SchedPolicy {
-    /// `SCHED_FIFO`.
-    Fifo,
-    /// `SCHED_RR`.
-    Rr,
-}
-
-impl SchedPolicy {
-    /// The name in launch files, systemd units and `--sched`.
-    pub fn name(self) -> &'static str {
-        match self {
-            SchedPolicy::Fifo => "fifo",
-            SchedPolicy::Rr => "rr",
-        }
-    }
-}
-
-/// Real-time scheduling of a service.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Scheduling {
-    pub policy: SchedPolicy,
-    /// 1 (lowest) to 99.
-    pub priority: u8,
-    /// Whether the service refuses to run without it (else it warns and runs unprioritised).
-    pub required: bool,
-}
-
-impl Scheduling {
-    /// The `--sched` form: `fifo:20`, `rr:5:required`.
-    pub fn arg(&self) -> String {
-        let required = if self.required { ":required" } else { "" };
-        format!("{}:{}{required}", self.policy.name(), self.priority)
-    }
-
-    /// Parses the `--sched` form.
-    pub fn parse_arg(arg: &str) -> Result<Scheduling, String> {
-        let expected = "POLICY:PRIORITY[:required] with POLICY fifo or rr and PRIORITY 1-99";
-        let bad = || format!("--sched {arg}: expected {expected}");
-        let mut parts = arg.split(':');
-        let policy = match parts.next() {
-            Some("fifo") => SchedPolicy::Fifo,
-            Some("rr") => SchedPolicy::Rr,
-            _ => return Err(bad()),
-        };
-        let priority = parts
-            .next()
-            .and_then(|p| p.parse::<u8>().ok())
-            .filter(|p| (1..=99).contains(p))
-            .ok_or_else(bad)?;
-        let required = match parts.next() {
-            None => false,
-            Some("required") => true,
-            Some(_) => return Err(bad()),
-        };
-        if parts.next().is_some() {
-            return Err(bad());
-        }
-        Ok(Scheduling {
-            policy,
-            priority,
-            required,
-        })
-    }
-}
-
-/// A set of CPU cores (sorted, unique, each at most [`MAX_CPU`]).
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct CpuSet(Vec<usize>);
-
-impl CpuSet {
-    /// The cores, ascending.
-    pub fn cores(&self) -> &[usize] {
-        &self.0
-    }
-
-    /// The `--cpus` form: `0,1`.
-    pub fn arg(&self) -> String {
-        let cores: Vec<String> = self.0.iter().map(|c| c.to_string()).collect();
-        cores.join(",")
-    }
-
-    /// Parses the `--cpus` form.
-    pub fn parse_arg(arg: &str) -> Result<CpuSet, String> {
-        let values: Result<Vec<i64>, _> = arg.split(',').map(|c| c.trim().parse()).collect();
-        let values = values.map_err(|_| {
-            format!("--cpus {arg}: expected a comma-separated list of core numbers")
-        })?;
-        CpuSet::from_values(&values).map_err(|e| format!("--cpus {arg}: expected {e}"))
-    }
-
-    fn from_values(values: &[i64]) -> Result<CpuSet, String> {
-        let expected = format!("a non-empty list of distinct core numbers 0-{MAX_CPU}");
-        if values.is_empty() {
-            return Err(expected);
-        }
-        let mut cores = Vec::with_capacity(values.len());
-        for &v in values {
-            match usize::try_from(v) {
-                Ok(c) if c <= MAX_CPU && !cores.contains(&c) => cores.push(c),
-                _ => return Err(expected),
-            }
-        }
-        cores.sort_unstable();
-        Ok(CpuSet(cores))
-    }
-}
-
-/// How one service is run.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct ServicePlan {
-    pub service: Service,
-    pub restart: Restart,
-    pub affinity: Option<CpuSet>,
-    pub scheduling: Option<Scheduling>,
-}
-
-/// Deadlines of the topics: a topic without a message for its deadline is a stall.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Health {
-    deadlines: [Duration; 5],
-}
-
-impl Health {
-    /// The same deadline on every topic.
-    pub fn uniform(deadline: Duration) -> Health {
-        Health {
-            deadlines: [deadline; 5],
-        }
-    }
-
-    /// The deadline of `topic`.
-    pub fn deadline(&self, topic: Topic) -> Duration {
-        self.deadlines[topic_index(topic)]
-    }
-}
-
-/// A validated launch: the run's parameters and how each of its five services is run.
-#[derive(Clone, Debug)]
-pub struct Launch {
-    /// Where it came from (the file, or `imsl run`), for messages.
-    pub origin: String,
-    /// The run name the file gives, if any.
-    pub name: Option<String>,
-    /// The world as named (built-in name or resolved file path) and its TOML text.
-    pub world: String,
-    pub world_toml: String,
-    pub strategy: String,
-    pub seed: u64,
-    pub learner: LearnerParams,
-    /// Aspect-inference parameters (`confirm_views` comes from the file or `imsl run`).
-    pub aspects: AspectParams,
-    /// Drivers (validated; replay paths resolved).
-    pub camera: String,
-    pub actuator: String,
-    /// Output folder (resolved).
-    pub out: PathBuf,
-    /// Indexed like [`Service::ALL`].
-    pub services: [ServicePlan; 5],
-    pub health: Health,
-    /// Lockstep, or free-running (`imsl run --clock/--fps`, a launch file's `run.clock` and
-    /// `run.fps`; default `auto` at [`FILE_FPS`]).
-    pub clock: ClockSpec,
-    /// `imsl run --record FILE.mcap`: where the supervisor records every topic, if anywhere.
-    pub record: Option<PathBuf>,
-}
-
-/// The frame rate of a free-running camera started from a launch file without `run.fps`.
-pub const FILE_FPS: f64 = 30.0;
-
-/// The clock `auto` picks for camera driver `camera` in the process set.
-fn auto_clock(camera: &str, fps: f64, arg: ClockArg) -> ClockSpec {
-    match imsl_common::driver::DriverSpec::parse(camera) {
-        Ok(spec) => ClockSpec::from_args(arg, fps, &spec, crate::cli::Mode::Processes),
-        Err(_) => ClockSpec::Lockstep,
-    }
-}
-
-/// The position of `service` in [`Service::ALL`].
-pub fn service_index(service: Service) -> usize {
-    Service::ALL
-        .iter()
-        .position(|&s| s == service)
-        .unwrap_or_default()
-}
-
-/// The position of `topic` in [`Topic::ALL`].
-pub fn topic_index(topic: Topic) -> usize {
-    Topic::ALL
-        .iter()
-        .position(|&t| t == topic)
-        .unwrap_or_default()
-}
-
-/// The parameters `imsl run` uses when given none (its clap defaults, so both agree).
-pub fn default_run_args() -> RunArgs {
-    use clap::Parser;
-    match crate::cli::Cli::try_parse_from(["imsl", "run"]).map(|c| c.command) {
-        Ok(Command::Run(args)) => args,
-        _ => unreachable!("`imsl run` parses without arguments"),
-    }
-}
-
 impl Launch {
     /// Reads and validates a launch file.
     pub fn load(path: &Path) -> Result<Launch, LaunchError> {
@@ -463,165 +86,6 @@ impl Launch {
                 message: e.message,
             })?;
         Validator { origin, base }.launch(file)
-    }
-
-    /// The launch of `imsl run ARGS` (processes mode): its parameters, on-failure restarts with
-    /// [`DEFAULT_BACKOFF`], no pinning, default scheduling and [`DEFAULT_DEADLINE`].
-    pub fn from_run_args(args: &RunArgs) -> anyhow::Result<Launch> {
-        let spec = RunSpec::from_args(
-            &args.common,
-            args.run.clone().unwrap_or_default(),
-            &args.strategy,
-            args.seed,
-            crate::cli::Mode::Processes,
-            &args.camera,
-            &args.actuator,
-        )?;
-        Ok(Launch {
-            origin: "imsl run".into(),
-            name: args.run.clone(),
-            world: spec.world,
-            world_toml: spec.world_toml,
-            strategy: spec.strategy,
-            seed: spec.seed,
-            learner: spec.learner,
-            aspects: spec.aspects,
-            camera: spec.camera,
-            actuator: spec.actuator,
-            out: args.out.clone(),
-            services: Service::ALL.map(|service| ServicePlan {
-                service,
-                restart: Restart::OnFailure(DEFAULT_BACKOFF),
-                affinity: None,
-                scheduling: None,
-            }),
-            health: Health::uniform(DEFAULT_DEADLINE),
-            clock: auto_clock(&args.camera, args.fps, args.clock),
-            record: args.record.clone(),
-        })
-    }
-
-    /// How `service` is run.
-    pub fn plan(&self, service: Service) -> &ServicePlan {
-        &self.services[service_index(service)]
-    }
-
-    /// The run name: `chosen` (a command-line override) or the file's; `None` if neither.
-    pub fn run_name(&self, chosen: Option<&str>) -> Option<String> {
-        chosen.map(str::to_string).or_else(|| self.name.clone())
-    }
-
-    /// The run folder of a run launched from this file (`<out>/.imsl`).
-    pub fn run_dir(&self) -> PathBuf {
-        self.out.join(".imsl")
-    }
-
-    /// The validated run named `name` (processes mode).
-    pub fn run(&self, name: &str) -> anyhow::Result<Run> {
-        validate_run_name(name)?;
-        RunSpec {
-            run: name.to_string(),
-            world: self.world.clone(),
-            world_toml: self.world_toml.clone(),
-            strategy: self.strategy.clone(),
-            seed: self.seed,
-            mode: crate::cli::Mode::Processes,
-            learner: self.learner,
-            features: FeatureParams::default(),
-            aspects: self.aspects.clone(),
-            camera: self.camera.clone(),
-            actuator: self.actuator.clone(),
-            clock: self.clock,
-        }
-        .validate()
-        .map(|mut run| {
-            run.record = self.record.clone();
-            run
-        })
-    }
-}
-
-/// What `imsl node` runs: the validated run, its run folder, where the learner writes the run's
-/// outputs (if it does), and the placement of the service.
-pub struct NodeSetup {
-    pub run: Run,
-    pub dir: PathBuf,
-    /// `--out`, else the launch file's `run.out`; `None` for a supervised service.
-    pub out: Option<PathBuf>,
-    pub affinity: Option<CpuSet>,
-    pub scheduling: Option<Scheduling>,
-}
-
-impl NodeSetup {
-    /// From `imsl node` arguments: with `--launch FILE` the run comes from the launch file
-    /// (named by `--run` or the file) and the folder defaults to the file's `<out>/.imsl`;
-    /// without, from `--dir DIR/run.json` (whose name `--run` must match if given).
-    pub fn resolve(args: &crate::cli::NodeArgs) -> anyhow::Result<NodeSetup> {
-        use anyhow::{Context, bail};
-        let (run, dir, out, mut affinity, mut scheduling) = match &args.launch {
-            Some(file) => {
-                let launch = Launch::load(file)?;
-                let Some(name) = launch.run_name(args.run.as_deref()) else {
-                    bail!(
-                        "{}: the run needs a name: give --run NAME or set run.name in the file",
-                        file.display()
-                    );
-                };
-                let run = launch.run(&name)?;
-                let dir = args.dir.clone().unwrap_or_else(|| launch.run_dir());
-                std::fs::create_dir_all(&dir)
-                    .with_context(|| format!("creating the run folder {}", dir.display()))?;
-                let plan = launch.plan(args.service);
-                let out = args.out.clone().unwrap_or_else(|| launch.out.clone());
-                (run, dir, Some(out), plan.affinity.clone(), plan.scheduling)
-            }
-            None => {
-                let Some(dir) = args.dir.clone() else {
-                    bail!("give --dir RUN_DIR or --launch FILE");
-                };
-                let run = crate::node::entry::load_run(&dir)?;
-                if let Some(name) = &args.run
-                    && *name != run.spec.run
-                {
-                    bail!(
-                        "--run {name}: the run folder {} belongs to run {}",
-                        dir.display(),
-                        run.spec.run
-                    );
-                }
-                (run, dir, args.out.clone(), None, None)
-            }
-        };
-        if let Some(cpus) = &args.cpus {
-            affinity = Some(CpuSet::parse_arg(cpus).map_err(anyhow::Error::msg)?);
-        }
-        if let Some(sched) = &args.sched {
-            scheduling = Some(Scheduling::parse_arg(sched).map_err(anyhow::Error::msg)?);
-        }
-        Ok(NodeSetup {
-            run,
-            dir,
-            out,
-            affinity,
-            scheduling,
-        })
-    }
-
-    /// Applies the affinity and scheduling to this process; a warning goes to `log`. `Err`: the
-    /// service must not run (a required priority is not permitted, or no core is usable).
-    pub fn apply_placement(
-        &self,
-        log: &mut dyn FnMut(&str),
-    ) -> Result<(), crate::node::placement::PlacementError> {
-        if let Some(cpus) = &self.affinity {
-            crate::node::placement::apply_affinity(cpus)?;
-        }
-        if let Some(s) = &self.scheduling
-            && let Some(warning) = crate::node::placement::apply_scheduling(s)?
-        {
-            log(&warning);
-        }
-        Ok(())
     }
 }
 
@@ -659,7 +123,7 @@ impl Validator<'_> {
     }
 
     fn launch(&self, file: LaunchToml) -> R<Launch> {
-        let defaults = default_run_args();
+        let defaults = LoopArgs::default();
         let run = file.run;
         let name = match run.name {
             Some(n) => {
@@ -675,10 +139,10 @@ impl Validator<'_> {
             None => None,
         };
         let (world, world_toml) = self.world(run.world.as_deref().unwrap_or("room"))?;
-        let strategy = run.strategy.unwrap_or(defaults.strategy);
+        let strategy = run.strategy.unwrap_or_else(|| DEFAULT_STRATEGY.to_string());
         imsl_common::strategy::by_name(&strategy)
             .map_err(|_| self.invalid("run.strategy", &strategy, "im, random or greedy"))?;
-        let reading_text = run.reading.unwrap_or(defaults.common.reading);
+        let reading_text = run.reading.unwrap_or(defaults.reading);
         let reading: Reading = reading_text.parse().map_err(|_| {
             self.invalid(
                 "run.reading",
@@ -686,24 +150,22 @@ impl Validator<'_> {
                 "belief-weighted, visited or literal",
             )
         })?;
-        let max_actions = run.max_actions.unwrap_or(defaults.common.max_actions);
+        let max_actions = run.max_actions.unwrap_or(defaults.max_actions);
         if max_actions == 0 {
             return Err(self.invalid("run.max_actions", 0, "at least 1"));
         }
         let learner = LearnerParams {
-            window: self.positive("run.window", run.window.unwrap_or(defaults.common.window))?,
+            window: self.positive("run.window", run.window.unwrap_or(defaults.window))?,
             initial_reward: self.positive(
                 "run.initial_reward",
-                run.initial_reward.unwrap_or(defaults.common.initial_reward),
+                run.initial_reward.unwrap_or(defaults.initial_reward),
             )?,
             reading,
-            threshold: self.positive(
-                "run.threshold",
-                run.threshold.unwrap_or(defaults.common.threshold),
-            )?,
+            threshold: self
+                .positive("run.threshold", run.threshold.unwrap_or(defaults.threshold))?,
             max_actions: Some(max_actions),
         };
-        let confirm_views = run.confirm_views.unwrap_or(defaults.common.confirm_views);
+        let confirm_views = run.confirm_views.unwrap_or(defaults.confirm_views);
         if !(1..=1000).contains(&confirm_views) {
             return Err(self.invalid("run.confirm_views", confirm_views, "1 to 1000"));
         }
@@ -711,7 +173,7 @@ impl Validator<'_> {
             confirm_views,
             ..AspectParams::default()
         };
-        let out = self.resolve(&run.out.unwrap_or(defaults.out));
+        let out = self.resolve(&run.out.unwrap_or_else(|| PathBuf::from(DEFAULT_OUT)));
 
         let default_placement = self.placement(
             "defaults",
@@ -764,29 +226,27 @@ impl Validator<'_> {
         let health = self.health(file.health)?;
         let fps = match run.fps {
             None => FILE_FPS,
-            Some(fps) if fps.is_finite() && fps > 0.0 && fps <= crate::node::freerun::MAX_FPS => {
-                fps
-            }
+            Some(fps) if fps.is_finite() && fps > 0.0 && fps <= crate::run::clock::MAX_FPS => fps,
             Some(fps) => {
                 return Err(self.invalid(
                     "run.fps",
                     fps,
                     &format!(
                         "a frame rate in (0, {}] frames per second",
-                        crate::node::freerun::MAX_FPS
+                        crate::run::clock::MAX_FPS
                     ),
                 ));
             }
         };
         let clock_arg = run.clock.map_or(ClockArg::Auto, ClockArg::from);
-        let clock = auto_clock(&camera, fps, clock_arg);
+        let clock = for_camera(clock_arg, fps, &camera, Mode::Processes);
         Ok(Launch {
             origin: self.origin.to_string(),
             name,
             world,
             world_toml,
             strategy,
-            seed: run.seed.unwrap_or(defaults.seed),
+            seed: run.seed.unwrap_or(DEFAULT_SEED),
             learner,
             aspects,
             camera,
@@ -983,13 +443,15 @@ impl Validator<'_> {
                 deadlines[i] = deadline(&format!("health.deadlines.{}", topic.name()), ms)?;
             }
         }
-        Ok(Health { deadlines })
+        Ok(Health::per_topic(deadlines))
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::run::clock::ClockSpec;
+    use crate::run::launch::plan::SchedPolicy;
 
     fn parse(text: &str) -> R<Launch> {
         Launch::parse(text, "test.toml", Path::new("/base"))
@@ -1005,12 +467,12 @@ mod tests {
     #[test]
     fn an_empty_file_is_the_default_run() {
         let l = parse("").unwrap();
-        let d = default_run_args();
+        let d = LoopArgs::default();
         assert_eq!(l.world, "room");
-        assert_eq!(l.strategy, d.strategy);
-        assert_eq!(l.learner.threshold, d.common.threshold);
-        assert_eq!(l.learner.max_actions, Some(d.common.max_actions));
-        assert_eq!(l.out, Path::new("/base").join(d.out));
+        assert_eq!(l.strategy, DEFAULT_STRATEGY);
+        assert_eq!(l.learner.threshold, d.threshold);
+        assert_eq!(l.learner.max_actions, Some(d.max_actions));
+        assert_eq!(l.out, Path::new("/base").join(DEFAULT_OUT));
         assert_eq!(l.camera, "sim");
         for plan in &l.services {
             assert_eq!(plan.restart, Restart::OnFailure(DEFAULT_BACKOFF));
@@ -1190,7 +652,7 @@ mod tests {
         let run = l.run("clock-test").unwrap();
         assert_eq!(
             run.pacing,
-            crate::node::freerun::Pacing::Free {
+            crate::run::clock::Pacing::Free {
                 period_ns: 50_000_000
             }
         );

@@ -1,0 +1,178 @@
+//! `imsl run` and `imsl launch`: a run in process (`--mode inproc`) or as a supervised process
+//! set, its progress line, and the summary printed at the end.
+
+use crate::cli::{LaunchArgs, RunArgs};
+use crate::report::finish::write_outputs;
+use crate::report::monitor::Progress;
+use crate::report::outputs::Summary;
+use crate::run::clock::for_camera;
+use crate::run::config::RunSpec;
+use crate::run::inproc::run_inproc;
+use crate::run::launch::plan::Launch;
+use crate::run::mode::Mode;
+use anyhow::Result;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use std::process::ExitCode;
+use std::time::Instant;
+
+/// A unique run name: the process id and a counter, so parallel runs never share services.
+pub fn unique_run_name() -> String {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static N: AtomicU64 = AtomicU64::new(0);
+    format!(
+        "r{}-{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+/// A progress line on stderr: cycle, aspects, M1 and the cycle rate.
+pub struct ProgressLine {
+    bar: Option<ProgressBar>,
+    start: Instant,
+}
+
+impl ProgressLine {
+    pub fn new(quiet: bool) -> Self {
+        let bar = (!quiet).then(|| {
+            let bar = ProgressBar::with_draw_target(None, ProgressDrawTarget::stderr_with_hz(10));
+            bar.set_style(ProgressStyle::with_template("{spinner} {msg}").expect("valid template"));
+            bar
+        });
+        ProgressLine {
+            bar,
+            start: Instant::now(),
+        }
+    }
+
+    pub fn update(&self, p: &Progress) {
+        if let Some(bar) = &self.bar {
+            let secs = self.start.elapsed().as_secs_f64().max(1e-9);
+            bar.set_message(format!(
+                "actions {:>6}  aspects {:>3}  M1 {:.5}  {:.0} cycles/s",
+                p.actions,
+                p.aspects,
+                p.m1,
+                p.actions as f64 / secs
+            ));
+            bar.tick();
+        }
+    }
+
+    /// Prints a log line above the progress line.
+    pub fn log(&self, message: &str) {
+        match &self.bar {
+            Some(bar) => bar.suspend(|| eprintln!("imsl: {message}")),
+            None => eprintln!("imsl: {message}"),
+        }
+    }
+
+    pub fn finish(&self) {
+        if let Some(bar) = &self.bar {
+            bar.finish();
+        }
+    }
+}
+
+pub fn run(args: &RunArgs) -> Result<ExitCode> {
+    let name = args.run.clone().unwrap_or_else(unique_run_name);
+    let mut spec = RunSpec::from_args(
+        &args.common,
+        name.clone(),
+        &args.strategy,
+        args.seed,
+        args.mode,
+        &args.camera,
+        &args.actuator,
+    )?;
+    spec.clock = for_camera(args.clock, args.fps, &args.camera, args.mode);
+    if args.mode == Mode::Processes {
+        let launch = Launch::for_run(
+            spec,
+            args.run.clone(),
+            args.out.clone(),
+            args.record.clone(),
+        );
+        return supervise(&launch, &name, args.quiet);
+    }
+    let mut run = spec.validate()?;
+    run.record = args.record.clone();
+    let line = ProgressLine::new(args.quiet);
+    let result = run_inproc(&run, &mut |p| line.update(p))?;
+    line.finish();
+    let summary = write_outputs(
+        &args.out,
+        &run,
+        &result.monitor,
+        &result.learner,
+        &result.bank,
+        0,
+    )?;
+    print_summary(&summary, &args.out);
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_summary(summary: &Summary, out: &std::path::Path) {
+    println!(
+        "{} on {}: {} actions, {} aspects, M1 {:.6}, {} (outputs in {})",
+        summary.strategy,
+        summary.world,
+        summary.actions,
+        summary.aspects,
+        summary.m1,
+        if summary.habituated {
+            "habituated"
+        } else {
+            "not habituated"
+        },
+        out.display()
+    );
+}
+
+/// `imsl launch FILE`.
+pub fn launch(args: &LaunchArgs) -> Result<ExitCode> {
+    let mut launch = Launch::load(&args.file)?;
+    if let Some(out) = &args.out {
+        launch.out = out.clone();
+    }
+    let name = launch
+        .run_name(args.run.as_deref())
+        .unwrap_or_else(unique_run_name);
+    supervise(&launch, &name, args.quiet)
+}
+
+/// Runs `launch` as run `name` under the supervisor and writes its outputs.
+fn supervise(launch: &Launch, name: &str, quiet: bool) -> Result<ExitCode> {
+    let run = launch.run(name)?;
+    let line = ProgressLine::new(quiet);
+    let dir = launch.run_dir();
+    let supervised = crate::supervise::supervisor::run_processes(
+        &run,
+        launch,
+        &dir,
+        &mut |p| line.update(p),
+        &mut |m| line.log(m),
+    )?;
+    line.finish();
+    if supervised.interrupted {
+        eprintln!("imsl: interrupted; writing the outputs so far");
+    }
+    if let Some(why) = &supervised.stopped {
+        eprintln!("imsl: stopped: {why}; writing the outputs so far");
+    }
+    let r = &supervised.result;
+    let summary = write_outputs(
+        &launch.out,
+        &run,
+        &r.monitor,
+        &r.learner,
+        &r.bank,
+        supervised.restarts,
+    )?;
+    print_summary(&summary, &launch.out);
+    Ok(if supervised.stopped.is_some() {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    })
+}

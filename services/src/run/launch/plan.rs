@@ -1,0 +1,318 @@
+//! The validated launch: a run's parameters and, for each of its five services, how it is run
+//! (restart policy with backoff, CPU affinity, real-time scheduling), plus the topics'
+//! deadlines. A launch file becomes one in [`super::validate`]; `imsl run` builds one with
+//! [`Launch::for_run`].
+
+use crate::run::clock::ClockSpec;
+use crate::run::config::{Run, RunSpec};
+use crate::run::mode::Mode;
+use crate::run::service::{Service, service_index};
+use imsl_common::learner::LearnerParams;
+use imsl_common::msg::Topic;
+use imsl_common::perception::aspects::AspectParams;
+use imsl_common::perception::features::FeatureParams;
+use imsl_transport::validate_run_name;
+use serde::Deserialize;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// Highest CPU index an affinity list may name (the size of the kernel's default `cpu_set_t`).
+pub const MAX_CPU: usize = 1023;
+/// Restart policy of `imsl run`: on failure, 100 ms doubling up to 5 s, 20 restarts.
+pub const DEFAULT_BACKOFF: Backoff = Backoff {
+    initial: Duration::from_millis(100),
+    max: Duration::from_secs(5),
+    max_restarts: 20,
+};
+/// Deadline of every topic unless the launch file sets one: a cycle taking longer than this
+/// counts as a stall.
+pub const DEFAULT_DEADLINE: Duration = Duration::from_secs(10);
+
+/// What the supervisor does when a service exits with a failure (or stops producing).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Restart {
+    /// Leave it stopped (a stall is reported only).
+    Never,
+    /// Restart it after a backoff.
+    OnFailure(Backoff),
+}
+
+/// Delays between restarts: `initial`, doubling per consecutive failure up to `max`; the run is
+/// abandoned after `max_restarts` restarts of one service.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Backoff {
+    pub initial: Duration,
+    pub max: Duration,
+    pub max_restarts: u32,
+}
+
+impl Backoff {
+    /// The delay before restart number `consecutive` (1 for the first after a healthy run).
+    pub fn delay(&self, consecutive: u32) -> Duration {
+        let doublings = consecutive.saturating_sub(1).min(31);
+        self.initial
+            .checked_mul(1u32 << doublings)
+            .unwrap_or(self.max)
+            .min(self.max)
+    }
+}
+
+/// A real-time scheduling policy.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SchedPolicy {
+    /// `SCHED_FIFO`.
+    Fifo,
+    /// `SCHED_RR`.
+    Rr,
+}
+
+impl SchedPolicy {
+    /// The name in launch files, systemd units and `--sched`.
+    pub fn name(self) -> &'static str {
+        match self {
+            SchedPolicy::Fifo => "fifo",
+            SchedPolicy::Rr => "rr",
+        }
+    }
+}
+
+/// Real-time scheduling of a service.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Scheduling {
+    pub policy: SchedPolicy,
+    /// 1 (lowest) to 99.
+    pub priority: u8,
+    /// Whether the service refuses to run without it (else it warns and runs unprioritised).
+    pub required: bool,
+}
+
+impl Scheduling {
+    /// The `--sched` form: `fifo:20`, `rr:5:required`.
+    pub fn arg(&self) -> String {
+        let required = if self.required { ":required" } else { "" };
+        format!("{}:{}{required}", self.policy.name(), self.priority)
+    }
+
+    /// Parses the `--sched` form.
+    pub fn parse_arg(arg: &str) -> Result<Scheduling, String> {
+        let expected = "POLICY:PRIORITY[:required] with POLICY fifo or rr and PRIORITY 1-99";
+        let bad = || format!("--sched {arg}: expected {expected}");
+        let mut parts = arg.split(':');
+        let policy = match parts.next() {
+            Some("fifo") => SchedPolicy::Fifo,
+            Some("rr") => SchedPolicy::Rr,
+            _ => return Err(bad()),
+        };
+        let priority = parts
+            .next()
+            .and_then(|p| p.parse::<u8>().ok())
+            .filter(|p| (1..=99).contains(p))
+            .ok_or_else(bad)?;
+        let required = match parts.next() {
+            None => false,
+            Some("required") => true,
+            Some(_) => return Err(bad()),
+        };
+        if parts.next().is_some() {
+            return Err(bad());
+        }
+        Ok(Scheduling {
+            policy,
+            priority,
+            required,
+        })
+    }
+}
+
+/// A set of CPU cores (sorted, unique, each at most [`MAX_CPU`]).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct CpuSet(Vec<usize>);
+
+impl CpuSet {
+    /// The cores, ascending.
+    pub fn cores(&self) -> &[usize] {
+        &self.0
+    }
+
+    /// The `--cpus` form: `0,1`.
+    pub fn arg(&self) -> String {
+        let cores: Vec<String> = self.0.iter().map(|c| c.to_string()).collect();
+        cores.join(",")
+    }
+
+    /// Parses the `--cpus` form.
+    pub fn parse_arg(arg: &str) -> Result<CpuSet, String> {
+        let values: Result<Vec<i64>, _> = arg.split(',').map(|c| c.trim().parse()).collect();
+        let values = values.map_err(|_| {
+            format!("--cpus {arg}: expected a comma-separated list of core numbers")
+        })?;
+        CpuSet::from_values(&values).map_err(|e| format!("--cpus {arg}: expected {e}"))
+    }
+
+    /// A set from a launch file's list; `Err` holds what was expected.
+    pub fn from_values(values: &[i64]) -> Result<CpuSet, String> {
+        let expected = format!("a non-empty list of distinct core numbers 0-{MAX_CPU}");
+        if values.is_empty() {
+            return Err(expected);
+        }
+        let mut cores = Vec::with_capacity(values.len());
+        for &v in values {
+            match usize::try_from(v) {
+                Ok(c) if c <= MAX_CPU && !cores.contains(&c) => cores.push(c),
+                _ => return Err(expected),
+            }
+        }
+        cores.sort_unstable();
+        Ok(CpuSet(cores))
+    }
+}
+
+/// How one service is run.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ServicePlan {
+    pub service: Service,
+    pub restart: Restart,
+    pub affinity: Option<CpuSet>,
+    pub scheduling: Option<Scheduling>,
+}
+
+/// Deadlines of the topics: a topic without a message for its deadline is a stall.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Health {
+    deadlines: [Duration; 5],
+}
+
+impl Health {
+    /// The same deadline on every topic.
+    pub fn uniform(deadline: Duration) -> Health {
+        Health {
+            deadlines: [deadline; 5],
+        }
+    }
+
+    /// A deadline per topic, indexed like [`Topic::ALL`].
+    pub fn per_topic(deadlines: [Duration; 5]) -> Health {
+        Health { deadlines }
+    }
+
+    /// The deadline of `topic`.
+    pub fn deadline(&self, topic: Topic) -> Duration {
+        self.deadlines[topic_index(topic)]
+    }
+}
+
+/// A validated launch: the run's parameters and how each of its five services is run.
+#[derive(Clone, Debug)]
+pub struct Launch {
+    /// Where it came from (the file, or `imsl run`), for messages.
+    pub origin: String,
+    /// The run name the file gives, if any.
+    pub name: Option<String>,
+    /// The world as named (built-in name or resolved file path) and its TOML text.
+    pub world: String,
+    pub world_toml: String,
+    pub strategy: String,
+    pub seed: u64,
+    pub learner: LearnerParams,
+    /// Aspect-inference parameters (`confirm_views` comes from the file or `imsl run`).
+    pub aspects: AspectParams,
+    /// Drivers (validated; replay paths resolved).
+    pub camera: String,
+    pub actuator: String,
+    /// Output folder (resolved).
+    pub out: PathBuf,
+    /// Indexed like [`Service::ALL`].
+    pub services: [ServicePlan; 5],
+    pub health: Health,
+    /// Lockstep, or free-running (`imsl run --clock/--fps`, a launch file's `run.clock` and
+    /// `run.fps`; default `auto` at [`FILE_FPS`]).
+    pub clock: ClockSpec,
+    /// `imsl run --record FILE.mcap`: where the supervisor records every topic, if anywhere.
+    pub record: Option<PathBuf>,
+}
+
+/// The frame rate of a free-running camera started from a launch file without `run.fps`.
+pub const FILE_FPS: f64 = 30.0;
+
+/// The position of `topic` in [`Topic::ALL`].
+pub fn topic_index(topic: Topic) -> usize {
+    Topic::ALL
+        .iter()
+        .position(|&t| t == topic)
+        .unwrap_or_default()
+}
+
+impl Launch {
+    /// The launch of a run given on the command line (`imsl run`, processes mode): `spec`'s
+    /// parameters and clock, on-failure restarts with [`DEFAULT_BACKOFF`], no pinning, default
+    /// scheduling and [`DEFAULT_DEADLINE`].
+    pub fn for_run(
+        spec: RunSpec,
+        name: Option<String>,
+        out: PathBuf,
+        record: Option<PathBuf>,
+    ) -> Launch {
+        Launch {
+            origin: "imsl run".into(),
+            name,
+            world: spec.world,
+            world_toml: spec.world_toml,
+            strategy: spec.strategy,
+            seed: spec.seed,
+            learner: spec.learner,
+            aspects: spec.aspects,
+            camera: spec.camera,
+            actuator: spec.actuator,
+            out,
+            services: Service::ALL.map(|service| ServicePlan {
+                service,
+                restart: Restart::OnFailure(DEFAULT_BACKOFF),
+                affinity: None,
+                scheduling: None,
+            }),
+            health: Health::uniform(DEFAULT_DEADLINE),
+            clock: spec.clock,
+            record,
+        }
+    }
+
+    /// How `service` is run.
+    pub fn plan(&self, service: Service) -> &ServicePlan {
+        &self.services[service_index(service)]
+    }
+
+    /// The run name: `chosen` (a command-line override) or the file's; `None` if neither.
+    pub fn run_name(&self, chosen: Option<&str>) -> Option<String> {
+        chosen.map(str::to_string).or_else(|| self.name.clone())
+    }
+
+    /// The run folder of a run launched from this file (`<out>/.imsl`).
+    pub fn run_dir(&self) -> PathBuf {
+        self.out.join(".imsl")
+    }
+
+    /// The validated run named `name` (processes mode).
+    pub fn run(&self, name: &str) -> anyhow::Result<Run> {
+        validate_run_name(name)?;
+        RunSpec {
+            run: name.to_string(),
+            world: self.world.clone(),
+            world_toml: self.world_toml.clone(),
+            strategy: self.strategy.clone(),
+            seed: self.seed,
+            mode: Mode::Processes,
+            learner: self.learner,
+            features: FeatureParams::default(),
+            aspects: self.aspects.clone(),
+            camera: self.camera.clone(),
+            actuator: self.actuator.clone(),
+            clock: self.clock,
+        }
+        .validate()
+        .map(|mut run| {
+            run.record = self.record.clone();
+            run
+        })
+    }
+}
