@@ -1,8 +1,10 @@
 //! Bench of the whole chain per action, as `--mode inproc` runs it (render, features, aspects,
 //! learner, actuator, monitor), on one thread: prints actions per second and the per-stage
-//! split, for the vectorized renderer and, in the same run, for the per-pixel reference renderer
-//! it replaced (`Renderer::render_into_reference`, byte-identical frames), so the ratio is
-//! measured under the same machine load.
+//! split for each row kernel of the renderer, measured in the same run so the ratios see the
+//! same machine load: the fused AVX-512 kernel (`RowKernel::Fused`, what `render_into` uses
+//! on such a CPU), the compiler-vectorized passes it replaced (`RowKernel::Passes`), and the
+//! per-pixel reference (`RowKernel::Reference`). The frames are byte-identical, so the three
+//! runs must give the same trace bit for bit (checked).
 //!
 //! Times are thread CPU time (`CLOCK_THREAD_CPUTIME_ID`), which other processes on a shared
 //! machine disturb far less than wall time; wall time is printed too.
@@ -16,22 +18,18 @@ use imsl_common::driver::{CameraDriver, DriverFault};
 use imsl_common::msg::FrameHeader;
 use imsl_services::cli::{LoopArgs, Mode};
 use imsl_services::config::{Run, RunSpec};
+use imsl_services::experiment::same_trace;
 use imsl_services::inproc::{Stage, StageHook, actuator_driver, run_inproc_hooked};
+use imsl_services::monitor::TraceRow;
 use imsl_sim::Renderer;
+use imsl_sim::render::RowKernel;
 use std::time::Instant;
-
-/// Which renderer the camera uses.
-#[derive(Clone, Copy, PartialEq)]
-enum Render {
-    Fast,
-    Reference,
-}
 
 /// The simulated camera with a choice of renderer (the real `SimCamera` uses the fast one).
 struct BenchCamera {
     renderer: Renderer,
     seed: u64,
-    render: Render,
+    kernel: RowKernel,
 }
 
 impl CameraDriver for BenchCamera {
@@ -50,14 +48,8 @@ impl CameraDriver for BenchCamera {
         header: &mut FrameHeader,
         payload: &mut [u8],
     ) -> Result<(), DriverFault> {
-        match self.render {
-            Render::Fast => self
-                .renderer
-                .render_into(theta, self.seed, k, header, payload),
-            Render::Reference => self
-                .renderer
-                .render_into_reference(theta, self.seed, k, header, payload),
-        }
+        self.renderer
+            .render_into_with(self.kernel, theta, self.seed, k, header, payload);
         header.stamp.k = k;
         Ok(())
     }
@@ -112,6 +104,7 @@ struct Measured {
     wall: f64,
     actions: u64,
     aspects: usize,
+    trace: Vec<TraceRow>,
 }
 
 fn run_spec(world: &str, actions: u64, seed: u64) -> Result<Run> {
@@ -133,11 +126,11 @@ fn run_spec(world: &str, actions: u64, seed: u64) -> Result<Run> {
 }
 
 /// The loop of `imsl_services::inproc::run_inproc` itself, with a CPU clock as its stage hook.
-fn measure(run: &Run, render: Render) -> Result<Measured> {
+fn measure(run: &Run, kernel: RowKernel) -> Result<Measured> {
     let camera = Box::new(BenchCamera {
         renderer: Renderer::new(&run.world),
         seed: run.spec.seed,
-        render,
+        kernel,
     });
     let mut clock = CpuClock::default();
     let wall = Instant::now();
@@ -147,6 +140,7 @@ fn measure(run: &Run, render: Render) -> Result<Measured> {
         wall: wall.elapsed().as_secs_f64(),
         actions: clock.actions,
         aspects: result.bank.len(),
+        trace: result.monitor.rows().to_vec(),
     })
 }
 
@@ -193,17 +187,29 @@ fn main() -> Result<()> {
         let run = run_spec(world, actions, 0)?;
         let format = Renderer::new(&run.world).format();
         println!("{world}: {}x{} frames", format.width, format.height);
-        let fast = pool.install(|| measure(&run, Render::Fast))?;
-        let reference = pool.install(|| measure(&run, Render::Reference))?;
-        if fast.aspects != reference.aspects || fast.actions != reference.actions {
-            bail!("{world}: the two renderers led to different runs");
+        let fused = pool.install(|| measure(&run, RowKernel::Fused))?;
+        let passes = pool.install(|| measure(&run, RowKernel::Passes))?;
+        let reference = pool.install(|| measure(&run, RowKernel::Reference))?;
+        for (name, m) in [("fused", &fused), ("passes", &passes)] {
+            if !same_trace(&m.trace, &reference.trace) || m.aspects != reference.aspects {
+                bail!("{world}: the {name} and reference renderers led to different runs");
+            }
         }
-        let a = report(&format!("{world}, vectorized render"), &fast);
-        let b = report(&format!("{world}, reference render"), &reference);
+        let fused_kernel = if RowKernel::best() == RowKernel::Fused {
+            "fused render"
+        } else {
+            "fused render (no AVX-512: passes)"
+        };
+        let a = report(&format!("{world}, {fused_kernel}"), &fused);
+        let p = report(&format!("{world}, passes render"), &passes);
+        let r = report(&format!("{world}, reference render"), &reference);
         println!(
-            "{world}: render {:.1}x faster, chain {:.2}x faster than with the reference render",
-            reference.cpu[0] / fast.cpu[0],
-            a / b
+            "{world}: fused render {:.1}x faster than the reference, {:.1}x than the passes; \
+             chain {:.2}x / {:.2}x faster; identical traces",
+            reference.cpu[0] / fused.cpu[0],
+            passes.cpu[0] / fused.cpu[0],
+            a / r,
+            a / p
         );
     }
     Ok(())

@@ -65,6 +65,9 @@ pub struct FrameConditions {
     noise_key: u64,
 }
 
+#[cfg(target_arch = "x86_64")]
+mod avx512;
+
 /// When one distractor is present: cycle `k` lies in block `(k + phase) / dwell`, and the
 /// distractor is present throughout a block whose hash with `key` falls below `p_visible`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -143,6 +146,17 @@ struct FrameJob<'a> {
     platform: Option<PlatformJob>,
     brightness: f64,
     noise_key: u64,
+}
+
+impl FrameJob<'_> {
+    /// The bounding boxes of the frame's objects.
+    #[cfg(target_arch = "x86_64")]
+    fn boxes(&self) -> impl Iterator<Item = &BBox> {
+        let spheres = self.spheres.iter().map(|s| &s.bbox);
+        spheres
+            .chain(self.cube.iter().map(|c| &c.bbox))
+            .chain(self.platform.iter().map(|p| &p.bbox))
+    }
 }
 
 /// What a ray hit: the data shading needs.
@@ -293,7 +307,29 @@ impl Renderer {
         header: &mut FrameHeader,
         payload: &mut [u8],
     ) {
-        self.render_with(theta, seed, k, header, payload, Renderer::render_row);
+        self.render_with(theta, seed, k, header, payload, RowKernel::best());
+    }
+
+    /// [`Renderer::render_into`] through a chosen row kernel (the benches compare them; every
+    /// kernel gives the same bytes). [`RowKernel::Fused`] falls back to [`RowKernel::Passes`]
+    /// on a CPU without AVX-512.
+    ///
+    /// # Panics
+    /// As [`Renderer::render_into`].
+    pub fn render_into_with(
+        &self,
+        kernel: RowKernel,
+        theta: f64,
+        seed: u64,
+        k: u64,
+        header: &mut FrameHeader,
+        payload: &mut [u8],
+    ) {
+        let kernel = match kernel {
+            RowKernel::Fused if !fused_available() => RowKernel::Passes,
+            other => other,
+        };
+        self.render_with(theta, seed, k, header, payload, kernel);
     }
 
     /// [`Renderer::render_into`] through the plain per-pixel passes it was first written with
@@ -310,14 +346,7 @@ impl Renderer {
         header: &mut FrameHeader,
         payload: &mut [u8],
     ) {
-        self.render_with(
-            theta,
-            seed,
-            k,
-            header,
-            payload,
-            Renderer::render_row_reference,
-        );
+        self.render_with(theta, seed, k, header, payload, RowKernel::Reference);
     }
 
     fn render_with(
@@ -327,7 +356,7 @@ impl Renderer {
         k: u64,
         header: &mut FrameHeader,
         payload: &mut [u8],
-        row: RowFn,
+        kernel: RowKernel,
     ) {
         let format = self.format();
         header.width = format.width;
@@ -345,18 +374,28 @@ impl Renderer {
         // Bands of rows per task: every row's bytes depend only on the row, so the result does
         // not depend on how the bands are scheduled.
         let band = ROW_BAND.min(layout.height.max(1) as usize);
+        let row: RowFn = match kernel {
+            RowKernel::Reference => Renderer::render_row_reference,
+            RowKernel::Passes => Renderer::render_row,
+            #[cfg(target_arch = "x86_64")]
+            RowKernel::Fused => Renderer::render_row_fused,
+            #[cfg(not(target_arch = "x86_64"))]
+            RowKernel::Fused => Renderer::render_row,
+        };
         rgb.par_chunks_mut(3 * w * band)
             .zip(depth.par_chunks_mut(2 * w * band))
             .enumerate()
-            .for_each_init(
-                || RowScratch::new(w),
-                |scratch, (b, (rgb_band, depth_band))| {
+            .for_each(|(b, (rgb_band, depth_band))| {
+                // The working rows are per thread and reused from frame to frame; nothing in
+                // them carries over (each row overwrites what it reads).
+                SCRATCH.with_borrow_mut(|scratch| {
+                    scratch.resize(w);
                     let rows = rgb_band.chunks_mut(3 * w).zip(depth_band.chunks_mut(2 * w));
                     for (r, (rgb_row, depth_row)) in rows.enumerate() {
                         row(self, &job, b * band + r, scratch, rgb_row, depth_row);
                     }
-                },
-            );
+                })
+            });
     }
 
     fn frame_job(&self, theta: f64, seed: u64, k: u64) -> FrameJob<'_> {
@@ -469,6 +508,45 @@ impl Renderer {
         }
     }
 
+    /// The constants of row `j`: its central ray direction (`f64`) and the per-row inputs of
+    /// the row loops (`f32`).
+    fn row_setup(&self, job: &FrameJob<'_>, j: usize) -> RowSetup {
+        let world = &self.world;
+        let cam = world.camera_spec();
+        let light = world.light();
+        let room = world.room();
+        let pose = &job.pose;
+        let o = pose.origin;
+        let row_dir = pose.down * self.ray_y[j] + pose.forward;
+        let f = |v: Vec3| [v.x as f32, v.y as f32, v.z as f32];
+        RowSetup {
+            row_dir,
+            ray: RowRay {
+                rd: f(row_dir),
+                rt: f(pose.right),
+            },
+            walls: Walls {
+                to_max: f(room.max - o),
+                to_min: f(o - room.min),
+                wall: f32x3(room.wall_color),
+                floor: f32x3(room.floor_color),
+                ceiling: f32x3(room.ceiling_color),
+            },
+            lighting: Lighting {
+                to_light: f(light.position - o),
+                ambient: (light.ambient * job.brightness) as f32,
+                diffuse: (light.intensity * job.brightness) as f32,
+            },
+            sensor: Sensor {
+                rgb_std: cam.noise.rgb_std as f32,
+                depth_std: cam.noise.depth_std as f32,
+                inv_scale: (1.0 / world.depth_scale()) as f32,
+                min_range: cam.min_range as f32,
+                max_range: cam.max_range as f32,
+            },
+        }
+    }
+
     /// Renders row `j` in passes over the row, each a loop over equal-length slices without
     /// bounds checks that the compiler vectorizes (built for AVX-512 or AVX2 when the CPU has
     /// them): the walls for every pixel, then each object only over the columns its bounding
@@ -483,48 +561,22 @@ impl Renderer {
         rgb: &mut [u8],
         depth: &mut [u8],
     ) {
-        let world = &self.world;
-        let cam = world.camera_spec();
-        let light = world.light();
-        let room = world.room();
-        let pose = &job.pose;
-        let o = pose.origin;
         let w = self.ray_x.len();
-        let row_dir = pose.down * self.ray_y[j] + pose.forward;
-        let f = |v: Vec3| [v.x as f32, v.y as f32, v.z as f32];
-        let ray = RowRay {
-            rd: f(row_dir),
-            rt: f(pose.right),
-        };
-        let walls = Walls {
-            to_max: f(room.max - o),
-            to_min: f(o - room.min),
-            wall: f32x3(room.wall_color),
-            floor: f32x3(room.floor_color),
-            ceiling: f32x3(room.ceiling_color),
-        };
+        let RowSetup {
+            row_dir,
+            ray,
+            walls,
+            lighting,
+            sensor,
+        } = self.row_setup(job, j);
         background_pass(&self.ray_x32, ray, &walls, sc);
         self.objects_pass(job, j as i64, row_dir, sc);
-        let lighting = Lighting {
-            to_light: f(light.position - o),
-            ambient: (light.ambient * job.brightness) as f32,
-            diffuse: (light.intensity * job.brightness) as f32,
-        };
         shading_pass(&self.ray_x32, ray, lighting, sc);
-        let rgb_std = cam.noise.rgb_std as f32;
-        let depth_std = cam.noise.depth_std as f32;
-        if rgb_std > 0.0 || depth_std > 0.0 {
+        if sensor.noisy() {
             hash_pass(job.noise_key, ((j * w) as u64).wrapping_mul(GAMMA), sc);
         } else {
             sc.hash.fill(0);
         }
-        let sensor = Sensor {
-            rgb_std,
-            depth_std,
-            inv_scale: (1.0 / world.depth_scale()) as f32,
-            min_range: cam.min_range as f32,
-            max_range: cam.max_range as f32,
-        };
         quantize_pass(gauss_table(), sensor, sc);
         let planes = sc.qr.iter().zip(&sc.qg).zip(sc.qb.iter().zip(&sc.qdepth));
         let out = rgb.chunks_exact_mut(3).zip(depth.chunks_exact_mut(2));
@@ -534,22 +586,76 @@ impl Renderer {
         }
     }
 
+    /// Renders row `j` with the fused AVX-512 kernel: the objects' hits first (`f64` geometry,
+    /// over the columns their bounding boxes cover, into the scratch layer), then one loop of
+    /// 16 pixels at a time for walls, nearest hit, shading, noise and output. Falls back to
+    /// [`Renderer::render_row`] on a CPU without the kernel's instructions.
+    #[cfg(target_arch = "x86_64")]
+    fn render_row_fused(
+        &self,
+        job: &FrameJob<'_>,
+        j: usize,
+        sc: &mut RowScratch,
+        rgb: &mut [u8],
+        depth: &mut [u8],
+    ) {
+        if !avx512::available() {
+            return self.render_row(job, j, sc, rgb, depth);
+        }
+        let w = self.ray_x.len();
+        let setup = self.row_setup(job, j);
+        let ji = j as i64;
+        let (lo, hi) = job
+            .boxes()
+            .filter(|b| b.overlaps_row(ji))
+            .map(|b| self.columns(b))
+            .filter(|c| !c.is_empty())
+            .fold((w, 0), |(lo, hi), c| (lo.min(c.start), hi.max(c.end)));
+        let layer = (lo < hi).then(|| {
+            sc.layer.t[lo..hi].fill(f32::INFINITY);
+            self.objects_pass(job, ji, setup.row_dir, &mut sc.layer);
+            avx512::Layer {
+                hits: &sc.layer,
+                lo,
+                hi,
+            }
+        });
+        let row = avx512::RowJob {
+            xs: &self.ray_x32,
+            ray: setup.ray,
+            walls: &setup.walls,
+            light: setup.lighting,
+            sensor: setup.sensor,
+            noise: setup.sensor.noisy().then(|| {
+                job.noise_key
+                    .wrapping_add(((j * w) as u64).wrapping_mul(GAMMA))
+            }),
+            gauss: gauss_table(),
+            layer,
+        };
+        // SAFETY: the CPU has the kernel's features (checked above).
+        unsafe { avx512::render_row(&row, rgb, depth) }
+    }
+
+    /// The columns of the image a bounding box covers.
+    fn columns(&self, b: &BBox) -> std::ops::Range<usize> {
+        let w = self.ray_x.len() as i64;
+        let lo = b.i0.clamp(0, w) as usize;
+        let hi = (b.i1 + 1).clamp(0, w) as usize;
+        lo..hi.max(lo)
+    }
+
     /// Pass 2 of [`Renderer::render_row`]: each object over the columns its bounding box covers.
-    fn objects_pass(&self, job: &FrameJob<'_>, ji: i64, row_dir: Vec3, sc: &mut RowScratch) {
+    fn objects_pass(&self, job: &FrameJob<'_>, ji: i64, row_dir: Vec3, sc: &mut impl HitSink) {
         let o = job.pose.origin;
         let right = job.pose.right;
-        let w = self.ray_x.len();
-        let columns = |b: &BBox| {
-            let lo = b.i0.max(0) as usize;
-            let hi = (b.i1 + 1).clamp(0, w as i64) as usize;
-            lo..hi.max(lo)
-        };
+        let columns = |b: &BBox| self.columns(b);
         let dir = |i: usize| row_dir + right * self.ray_x[i];
         for s in job.spheres.iter().filter(|s| s.bbox.overlaps_row(ji)) {
             for i in columns(&s.bbox) {
                 let d = dir(i);
                 if let Some(t) = hit_sphere(s, d)
-                    && (t as f32) < sc.t[i]
+                    && (t as f32) < sc.nearest(i)
                 {
                     sc.put(i, t, (o + d * t - s.center) * s.inv_radius, s.color);
                 }
@@ -558,7 +664,7 @@ impl Renderer {
         if let Some(c) = job.cube.as_ref().filter(|c| c.bbox.overlaps_row(ji)) {
             for i in columns(&c.bbox) {
                 if let Some((t, surface)) = hit_cube(c, dir(i))
-                    && (t as f32) < sc.t[i]
+                    && (t as f32) < sc.nearest(i)
                 {
                     sc.put(i, t, surface.normal, surface.albedo);
                 }
@@ -567,7 +673,7 @@ impl Renderer {
         if let Some(p) = job.platform.as_ref().filter(|p| p.bbox.overlaps_row(ji)) {
             for i in columns(&p.bbox) {
                 if let Some((t, normal)) = hit_platform(p, o, dir(i))
-                    && (t as f32) < sc.t[i]
+                    && (t as f32) < sc.nearest(i)
                 {
                     sc.put(i, t, normal, p.color);
                 }
@@ -697,6 +803,22 @@ impl Renderer {
             };
             dz.copy_from_slice(&raw.to_le_bytes());
         }
+    }
+}
+
+/// The constants of one row (see [`Renderer::row_setup`]).
+struct RowSetup {
+    row_dir: Vec3,
+    ray: RowRay,
+    walls: Walls,
+    lighting: Lighting,
+    sensor: Sensor,
+}
+
+impl Sensor {
+    /// Whether the sensor adds noise (without, every noise hash is 0).
+    fn noisy(&self) -> bool {
+        self.rgb_std > 0.0 || self.depth_std > 0.0
     }
 }
 
@@ -893,6 +1015,8 @@ struct RowScratch {
     qg: Vec<u8>,
     qb: Vec<u8>,
     qdepth: Vec<u16>,
+    /// The objects' hits of the fused kernel.
+    layer: Hits,
 }
 
 impl RowScratch {
@@ -912,10 +1036,23 @@ impl RowScratch {
             qg: vec![0; w],
             qb: vec![0; w],
             qdepth: vec![0; w],
+            layer: Hits::new(w),
         }
     }
 
-    /// Records a nearer hit at column `i`.
+    /// Makes every array `w` long (a no-op when it already is).
+    fn resize(&mut self, w: usize) {
+        if self.t.len() != w {
+            *self = RowScratch::new(w);
+        }
+    }
+}
+
+impl HitSink for RowScratch {
+    fn nearest(&self, i: usize) -> f32 {
+        self.t[i]
+    }
+
     fn put(&mut self, i: usize, t: f64, normal: Vec3, albedo: [f64; 3]) {
         self.t[i] = t as f32;
         self.nx[i] = normal.x as f32;
@@ -924,6 +1061,98 @@ impl RowScratch {
         self.r[i] = albedo[0] as f32;
         self.g[i] = albedo[1] as f32;
         self.b[i] = albedo[2] as f32;
+    }
+}
+
+/// Where the objects pass records a hit: the row's nearest hits so far.
+trait HitSink {
+    /// The distance of the nearest hit at column `i` so far.
+    fn nearest(&self, i: usize) -> f32;
+    /// Records a nearer hit at column `i` (as `f32`, as the row passes keep it).
+    fn put(&mut self, i: usize, t: f64, normal: Vec3, albedo: [f64; 3]);
+}
+
+/// The objects' nearest hits along a row, for the fused kernel: distance, normal and albedo per
+/// column, `t = +inf` where no object was hit.
+struct Hits {
+    t: Vec<f32>,
+    nx: Vec<f32>,
+    ny: Vec<f32>,
+    nz: Vec<f32>,
+    r: Vec<f32>,
+    g: Vec<f32>,
+    b: Vec<f32>,
+}
+
+impl Hits {
+    fn new(w: usize) -> Hits {
+        let z = vec![0.0f32; w];
+        Hits {
+            t: z.clone(),
+            nx: z.clone(),
+            ny: z.clone(),
+            nz: z.clone(),
+            r: z.clone(),
+            g: z.clone(),
+            b: z,
+        }
+    }
+}
+
+impl HitSink for Hits {
+    fn nearest(&self, i: usize) -> f32 {
+        self.t[i]
+    }
+
+    fn put(&mut self, i: usize, t: f64, normal: Vec3, albedo: [f64; 3]) {
+        self.t[i] = t as f32;
+        self.nx[i] = normal.x as f32;
+        self.ny[i] = normal.y as f32;
+        self.nz[i] = normal.z as f32;
+        self.r[i] = albedo[0] as f32;
+        self.g[i] = albedo[1] as f32;
+        self.b[i] = albedo[2] as f32;
+    }
+}
+
+thread_local! {
+    /// Each rendering thread's working rows.
+    static SCRATCH: std::cell::RefCell<RowScratch> = std::cell::RefCell::new(RowScratch::new(0));
+}
+
+/// Which implementation of the row loop renders a frame. All give the same bytes (tested).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RowKernel {
+    /// The per-pixel loops the renderer was first written with (the tests' oracle).
+    Reference,
+    /// A loop per stage over the row (walls, objects, shading, noise hashes, quantization),
+    /// vectorized by the compiler for AVX-512 or AVX2.
+    Passes,
+    /// One AVX-512 loop doing every stage for 16 pixels in registers (the objects' hits
+    /// prepared per row); [`RowKernel::Passes`] on a CPU without AVX-512 F, BW, DQ and VL.
+    Fused,
+}
+
+impl RowKernel {
+    /// The fastest kernel this CPU runs.
+    pub fn best() -> RowKernel {
+        if fused_available() {
+            RowKernel::Fused
+        } else {
+            RowKernel::Passes
+        }
+    }
+}
+
+/// Whether this CPU runs [`RowKernel::Fused`].
+fn fused_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        avx512::available()
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
     }
 }
 
@@ -1275,17 +1504,53 @@ mod tests {
             quiet(crate::world::ROOM_TOML),
             quiet_turntable,
         ];
-        for world in &worlds {
+        // An odd size: rows that are no multiple of 16 pixels, objects at the right edge.
+        let odd = World::from_toml_str(
+            &crate::world::ROOM_TOML
+                .replacen("width = 320", "width = 333", 1)
+                .replacen("height = 240", "height = 201", 1)
+                .replacen("cx = 159.5", "cx = 171.0", 1),
+        )
+        .unwrap();
+        let worlds = worlds.iter().chain([&odd]);
+        for world in worlds {
             let r = Renderer::new(world);
             let mut fast = vec![0u8; r.layout().len()];
             let mut reference = fast.clone();
             let mut h = r.format();
             for (n, &theta) in world.actions().iter().enumerate() {
                 let (theta, k) = (theta + 0.013 * n as f64, 3 * n as u64 + 1);
-                r.render_into(theta, 11, k, &mut h, &mut fast);
                 r.render_into_reference(theta, 11, k, &mut h, &mut reference);
-                let differ = fast.iter().zip(&reference).filter(|(a, b)| a != b).count();
-                assert_eq!(differ, 0, "{} at theta {theta}", world.name());
+                for kernel in [RowKernel::Passes, RowKernel::Fused, RowKernel::best()] {
+                    fast.fill(0);
+                    r.render_into_with(kernel, theta, 11, k, &mut h, &mut fast);
+                    let differ = fast.iter().zip(&reference).filter(|(a, b)| a != b).count();
+                    assert_eq!(differ, 0, "{} at theta {theta}, {kernel:?}", world.name());
+                }
+            }
+        }
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(24))]
+
+        /// Any pose, seed and cycle: every kernel gives the reference's bytes.
+        #[test]
+        fn every_kernel_gives_the_reference_bytes_at_any_pose(
+            theta in -3.2f64..3.2,
+            seed in 0u64..1000,
+            k in 0u64..1_000_000,
+            turntable: bool,
+        ) {
+            let world = World::from_arg(if turntable { "turntable" } else { "room" }).unwrap();
+            let r = Renderer::new(&world);
+            let mut reference = vec![0u8; r.layout().len()];
+            let mut fast = reference.clone();
+            let mut h = r.format();
+            r.render_into_reference(theta, seed, k, &mut h, &mut reference);
+            for kernel in [RowKernel::Passes, RowKernel::Fused] {
+                r.render_into_with(kernel, theta, seed, k, &mut h, &mut fast);
+                proptest::prop_assert!(fast == reference, "{kernel:?}");
             }
         }
     }
