@@ -8,7 +8,8 @@
 //! Times are thread CPU time (`CLOCK_THREAD_CPUTIME_ID`) on a one-thread pool, the best of
 //! several batches (other load only ever adds time), plus the wall time of a frame on all cores.
 //!
-//! `cargo bench -p imsl-sim --bench render [-- FRAMES]` (default 60 frames per batch).
+//! `cargo bench -p imsl-sim --bench render [-- FRAMES] [WORLD ...]` (default 60 frames per
+//! batch; worlds `room`, `room, no sensor noise`, `turntable`, picked by the start of the name).
 
 use imsl_sim::render::RowKernel;
 use imsl_sim::{Renderer, World};
@@ -96,11 +97,18 @@ fn quiet(text: &str) -> World {
 }
 
 fn main() {
-    // `cargo bench` passes `--bench`; a plain number is the batch size.
-    let frames = std::env::args()
-        .skip(1)
+    // `cargo bench` passes `--bench`; a plain number is the batch size, other words pick
+    // worlds by the start of their label.
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let frames = args
+        .iter()
         .find_map(|a| a.parse::<usize>().ok())
         .unwrap_or(60);
+    let picked: Vec<&str> = args
+        .iter()
+        .filter(|a| !a.starts_with('-') && a.parse::<usize>().is_err())
+        .map(String::as_str)
+        .collect();
     let one = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()
@@ -122,7 +130,10 @@ fn main() {
         "render: CPU ms per frame on one thread (best of 5 batches of {frames}); wall ms on {} threads",
         rayon::current_num_threads()
     );
-    for (name, world) in &worlds {
+    let worlds = worlds
+        .iter()
+        .filter(|(name, _)| picked.is_empty() || picked.iter().any(|p| name.starts_with(p)));
+    for (name, world) in worlds {
         let renderer = Renderer::new(world);
         check_identical(&renderer, frames.min(22));
         let m = world.camera();

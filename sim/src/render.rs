@@ -587,8 +587,9 @@ impl Renderer {
     }
 
     /// Renders row `j` with the fused AVX-512 kernel: the objects' hits first (`f64` geometry,
-    /// over the columns their bounding boxes cover, into the scratch layer), then one loop of
-    /// 16 pixels at a time for walls, nearest hit, shading, noise and output. Falls back to
+    /// eight columns at a time over the columns their bounding boxes cover, into the scratch
+    /// layer), then one loop of 16 pixels at a time for walls, nearest hit, shading, noise and
+    /// output. Falls back to
     /// [`Renderer::render_row`] on a CPU without the kernel's instructions.
     #[cfg(target_arch = "x86_64")]
     fn render_row_fused(
@@ -613,7 +614,8 @@ impl Renderer {
             .fold((w, 0), |(lo, hi), c| (lo.min(c.start), hi.max(c.end)));
         let layer = (lo < hi).then(|| {
             sc.layer.t[lo..hi].fill(f32::INFINITY);
-            self.objects_pass(job, ji, setup.row_dir, &mut sc.layer);
+            // SAFETY: the CPU has the kernel's features (checked above).
+            unsafe { avx512::objects(self, job, ji, setup.row_dir, &mut sc.layer) };
             avx512::Layer {
                 hits: &sc.layer,
                 lo,

@@ -6,7 +6,11 @@
 //! the comments below name the few places where an instruction's NaN or signed-zero rule
 //! differs from Rust's and why the result cannot (the unit tests compare every byte).
 
-use super::{GAMMA, Hits, Lighting, RowRay, Sensor, Walls};
+use super::{
+    CubeJob, FrameJob, GAMMA, Hits, Lighting, PlatformJob, Renderer, RowRay, Sensor, SphereJob,
+    Walls,
+};
+use crate::geom::Vec3;
 use std::arch::x86_64::*;
 
 /// Pixels per step: one 512-bit register of `f32`.
@@ -86,6 +90,9 @@ struct Consts {
     inv_scale: __m512,
     min_range: __m512,
     max_range: __m512,
+    /// The exit through the floor or ceiling when it is the same for the whole row (`rt` has
+    /// no z component, as for every camera without roll: `d_z = rd_z + 0 x = rd_z`).
+    row_exit_z: Option<__m512>,
 }
 
 impl Consts {
@@ -108,6 +115,12 @@ impl Consts {
             inv_scale: _mm512_set1_ps(job.sensor.inv_scale),
             min_range: _mm512_set1_ps(job.sensor.min_range),
             max_range: _mm512_set1_ps(job.sensor.max_range),
+            row_exit_z: (job.ray.rt[2] == 0.0).then(|| {
+                let (d, w) = (job.ray.rd[2], job.walls);
+                // The scalar form of the vector exit below: the same IEEE division.
+                let num = if d > 0.0 { w.to_max[2] } else { w.to_min[2] };
+                _mm512_set1_ps(num / d.abs())
+            }),
         }
     }
 }
@@ -138,9 +151,12 @@ unsafe fn step(
     let pos = d.map(|d| _mm512_cmp_ps_mask::<_CMP_GT_OQ>(d, zero));
     // The numerators are positive (the camera is strictly inside the room), so every exit is
     // positive or +inf, never NaN, and `_mm512_min_ps` is Rust's `f32::min` here.
-    let exit = [0, 1, 2].map(|a| {
-        let num = _mm512_mask_blend_ps(pos[a], k.to_min[a], k.to_max[a]);
-        _mm512_div_ps(num, _mm512_abs_ps(d[a]))
+    let exit = [0, 1, 2].map(|a| match k.row_exit_z {
+        Some(z) if a == 2 => z,
+        _ => {
+            let num = _mm512_mask_blend_ps(pos[a], k.to_min[a], k.to_max[a]);
+            _mm512_div_ps(num, _mm512_abs_ps(d[a]))
+        }
     });
     let [tx, ty, tz] = exit;
     let mut t = _mm512_min_ps(_mm512_min_ps(tx, ty), tz);
@@ -322,4 +338,346 @@ fn mix64(z: __m512i) -> __m512i {
         _mm512_set1_epi64(0x94D0_49BB_1331_11EB_u64 as i64),
     );
     _mm512_xor_si512(z, _mm512_srli_epi64::<31>(z))
+}
+
+/// `f64` pixels per step of the objects' hit tests.
+const LANES64: usize = 8;
+
+/// The hits of row `ji`'s objects into `hits` (whose `t` is `+inf` over their columns), as
+/// [`Renderer::objects_pass`] records them: the same `f64` operations as `hit_sphere`,
+/// `hit_cube` and `hit_platform`, eight columns at a time, the objects in the same order, each
+/// hit kept where its distance as `f32` is below the nearest so far.
+///
+/// # Safety
+/// The CPU must have the features [`available`] checks.
+///
+/// # Panics
+/// If `hits` is shorter than the row.
+#[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl")]
+pub(super) unsafe fn objects(
+    r: &Renderer,
+    job: &FrameJob<'_>,
+    ji: i64,
+    row_dir: Vec3,
+    hits: &mut Hits,
+) {
+    let w = r.ray_x.len();
+    assert!(hits.t.len() >= w && hits.b.len() >= w);
+    let ray = Ray8 {
+        o: job.pose.origin,
+        row_dir,
+        right: job.pose.right,
+        xs: &r.ray_x,
+    };
+    for s in job.spheres.iter().filter(|s| s.bbox.overlaps_row(ji)) {
+        for_columns(r.columns(&s.bbox), |i0, m| {
+            // SAFETY: the columns are inside the row (`Renderer::columns`), the features are
+            // enabled on this function.
+            unsafe { sphere(s, &ray, i0, m, hits) }
+        });
+    }
+    if let Some(c) = job.cube.as_ref().filter(|c| c.bbox.overlaps_row(ji)) {
+        // SAFETY: as above.
+        for_columns(r.columns(&c.bbox), |i0, m| unsafe {
+            cube(c, &ray, i0, m, hits)
+        });
+    }
+    if let Some(p) = job.platform.as_ref().filter(|p| p.bbox.overlaps_row(ji)) {
+        // SAFETY: as above.
+        for_columns(r.columns(&p.bbox), |i0, m| unsafe {
+            platform(p, &ray, i0, m, hits)
+        });
+    }
+}
+
+/// Calls `f(i0, mask)` for the steps of eight columns covering `cols`.
+fn for_columns(cols: std::ops::Range<usize>, mut f: impl FnMut(usize, __mmask8)) {
+    let mut i0 = cols.start;
+    while i0 < cols.end {
+        let n = (cols.end - i0).min(LANES64);
+        f(i0, ((1u16 << n) - 1) as u8);
+        i0 += LANES64;
+    }
+}
+
+/// The rays of one row: `o + t d` with `d = row_dir + right x` for the columns' `x`.
+struct Ray8<'a> {
+    o: Vec3,
+    row_dir: Vec3,
+    right: Vec3,
+    xs: &'a [f64],
+}
+
+/// Eight `f64` vectors, one per component.
+#[derive(Clone, Copy)]
+struct V8 {
+    x: __m512d,
+    y: __m512d,
+    z: __m512d,
+}
+
+impl Ray8<'_> {
+    /// The directions of the columns `i0..` in `m`.
+    ///
+    /// # Safety
+    /// The lanes of `m` must lie in the row.
+    #[target_feature(enable = "avx512f")]
+    unsafe fn dirs(&self, i0: usize, m: __mmask8) -> V8 {
+        // SAFETY: masked-off lanes are not read.
+        let x = unsafe { _mm512_maskz_loadu_pd(m, self.xs.as_ptr().add(i0)) };
+        let c =
+            |a: f64, b: f64| _mm512_add_pd(_mm512_set1_pd(a), _mm512_mul_pd(_mm512_set1_pd(b), x));
+        V8 {
+            x: c(self.row_dir.x, self.right.x),
+            y: c(self.row_dir.y, self.right.y),
+            z: c(self.row_dir.z, self.right.z),
+        }
+    }
+}
+
+/// Records the hits of `m` (distance `t`, normal `n`, albedo `c`) that are nearer than what
+/// `hits` holds, all as `f32`.
+///
+/// # Safety
+/// The lanes of `m` must lie in the row.
+#[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl")]
+unsafe fn put8(hits: &mut Hits, i0: usize, m: __mmask8, t: __m512d, n: V8, c: V8) {
+    let t32 = _mm512_cvtpd_ps(t);
+    // SAFETY (loads and stores): masked-off lanes are not touched.
+    let near = unsafe { _mm256_maskz_loadu_ps(m, hits.t.as_ptr().add(i0)) };
+    let closer = _mm256_mask_cmp_ps_mask::<_CMP_LT_OQ>(m, t32, near);
+    if closer == 0 {
+        return;
+    }
+    let store = |v: &mut Vec<f32>, x: __m256| unsafe {
+        _mm256_mask_storeu_ps(v.as_mut_ptr().add(i0), closer, x)
+    };
+    store(&mut hits.t, t32);
+    store(&mut hits.nx, _mm512_cvtpd_ps(n.x));
+    store(&mut hits.ny, _mm512_cvtpd_ps(n.y));
+    store(&mut hits.nz, _mm512_cvtpd_ps(n.z));
+    store(&mut hits.r, _mm512_cvtpd_ps(c.x));
+    store(&mut hits.g, _mm512_cvtpd_ps(c.y));
+    store(&mut hits.b, _mm512_cvtpd_ps(c.z));
+}
+
+/// A colour as three broadcast vectors.
+#[target_feature(enable = "avx512f")]
+fn splat(c: [f64; 3]) -> V8 {
+    V8 {
+        x: _mm512_set1_pd(c[0]),
+        y: _mm512_set1_pd(c[1]),
+        z: _mm512_set1_pd(c[2]),
+    }
+}
+
+/// `(a x + a y) + a z` for the products `a`: the operation order of `Vec3::dot`.
+#[target_feature(enable = "avx512f")]
+fn dot(a: V8, b: V8) -> __m512d {
+    _mm512_add_pd(
+        _mm512_add_pd(_mm512_mul_pd(a.x, b.x), _mm512_mul_pd(a.y, b.y)),
+        _mm512_mul_pd(a.z, b.z),
+    )
+}
+
+/// `hit_sphere` on eight columns.
+///
+/// # Safety
+/// The lanes of `m` must lie in the row.
+#[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl")]
+unsafe fn sphere(s: &SphereJob, ray: &Ray8<'_>, i0: usize, m: __mmask8, hits: &mut Hits) {
+    // SAFETY: the lanes lie in the row.
+    let d = unsafe { ray.dirs(i0, m) };
+    let a = dot(d, d);
+    let b = dot(d, splat([s.oc.x, s.oc.y, s.oc.z]));
+    let disc = _mm512_sub_pd(
+        _mm512_mul_pd(b, b),
+        _mm512_mul_pd(a, _mm512_set1_pd(s.c_term)),
+    );
+    // A negative discriminant gives a NaN root, so `t > 0` fails as the early return does.
+    let neg_b = _mm512_xor_pd(b, _mm512_set1_pd(-0.0));
+    let t = _mm512_div_pd(_mm512_sub_pd(neg_b, _mm512_sqrt_pd(disc)), a);
+    let hit = _mm512_mask_cmp_pd_mask::<_CMP_GT_OQ>(m, t, _mm512_setzero_pd());
+    if hit == 0 {
+        return;
+    }
+    // `(o + d t - c) / r`, as `(o + d * t - s.center) * s.inv_radius`.
+    let inv = _mm512_set1_pd(s.inv_radius);
+    let n = |o: f64, d: __m512d, c: f64| {
+        let p = _mm512_add_pd(_mm512_set1_pd(o), _mm512_mul_pd(d, t));
+        _mm512_mul_pd(_mm512_sub_pd(p, _mm512_set1_pd(c)), inv)
+    };
+    let (o, c) = (ray.o, s.center);
+    let normal = V8 {
+        x: n(o.x, d.x, c.x),
+        y: n(o.y, d.y, c.y),
+        z: n(o.z, d.z, c.z),
+    };
+    // SAFETY: the lanes lie in the row.
+    unsafe { put8(hits, i0, hit, t, normal, splat(s.color)) }
+}
+
+/// `hit_cube` on eight columns.
+///
+/// # Safety
+/// The lanes of `m` must lie in the row.
+#[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl")]
+unsafe fn cube(c: &CubeJob<'_>, ray: &Ray8<'_>, i0: usize, m: __mmask8, hits: &mut Hits) {
+    // SAFETY: the lanes lie in the row.
+    let d = unsafe { ray.dirs(i0, m) };
+    let h = c.cube.size / 2.0;
+    let ol = c.origin_local;
+    let (sn, cs) = c.sin_cos_back;
+    let (vsn, vcs) = (_mm512_set1_pd(sn), _mm512_set1_pd(cs));
+    // The direction in the cube frame.
+    let dl = [
+        _mm512_sub_pd(_mm512_mul_pd(vcs, d.x), _mm512_mul_pd(vsn, d.y)),
+        _mm512_add_pd(_mm512_mul_pd(vsn, d.x), _mm512_mul_pd(vcs, d.y)),
+        d.z,
+    ];
+    let zero = _mm512_setzero_pd();
+    let one = _mm512_set1_pd(1.0);
+    let minus_one = _mm512_set1_pd(-1.0);
+    let mut t_near = _mm512_set1_pd(f64::NEG_INFINITY);
+    let mut t_far = _mm512_set1_pd(f64::INFINITY);
+    // Per lane: the axis of the entry face (0, 1, 2) and its sign (-1 or 1), 0 before any.
+    let mut axis = _mm512_setzero_pd();
+    let mut sign = zero;
+    let mut live = m;
+    for (a, oa) in [ol.x, ol.y, ol.z].into_iter().enumerate() {
+        let da = dl[a];
+        let flat = _mm512_cmp_pd_mask::<_CMP_EQ_OQ>(da, zero);
+        if oa.abs() > h {
+            // A ray parallel to these faces from outside their slab misses.
+            live &= !flat;
+        }
+        let t1 = _mm512_div_pd(_mm512_set1_pd(-h - oa), da);
+        let t2 = _mm512_div_pd(_mm512_set1_pd(h - oa), da);
+        let lt = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(t1, t2);
+        let lo = _mm512_mask_blend_pd(lt, t2, t1);
+        let hi = _mm512_mask_blend_pd(lt, t1, t2);
+        let s = _mm512_mask_blend_pd(lt, one, minus_one);
+        let update = !flat & _mm512_cmp_pd_mask::<_CMP_GT_OQ>(lo, t_near);
+        t_near = _mm512_mask_mov_pd(t_near, update, lo);
+        axis = _mm512_mask_mov_pd(axis, update, _mm512_set1_pd(a as f64));
+        sign = _mm512_mask_mov_pd(sign, update, s);
+        // `t_far.min(hi)`: neither is NaN (`hi` is finite or infinite where `da != 0`).
+        t_far = _mm512_mask_min_pd(t_far, !flat, t_far, hi);
+    }
+    let hit = live
+        & !_mm512_cmp_pd_mask::<_CMP_GT_OQ>(t_near, t_far)
+        & !_mm512_cmp_pd_mask::<_CMP_LE_OQ>(t_near, zero);
+    if hit == 0 {
+        return;
+    }
+    let at = |o: f64, d: __m512d| _mm512_add_pd(_mm512_set1_pd(o), _mm512_mul_pd(d, t_near));
+    let p = V8 {
+        x: at(ol.x, dl[0]),
+        y: at(ol.y, dl[1]),
+        z: at(ol.z, dl[2]),
+    };
+    let on = |a: f64| _mm512_cmp_pd_mask::<_CMP_EQ_OQ>(axis, _mm512_set1_pd(a));
+    let up = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(sign, zero);
+    let (on_x, on_y, on_z) = (on(0.0), on(1.0), on(2.0));
+    let unit = _mm512_mask_blend_pd(up, minus_one, one);
+    let nl = V8 {
+        x: _mm512_maskz_mov_pd(on_x, unit),
+        y: _mm512_maskz_mov_pd(on_y, unit),
+        z: _mm512_maskz_mov_pd(on_z, unit),
+    };
+    // The side faces: 0 (-x), 1 (+y), 2 (+x), 3 (-y).
+    let faces = [on_x & !up, on_y & up, on_x & up, on_y & !up];
+    let mut albedo = splat(c.cube.color);
+    for (f, lanes) in faces.into_iter().enumerate() {
+        let lanes = lanes & hit;
+        if lanes == 0 {
+            continue;
+        }
+        let fr = c.face_right[f];
+        let u = dot(p, splat([fr.x, fr.y, fr.z]));
+        let v = p.z;
+        let mut free = lanes;
+        for mk in &c.cube.faces[f] {
+            let du = _mm512_sub_pd(u, _mm512_set1_pd(mk.u));
+            let dv = _mm512_sub_pd(v, _mm512_set1_pd(mk.v));
+            let q = _mm512_add_pd(_mm512_mul_pd(du, du), _mm512_mul_pd(dv, dv));
+            let inside =
+                free & _mm512_cmp_pd_mask::<_CMP_LE_OQ>(q, _mm512_set1_pd(mk.radius * mk.radius));
+            let col = splat(mk.color);
+            albedo = V8 {
+                x: _mm512_mask_mov_pd(albedo.x, inside, col.x),
+                y: _mm512_mask_mov_pd(albedo.y, inside, col.y),
+                z: _mm512_mask_mov_pd(albedo.z, inside, col.z),
+            };
+            free &= !inside;
+        }
+    }
+    // Back to the world frame: rotate by +rotation.
+    let normal = V8 {
+        x: _mm512_add_pd(_mm512_mul_pd(vcs, nl.x), _mm512_mul_pd(vsn, nl.y)),
+        y: _mm512_add_pd(
+            _mm512_mul_pd(_mm512_set1_pd(-sn), nl.x),
+            _mm512_mul_pd(vcs, nl.y),
+        ),
+        z: nl.z,
+    };
+    // SAFETY: the lanes lie in the row.
+    unsafe { put8(hits, i0, hit, t_near, normal, albedo) }
+}
+
+/// `hit_platform` on eight columns.
+///
+/// # Safety
+/// The lanes of `m` must lie in the row.
+#[target_feature(enable = "avx512f,avx512bw,avx512dq,avx512vl")]
+unsafe fn platform(p: &PlatformJob, ray: &Ray8<'_>, i0: usize, m: __mmask8, hits: &mut Hits) {
+    // SAFETY: the lanes lie in the row.
+    let d = unsafe { ray.dirs(i0, m) };
+    let o = ray.o;
+    let (ox, oy) = (o.x - p.cx, o.y - p.cy);
+    let r2 = p.radius * p.radius;
+    let zero = _mm512_setzero_pd();
+    let (vox, voy) = (_mm512_set1_pd(ox), _mm512_set1_pd(oy));
+    // The top cap.
+    let t_cap = _mm512_div_pd(_mm512_set1_pd(p.top - o.z), d.z);
+    let cx = _mm512_add_pd(vox, _mm512_mul_pd(t_cap, d.x));
+    let cy = _mm512_add_pd(voy, _mm512_mul_pd(t_cap, d.y));
+    let in_disc = _mm512_cmp_pd_mask::<_CMP_LE_OQ>(
+        _mm512_add_pd(_mm512_mul_pd(cx, cx), _mm512_mul_pd(cy, cy)),
+        _mm512_set1_pd(r2),
+    );
+    let cap = m
+        & _mm512_cmp_pd_mask::<_CMP_NEQ_UQ>(d.z, zero)
+        & _mm512_cmp_pd_mask::<_CMP_GT_OQ>(t_cap, zero)
+        & in_disc;
+    // The side.
+    let a = _mm512_add_pd(_mm512_mul_pd(d.x, d.x), _mm512_mul_pd(d.y, d.y));
+    let b = _mm512_add_pd(_mm512_mul_pd(d.x, vox), _mm512_mul_pd(d.y, voy));
+    let c = ox * ox + oy * oy - r2;
+    let disc = _mm512_sub_pd(_mm512_mul_pd(b, b), _mm512_mul_pd(a, _mm512_set1_pd(c)));
+    let neg_b = _mm512_xor_pd(b, _mm512_set1_pd(-0.0));
+    let t_side = _mm512_div_pd(_mm512_sub_pd(neg_b, _mm512_sqrt_pd(disc)), a);
+    let z = _mm512_add_pd(_mm512_set1_pd(o.z), _mm512_mul_pd(t_side, d.z));
+    let side = m
+        & _mm512_cmp_pd_mask::<_CMP_GT_OQ>(a, zero)
+        & _mm512_cmp_pd_mask::<_CMP_GE_OQ>(disc, zero)
+        & _mm512_cmp_pd_mask::<_CMP_GT_OQ>(t_side, zero)
+        & _mm512_cmp_pd_mask::<_CMP_GE_OQ>(z, _mm512_set1_pd(p.bottom))
+        & _mm512_cmp_pd_mask::<_CMP_LE_OQ>(z, _mm512_set1_pd(p.top))
+        & (!cap | _mm512_cmp_pd_mask::<_CMP_LT_OQ>(t_side, t_cap));
+    let hit = cap | side;
+    if hit == 0 {
+        return;
+    }
+    let inv = _mm512_set1_pd(1.0 / p.radius);
+    let t = _mm512_mask_blend_pd(side, t_cap, t_side);
+    let nx = _mm512_mul_pd(_mm512_add_pd(vox, _mm512_mul_pd(t_side, d.x)), inv);
+    let ny = _mm512_mul_pd(_mm512_add_pd(voy, _mm512_mul_pd(t_side, d.y)), inv);
+    let normal = V8 {
+        x: _mm512_maskz_mov_pd(side, nx),
+        y: _mm512_maskz_mov_pd(side, ny),
+        z: _mm512_mask_blend_pd(side, _mm512_set1_pd(1.0), _mm512_mul_pd(zero, inv)),
+    };
+    // SAFETY: the lanes lie in the row.
+    unsafe { put8(hits, i0, hit, t, normal, splat(p.color)) }
 }
