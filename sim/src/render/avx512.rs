@@ -364,9 +364,9 @@ pub(super) unsafe fn objects(
     let w = r.ray_x.len();
     assert!(hits.t.len() >= w && hits.b.len() >= w);
     let ray = Ray8 {
-        o: job.pose.origin,
+        o: job.pose.origin(),
         row_dir,
-        right: job.pose.right,
+        right: job.pose.right(),
         xs: &r.ray_x,
     };
     for s in job.spheres.iter().filter(|s| s.bbox.overlaps_row(ji)) {
