@@ -732,6 +732,68 @@ fn deploy_systemd_writes_a_unit_per_service_and_a_target() {
     assert!(camera.lines().any(|l| l == exec), "{camera}");
 }
 
+/// The units of a launch file and an executable whose paths hold a space, a `%` and a `$`
+/// pass `systemd-analyze verify` (which checks that `ExecStart=` names an executable file, so
+/// a path split at its space or with a specifier left in fails): nothing but the keys of
+/// systemd 254 that an older one ignores is reported.
+#[test]
+fn systemd_analyze_verifies_the_units_of_awkward_paths() {
+    let tmp = TempDir::new("sysd-verify");
+    let dir = tmp.path().join("robot files 100%");
+    std::fs::create_dir_all(&dir).unwrap();
+    let exe = dir.join("imsl $HOME");
+    std::fs::copy(env!("CARGO_BIN_EXE_imsl"), &exe).unwrap();
+    let launch = dir.join("my run%n.toml");
+    let room = Path::new(env!("CARGO_MANIFEST_DIR")).join("../launch/room.toml");
+    std::fs::copy(&room, &launch).unwrap();
+    let out = tmp.path().join("units");
+    let (ok, _, err) = stdout_of(&[
+        "deploy",
+        "systemd",
+        launch.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--exe",
+        exe.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let learner = read(&out.join("imsl-room-learner.service"));
+    let exec = format!(
+        "ExecStart=\"{}\" node learner --run room --launch \"{}\"",
+        exe.display().to_string().replace('%', "%%"),
+        std::fs::canonicalize(&launch)
+            .unwrap()
+            .display()
+            .to_string()
+            .replace('%', "%%")
+    );
+    assert!(learner.lines().any(|l| l == exec), "{learner}");
+    let mut units: Vec<PathBuf> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    units.sort();
+    let verify = std::process::Command::new("systemd-analyze")
+        .arg("verify")
+        .args(&units)
+        .env("SYSTEMD_LOG_COLOR", "0")
+        .output()
+        .expect("systemd-analyze (Debian package systemd; scripts/test installs it)");
+    let report = String::from_utf8_lossy(&verify.stderr).into_owned()
+        + &String::from_utf8_lossy(&verify.stdout);
+    let unexpected: Vec<&str> = report
+        .lines()
+        .filter(|l| {
+            !(l.contains("Unknown key")
+                && (l.contains("'RestartSteps'") || l.contains("'RestartMaxDelaySec'")))
+        })
+        .collect();
+    assert!(
+        verify.status.success() && unexpected.is_empty(),
+        "systemd-analyze verify: {report}"
+    );
+}
+
 #[test]
 fn invalid_launch_files_fail_with_the_key_and_the_file() {
     let tmp = TempDir::new("bad");

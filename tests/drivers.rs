@@ -184,6 +184,58 @@ fn a_ptu_unplugged_mid_run_is_reported_and_the_run_completes() {
     sim.stop();
 }
 
+/// A GRBL controller that answers every move with `error:20`: in both modes the actuator
+/// backs off between the refusals and, at the eighth in a row, ends the run with one error
+/// naming the device and its answer (the actuator service exits as a configuration error and
+/// is not restarted), instead of the learner re-issuing the move forever.
+#[test]
+fn a_grbl_refusing_every_move_ends_the_run_with_its_answer() {
+    let tmp = TempDir::new("grbl-refuse");
+    let mut sim = Devsim::start("grbl", &tmp.path().join("grbl"));
+    sim.inject("refuse=20");
+    for mode in ["inproc", "processes"] {
+        let out = tmp.path().join(mode);
+        let run = run_name("grbl-refuse");
+        let start = Instant::now();
+        let output = run_to_end(
+            imsl()
+                .args(["run", "--quiet", "--mode", mode, "--max-actions", "1000"])
+                .args(["--run", &run, "--actuator", &sim.driver, "--out"])
+                .arg(&out),
+            WATCHDOG,
+        );
+        let took = start.elapsed();
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(!output.status.success(), "{mode}: {stderr}");
+        let errors: Vec<&str> = stderr
+            .lines()
+            .filter(|l| l.starts_with("imsl: error:"))
+            .collect();
+        assert_eq!(errors.len(), 1, "{mode}: {stderr}");
+        let expected = format!("actuator {}@115200 refused 8 commands in a row", sim.driver);
+        assert!(errors[0].contains(&expected), "{mode}: {stderr}");
+        assert!(
+            errors[0].contains("failed: error:20 (unsupported or invalid g-code command"),
+            "{mode}: {stderr}"
+        );
+        let faults = stderr.matches("actuator fault at command").count();
+        assert!(
+            (8..=9).contains(&faults),
+            "{mode}: {faults} faults: {stderr}"
+        );
+        assert!(!stderr.contains("restarting it"), "{mode}: {stderr}");
+        // The backoff: 100 ms doubling to 1 s between the eight refusals.
+        assert!(took >= Duration::from_millis(4500), "{mode}: {took:?}");
+        if mode == "processes" {
+            let status = imsl_services::status::read_status(&out.join(".imsl"))
+                .expect("the status of the stopped run");
+            assert_eq!(status.fatal.expect("a fatal service").service, "actuator");
+        }
+        assert!(leftover_files(&run).expect("list leftovers").is_empty());
+    }
+    sim.stop();
+}
+
 /// Debian's fakenect replay library (package libfreenect0.5).
 const FAKENECT: &str = "/usr/lib/x86_64-linux-gnu/fakenect/libfreenect.so.0.5";
 

@@ -250,10 +250,13 @@ fn processes_divergence_and_paced_end_stop_the_run_at_once() {
     assert!(
         err.contains(&format!(
             "imsl: error: the actuator service stopped the run: {}: the recording has no \
-             command for cycle {} (it ends at cycle {})",
+             command for cycle {}: its run ended at cycle {} after {} actions (replay it with \
+             --max-actions {} or fewer)\n",
             file.display(),
             cycles - 1,
-            cycles - 2
+            cycles - 1,
+            cycles - 1,
+            cycles - 1
         )),
         "{err}"
     );
@@ -296,7 +299,7 @@ fn processes_divergence_and_paced_end_stop_the_run_at_once() {
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(
             err.contains("the recording has no frame for cycle")
-                && err.contains(&format!("(it ends at cycle {})", cycles - 1)),
+                && err.contains(&format!("(its last frame is of cycle {})", cycles - 1)),
             "{what}: {err}"
         );
         assert!(!err.contains("restarting it"), "{what}: {err}");

@@ -309,5 +309,15 @@ mod tests {
         }
         let e = DriverSpec::parse("dynamixel:/dev/x#300").unwrap_err();
         assert!(e.to_string().contains("servo ID"), "{e}");
+        for (bad, line) in [
+            ("ptu:", "driver 'ptu:': expected DEVICE[@BAUD]"),
+            (
+                "grbl:/dev/x@fast",
+                "driver 'grbl:/dev/x@fast': expected a positive integer baud rate after '@'",
+            ),
+            ("replay:", "driver 'replay:': expected replay:FILE.mcap"),
+        ] {
+            assert_eq!(DriverSpec::parse(bad).unwrap_err().to_string(), line);
+        }
     }
 }

@@ -92,7 +92,7 @@ impl LearnerParams {
             } else {
                 Err(ParamError {
                     field,
-                    value: x.to_string(),
+                    value: format!("{x:?}"),
                     expected: "a finite number > 0",
                 })
             }

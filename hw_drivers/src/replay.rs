@@ -56,12 +56,28 @@ pub enum ReplayError {
         recorded: u32,
         recorded_theta: f64,
     },
-    #[error("{}: the recording has no {what} for cycle {k} (it ends at cycle {last})", path.display())]
+    #[error(
+        "{}: the recording has no {what} for cycle {k} (its last {what} is of cycle {last})",
+        path.display()
+    )]
     Ended {
         path: PathBuf,
         what: &'static str,
         k: u64,
         last: u64,
+    },
+    /// Command `k` was asked of a recording whose run ended before it (a command with the
+    /// done flag at cycle `end`, after `actions` actions).
+    #[error(
+        "{}: the recording has no command for cycle {k}: its run ended at cycle {end} after \
+         {actions} actions (replay it with --max-actions {actions} or fewer)",
+        path.display()
+    )]
+    RunEnded {
+        path: PathBuf,
+        k: u64,
+        end: u64,
+        actions: usize,
     },
     #[error("{}: {reason}", path.display())]
     Content { path: PathBuf, reason: String },
@@ -373,6 +389,8 @@ impl CameraDriver for ReplayCamera {
 #[derive(Clone, Debug)]
 pub struct ReplayScript {
     path: PathBuf,
+    /// The cycle of the recorded run's last command (the one with the done flag), if recorded.
+    end: Option<u64>,
     commands: BTreeMap<u64, Command>,
     states: BTreeMap<u64, ActuatorState>,
 }
@@ -383,8 +401,12 @@ impl ReplayScript {
     pub fn load(path: &Path) -> Result<ReplayScript, ReplayError> {
         let mut commands = BTreeMap::new();
         let mut states = BTreeMap::new();
+        let mut end: Option<u64> = None;
         for item in RecordingReader::open(path, Select::NoFrames)? {
             match item? {
+                Recorded::Command(c) if c.stamp.has(flags::DONE) => {
+                    end = Some(end.map_or(c.stamp.k, |e| e.min(c.stamp.k)));
+                }
                 Recorded::Command(c) if !c.stamp.has(flags::DONE) => {
                     commands.entry(c.stamp.k).or_insert(c);
                 }
@@ -406,6 +428,7 @@ impl ReplayScript {
         }
         Ok(ReplayScript {
             path: path.to_path_buf(),
+            end,
             commands,
             states,
         })
@@ -424,6 +447,14 @@ impl ReplayScript {
     /// Checks that command `k` asks for the recorded action (index and angle, bit for bit).
     pub fn check(&self, k: u64, action: u32, theta: f64) -> Result<&Command, ReplayError> {
         let Some(recorded) = self.commands.get(&k) else {
+            if let Some(end) = self.end.filter(|e| k >= *e) {
+                return Err(ReplayError::RunEnded {
+                    path: self.path.clone(),
+                    k,
+                    end,
+                    actions: self.commands.range(..end).count(),
+                });
+            }
             return Err(ReplayError::Ended {
                 path: self.path.clone(),
                 what: "command",

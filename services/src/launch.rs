@@ -1001,6 +1001,15 @@ mod tests {
     }
 
     #[test]
+    fn a_bad_driver_says_what_was_expected_once() {
+        let e = parse("[services.actuator]\ndriver = \"ptu:\"\n").unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "launch file test.toml: services.actuator.driver = \"ptu:\": expected DEVICE[@BAUD]"
+        );
+    }
+
+    #[test]
     fn an_empty_file_is_the_default_run() {
         let l = parse("").unwrap();
         let d = default_run_args();

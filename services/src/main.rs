@@ -9,7 +9,7 @@ fn main() -> ExitCode {
     match imsl_services::commands::dispatch(cli.command) {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("imsl: error: {e:#}");
+            eprintln!("imsl: error: {}", imsl_services::error_line(&e));
             ExitCode::from(2)
         }
     }

@@ -191,7 +191,7 @@ impl OutputWriter<'_> {
             );
             if self
                 .done
-                .send(written.map_err(|e| format!("{e:#}")))
+                .send(written.map_err(|e| crate::error_line(&e)))
                 .is_err()
             {
                 break;

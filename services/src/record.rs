@@ -74,7 +74,10 @@ pub struct Recorder {
 impl Recorder {
     /// Creates `path` with the metadata `metadata` and starts the writer thread.
     pub fn create(path: &Path, metadata: &BTreeMap<String, String>) -> Result<Recorder> {
-        let mut writer = RecordingWriter::create(path, metadata)
+        // The services stamp with CLOCK_MONOTONIC; the recording's stamps are wall-clock.
+        let to_wall = i128::from(now_ns()) - i128::from(crate::clock::monotonic_ns());
+        let to_wall = i64::try_from(to_wall).unwrap_or(0);
+        let mut writer = RecordingWriter::create_monotonic(path, metadata, to_wall)
             .with_context(|| format!("--record {}", path.display()))?;
         let (tx, rx) = sync_channel::<(Item, u64)>(QUEUE);
         let (spare_tx, spare) = channel::<Vec<u8>>();

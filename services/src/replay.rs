@@ -20,6 +20,7 @@ use crate::ports::{Inbox, PortError};
 use anyhow::{Context, Result};
 use imsl_common::driver::{ActuatorDriver, CameraDriver, DriverSpec};
 use imsl_common::msg::{ActuatorState, Command, PlainMessage, flags};
+use imsl_hw::actuator::{RefusalPolicy, Refusals, RefusedSignal};
 use imsl_hw::camera::freenect::{DumpEnd, FreenectCamera};
 use imsl_hw::mcap_io::{read_info, topics};
 use imsl_hw::replay::{
@@ -38,6 +39,9 @@ pub enum GuardError {
     /// A camera that plays a finite source (a fakenect dump) has no more frames.
     #[error("camera {camera}: {cause}")]
     CameraEnded { camera: String, cause: String },
+    /// The hardware actuator refused too many commands in a row.
+    #[error("{0}")]
+    ActuatorRefused(String),
 }
 
 /// Opens `--camera replay:FILE[?pace=...]`.
@@ -60,6 +64,9 @@ pub struct ReplayGuard {
     dump: OnceLock<(String, DumpEnd)>,
     /// The first error a guarded inbox stopped on.
     fatal: OnceLock<String>,
+    /// A hardware actuator opened by [`ReplayGuard::actuator_driver`]: set when its device has
+    /// refused too many commands in a row.
+    refused: OnceLock<RefusedSignal>,
 }
 
 impl ReplayGuard {
@@ -83,11 +90,20 @@ impl ReplayGuard {
         Ok(guard)
     }
 
-    /// The run's actuator driver, the replay one built from the script already loaded.
+    /// The run's actuator driver, the replay one built from the script already loaded; a
+    /// hardware one is watched for refusing every command ([`Refusals`]).
     pub fn actuator_driver(&self, run: &Run, pose: Option<f64>) -> Result<Box<dyn ActuatorDriver>> {
         match &self.script {
             Some(script) => Ok(Box::new(ReplayActuator::from_script(script.clone()))),
-            None => crate::inproc::actuator_driver_at(run, pose),
+            None => {
+                let driver = crate::inproc::actuator_driver_at(run, pose)?;
+                if matches!(run.actuator, DriverSpec::Sim) {
+                    return Ok(driver);
+                }
+                let guarded = Refusals::new(driver, RefusalPolicy::default());
+                let _ = self.refused.set(guarded.signal());
+                Ok(Box::new(guarded))
+            }
         }
     }
 
@@ -158,8 +174,12 @@ impl ReplayGuard {
         }
     }
 
-    /// Whether the replay actuator's recording has this command.
+    /// Whether the actuator can answer this command: a hardware device has not refused too
+    /// many commands in a row, and a replay actuator's recording has it.
     pub fn check_command(&self, command: &Command) -> Result<(), GuardError> {
+        if let Some(message) = self.refused.get().and_then(|signal| signal.get()) {
+            return Err(GuardError::ActuatorRefused(message.clone()));
+        }
         match &self.script {
             Some(script) if !command.stamp.has(flags::DONE) => script
                 .check(command.stamp.k, command.action, command.theta)

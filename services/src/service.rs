@@ -359,12 +359,12 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
                     // The journal first: a checkpoint never holds a cycle the journal lacks.
                     outputs
                         .record(belief, command)
-                        .map_err(|e| format!("{e:#}"))?;
+                        .map_err(|e| crate::error_line(&e))?;
                     checkpoint(state)?;
                     if outputs.due(command) {
-                        outputs
-                            .write(&state.learner)
-                            .map_err(|e| format!("writing the outputs: {e:#}"))?;
+                        outputs.write(&state.learner).map_err(|e| {
+                            format!("writing the outputs: {}", crate::error_line(&e))
+                        })?;
                     }
                     Ok(())
                 },
@@ -383,7 +383,7 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
                     )),
                     Ok(None) => {}
                     Err(e) if result.is_ok() => return Err(e),
-                    Err(e) => log(&format!("error: {e:#}")),
+                    Err(e) => log(&format!("error: {}", crate::error_line(&e))),
                 }
             }
             Ok(result)

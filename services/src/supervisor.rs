@@ -571,7 +571,7 @@ fn supervise(
     })();
     children.stop();
     let (label, reason) = match (&outcome, interrupted, &stopped) {
-        (Err(e), _, _) => ("failed", Some(format!("{e:#}"))),
+        (Err(e), _, _) => ("failed", Some(crate::error_line(e))),
         (Ok(()), true, _) => ("interrupted", None),
         (Ok(()), false, Some(why)) => ("failed", Some(why.clone())),
         (Ok(()), false, None) => ("done", None),

@@ -134,10 +134,11 @@ impl Default for LogParams {
     }
 }
 
-fn invalid(name: &'static str, value: impl ToString, expected: impl ToString) -> BlobError {
+fn invalid(name: &'static str, value: impl std::fmt::Debug, expected: impl ToString) -> BlobError {
     BlobError::InvalidParam {
         name,
-        value: value.to_string(),
+        // Debug, not Display: a float prints as 1e308, not with 309 digits.
+        value: format!("{value:?}"),
         expected: expected.to_string(),
     }
 }
@@ -157,7 +158,7 @@ impl LogParams {
             return Err(invalid(
                 "max_sigma",
                 p.max_sigma,
-                format!("a number in [min_sigma = {}, {SIGMA_LIMIT}]", p.min_sigma),
+                format!("a number in [min_sigma = {:?}, {SIGMA_LIMIT}]", p.min_sigma),
             ));
         }
         if !(1..=NUM_SIGMA_LIMIT).contains(&p.num_sigma) {

@@ -84,10 +84,15 @@ impl Default for FeatureParams {
     }
 }
 
-fn invalid(name: &'static str, value: impl ToString, expected: impl ToString) -> FeatureError {
+fn invalid(
+    name: &'static str,
+    value: impl std::fmt::Debug,
+    expected: impl ToString,
+) -> FeatureError {
     FeatureError::InvalidParam {
         name,
-        value: value.to_string(),
+        // Debug, not Display: a float prints as 1e308, not with 309 digits.
+        value: format!("{value:?}"),
         expected: expected.to_string(),
     }
 }

@@ -309,6 +309,8 @@ pub(crate) struct GrblDevice {
     pending: Option<Pending>,
     waiting_lines: VecDeque<Vec<u8>>,
     limit_armed: bool,
+    /// The error code every move is answered with ([`SimFault::RefuseMoves`]).
+    refuse: Option<u8>,
     wco_counter: u8,
     ovr_counter: u8,
     resets: u32,
@@ -341,6 +343,7 @@ impl GrblDevice {
             pending: None,
             waiting_lines: VecDeque::new(),
             limit_armed: false,
+            refuse: None,
             wco_counter: 0,
             ovr_counter: 0,
             resets: 0,
@@ -377,11 +380,13 @@ impl GrblDevice {
         let resets = self.resets;
         let homings = self.homings;
         let limit_armed = self.limit_armed;
+        let refuse = self.refuse;
         *self = GrblDevice {
             settings,
             resets,
             homings,
             limit_armed,
+            refuse,
             ..GrblDevice::empty()
         };
         if self.flag(22) {
@@ -744,6 +749,9 @@ impl GrblDevice {
         if moving && motion_mode == Motion::Linear && feed == 0.0 {
             return Status::Error(22);
         }
+        if moving && let Some(code) = self.refuse {
+            return Status::Error(code);
+        }
         // The block is valid: apply it.
         if let Some(i) = inches {
             self.modal.inches = i;
@@ -1050,6 +1058,10 @@ impl Device for GrblDevice {
 
     fn arm_limit_hit(&mut self) {
         self.limit_armed = true;
+    }
+
+    fn refuse_moves(&mut self, code: Option<u8>) {
+        self.refuse = code;
     }
 
     fn reconnected(&mut self, now: Instant, out: &mut Outbox) {

@@ -33,6 +33,10 @@ pub enum SimFault {
     /// lost), the GRBL table trips a hard limit (`ALARM:1`), the servo meets an obstruction and
     /// shuts down with an overload error.
     HitLimit,
+    /// From now on the device refuses every move with its error reply (GRBL: `error:CODE` to
+    /// each line that moves, as a controller that does not accept the driver's G-code); the
+    /// other commands are answered as before. `None` accepts moves again.
+    RefuseMoves(Option<u8>),
     /// Unplug the device: the port disappears (the driver's reads and writes fail and the path
     /// vanishes) and a new port appears at the same path after `down`.
     Disconnect { down: Duration },

@@ -86,6 +86,8 @@ pub(crate) trait Device: Send + 'static {
     fn tick(&mut self, now: Instant, out: &mut Outbox);
     /// Arms [`SimFault::HitLimit`] for the next move.
     fn arm_limit_hit(&mut self);
+    /// Applies [`SimFault::RefuseMoves`] (only the GRBL model has it; the others ignore it).
+    fn refuse_moves(&mut self, _code: Option<u8>) {}
     /// Called when the port comes back after a [`SimFault::Disconnect`].
     fn reconnected(&mut self, now: Instant, out: &mut Outbox);
 }
@@ -305,6 +307,7 @@ fn run<D: Device>(
                         SimFault::DropReplies(n) => drop_replies += n,
                         SimFault::CorruptReplies(n) => corrupt_replies += n,
                         SimFault::HitLimit => dev.arm_limit_hit(),
+                        SimFault::RefuseMoves(code) => dev.refuse_moves(code),
                         SimFault::Disconnect { down } => {
                             pty.down();
                             down_until = Some(Instant::now() + down);

@@ -114,7 +114,8 @@ impl AnySim {
 }
 
 /// The forms [`parse_fault`] accepts.
-pub const FAULT_FORMS: &str = "drop=N, corrupt=N, limit or unplug=SECONDS";
+pub const FAULT_FORMS: &str =
+    "drop=N, corrupt=N, limit, unplug=SECONDS or refuse=CODE (GRBL; refuse=off ends it)";
 
 fn bad_fault(spec: &str, expected: &'static str) -> DevSimError {
     DevSimError::Fault {
@@ -125,7 +126,8 @@ fn bad_fault(spec: &str, expected: &'static str) -> DevSimError {
 
 /// Parses a fault: `drop=N` (swallow the next N replies), `corrupt=N` (corrupt the next N
 /// replies), `limit` (the next move hits a limit or obstruction), `unplug=SECONDS` (the port
-/// vanishes and comes back after that long).
+/// vanishes and comes back after that long), `refuse=CODE` (GRBL: every move is answered
+/// `error:CODE` until `refuse=off`).
 pub fn parse_fault(spec: &str) -> Result<SimFault, DevSimError> {
     let spec = spec.trim();
     let (kind, arg) = match spec.split_once('=') {
@@ -141,6 +143,14 @@ pub fn parse_fault(spec: &str) -> Result<SimFault, DevSimError> {
         "drop" => count(arg).map(SimFault::DropReplies),
         "corrupt" => count(arg).map(SimFault::CorruptReplies),
         "limit" if arg.is_none() => Ok(SimFault::HitLimit),
+        "refuse" => match arg {
+            Some("off") => Ok(SimFault::RefuseMoves(None)),
+            _ => arg
+                .and_then(|a| a.parse::<u8>().ok())
+                .filter(|c| *c > 0)
+                .map(|c| SimFault::RefuseMoves(Some(c)))
+                .ok_or_else(|| bad_fault(spec, "a GRBL error code 1-255, as in refuse=20")),
+        },
         "unplug" => {
             let down = arg
                 .and_then(|a| a.parse::<f64>().ok())

@@ -13,6 +13,8 @@
 //! it goes, so a corrupted recording is an error naming the record and never replays.
 
 pub mod cdr;
+#[cfg(test)]
+mod fuzz;
 mod reader;
 pub mod schema;
 mod verify;
@@ -20,7 +22,7 @@ mod writer;
 
 pub use reader::{Recorded, RecordedFrame, RecordingInfo, RecordingReader, Select, read_info};
 pub use verify::{Verified, verify};
-pub use writer::{CAMERA_FRAME, FORMAT_VERSION, METADATA_NAME, RecordingWriter};
+pub use writer::{CAMERA_FRAME, FORMAT_VERSION, METADATA_NAME, MONOTONIC_TO_WALL, RecordingWriter};
 
 use std::path::{Path, PathBuf};
 

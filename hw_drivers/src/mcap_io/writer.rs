@@ -1,4 +1,11 @@
 //! Writes an imsl recording: every topic of a run as ROS 2 (CDR) messages in an MCAP file.
+//!
+//! Times follow the ROS convention: `log_time`, `publish_time` and the `header.stamp` of the
+//! standard messages are wall-clock nanoseconds since the Unix epoch, so Foxglove and the ROS
+//! tools show the date of the run. A run stamps its messages with `CLOCK_MONOTONIC`
+//! (`Stamp::t_ns`, what the latency tools compare across processes): that time stays, lossless,
+//! in the `stamp.t_ns` field of every `imsl_msgs` message, and the metadata key
+//! [`MONOTONIC_TO_WALL`] holds the offset that turned it into the wall-clock stamps.
 
 use super::schema::{self, DEPTH16, RGB8, SchemaDef};
 use super::{RecordingError, topics};
@@ -14,6 +21,10 @@ pub const CAMERA_FRAME: &str = "imsl_camera";
 pub const METADATA_NAME: &str = "imsl";
 /// Format version written into the metadata (`format` key).
 pub const FORMAT_VERSION: &str = "imsl-mcap-1";
+/// The metadata key of a recording whose messages were stamped with `CLOCK_MONOTONIC`: the
+/// nanoseconds added to a `stamp.t_ns` to give its wall-clock `header.stamp` and
+/// `publish_time` (signed decimal).
+pub const MONOTONIC_TO_WALL: &str = "monotonic_to_wall_ns";
 
 struct Channels {
     state: u16,
@@ -32,6 +43,8 @@ pub struct RecordingWriter {
     writer: mcap::Writer<BufWriter<File>>,
     channels: Channels,
     path: PathBuf,
+    /// Added to a message's `stamp.t_ns` for its wall-clock stamps (0: already wall-clock).
+    to_wall_ns: i64,
 }
 
 impl std::fmt::Debug for RecordingWriter {
@@ -42,9 +55,16 @@ impl std::fmt::Debug for RecordingWriter {
     }
 }
 
-/// Publish time of a message: its stamp's clock if it has one, else the log time.
-fn publish_time(t_ns: u64, log_time: u64) -> u64 {
-    if t_ns != 0 { t_ns } else { log_time }
+impl RecordingWriter {
+    /// The wall-clock time of a message stamped `t_ns` and logged at `log_time` (wall clock):
+    /// its stamp moved to the wall clock if it has one, else the log time.
+    fn publish_time(&self, t_ns: u64, log_time: u64) -> u64 {
+        if t_ns == 0 {
+            return log_time;
+        }
+        let wall = i128::from(t_ns) + i128::from(self.to_wall_ns);
+        u64::try_from(wall.max(0)).unwrap_or(u64::MAX)
+    }
 }
 
 /// MCAP sequence numbers are `u32`; the cycle is the natural one.
@@ -54,10 +74,30 @@ fn sequence(k: u64) -> u32 {
 
 impl RecordingWriter {
     /// Creates `path` (replacing it) and writes the schemas, channels and the metadata record
-    /// `imsl` (`metadata` plus the `format` key).
+    /// `imsl` (`metadata` plus the `format` key), for messages stamped with the wall clock
+    /// (or not at all).
     pub fn create(
         path: &Path,
         metadata: &BTreeMap<String, String>,
+    ) -> Result<RecordingWriter, RecordingError> {
+        RecordingWriter::create_with_offset(path, metadata, None)
+    }
+
+    /// Like [`RecordingWriter::create`], for messages stamped with `CLOCK_MONOTONIC`:
+    /// `to_wall_ns` (wall clock minus monotonic clock, read together) moves their stamps to
+    /// the wall clock, and is written into the metadata as [`MONOTONIC_TO_WALL`].
+    pub fn create_monotonic(
+        path: &Path,
+        metadata: &BTreeMap<String, String>,
+        to_wall_ns: i64,
+    ) -> Result<RecordingWriter, RecordingError> {
+        RecordingWriter::create_with_offset(path, metadata, Some(to_wall_ns))
+    }
+
+    fn create_with_offset(
+        path: &Path,
+        metadata: &BTreeMap<String, String>,
+        to_wall_ns: Option<i64>,
     ) -> Result<RecordingWriter, RecordingError> {
         let io = |e: std::io::Error| RecordingError::Io {
             path: path.to_path_buf(),
@@ -93,6 +133,9 @@ impl RecordingWriter {
         };
         let mut md = metadata.clone();
         md.insert("format".into(), FORMAT_VERSION.into());
+        if let Some(offset) = to_wall_ns {
+            md.insert(MONOTONIC_TO_WALL.into(), offset.to_string());
+        }
         writer
             .write_metadata(&mcap::records::Metadata {
                 name: METADATA_NAME.into(),
@@ -103,6 +146,7 @@ impl RecordingWriter {
             writer,
             channels,
             path: path.to_path_buf(),
+            to_wall_ns: to_wall_ns.unwrap_or(0),
         })
     }
 
@@ -131,7 +175,7 @@ impl RecordingWriter {
     }
 
     pub fn write_state(&mut self, s: &ActuatorState, log_time: u64) -> Result<(), RecordingError> {
-        let t = publish_time(s.stamp.t_ns, log_time);
+        let t = self.publish_time(s.stamp.t_ns, log_time);
         self.put(
             self.channels.state,
             s.stamp.k,
@@ -164,7 +208,7 @@ impl RecordingWriter {
             });
         }
         let (rgb, depth) = layout.split(payload);
-        let t = publish_time(h.stamp.t_ns, log_time);
+        let t = self.publish_time(h.stamp.t_ns, log_time);
         let k = h.stamp.k;
         let c = (
             self.channels.info,
@@ -187,7 +231,7 @@ impl RecordingWriter {
     }
 
     pub fn write_features(&mut self, f: &FeatureSet, log_time: u64) -> Result<(), RecordingError> {
-        let t = publish_time(f.stamp.t_ns, log_time);
+        let t = self.publish_time(f.stamp.t_ns, log_time);
         self.put(
             self.channels.features,
             f.stamp.k,
@@ -198,7 +242,7 @@ impl RecordingWriter {
     }
 
     pub fn write_belief(&mut self, b: &Belief, log_time: u64) -> Result<(), RecordingError> {
-        let t = publish_time(b.stamp.t_ns, log_time);
+        let t = self.publish_time(b.stamp.t_ns, log_time);
         self.put(
             self.channels.belief,
             b.stamp.k,
@@ -209,7 +253,7 @@ impl RecordingWriter {
     }
 
     pub fn write_command(&mut self, c: &Command, log_time: u64) -> Result<(), RecordingError> {
-        let t = publish_time(c.stamp.t_ns, log_time);
+        let t = self.publish_time(c.stamp.t_ns, log_time);
         self.put(
             self.channels.command,
             c.stamp.k,
@@ -231,3 +275,6 @@ impl RecordingWriter {
         })
     }
 }
+
+#[cfg(test)]
+mod tests;

@@ -161,7 +161,7 @@ fn lockstep_camera_delivers_frame_k_rewinds_and_reports_the_end() {
     assert_eq!(e.fault, Fault::Disconnected);
     assert!(
         e.message
-            .contains("no frame for cycle 6 (it ends at cycle 5)"),
+            .contains("no frame for cycle 6 (its last frame is of cycle 5)"),
         "{e}"
     );
     assert!(cam.describe().contains("6 frames 4x3"));
@@ -205,7 +205,7 @@ fn paced_camera_signals_the_end_of_its_recording() {
     assert_eq!(e.fault, Fault::Disconnected);
     assert!(
         e.message
-            .contains("no frame for cycle 1 (it ends at cycle 2)"),
+            .contains("no frame for cycle 1 (its last frame is of cycle 2)"),
         "{e}"
     );
     assert_eq!(end.get(), Some(&StreamEnd { k: 1, last: 2 }));

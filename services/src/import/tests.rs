@@ -223,3 +223,134 @@ fn timestamps_and_intrinsics_parse_exactly() {
         assert!(e.contains(bad), "{e}");
     }
 }
+
+/// Cases for the fuzz tests below: `PROPTEST_CASES` when set (`scripts/fuzz`), else `default`.
+fn fuzz_cases(default: u32) -> u32 {
+    std::env::var("PROPTEST_CASES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
+
+/// A text mutation of a TUM list: a token replaced by an odd one, a line dropped or doubled,
+/// bytes cut.
+#[derive(Clone, Debug)]
+enum ListEdit {
+    Token(f64, f64, &'static str),
+    Drop(f64),
+    Double(f64),
+    Cut(f64),
+}
+
+const TOKENS: &[&str] = &[
+    "",
+    "#",
+    "-1",
+    "1e308",
+    "nan",
+    "inf",
+    "0",
+    "18446744073709.551615",
+    "99999999999999999999",
+    "1305031102.",
+    ".5",
+    "1305031102.1752.5",
+    "rgb/../../etc/passwd",
+    "rgb/missing.png",
+    "é",
+    "depth/1305031102.160407.png",
+    "\t",
+    "1 2 3",
+];
+
+fn list_edit() -> impl proptest::strategy::Strategy<Value = ListEdit> {
+    use proptest::prelude::*;
+    let at = 0.0f64..1.0;
+    prop_oneof![
+        3 => (at.clone(), at.clone(), proptest::sample::select(TOKENS))
+            .prop_map(|(a, b, t)| ListEdit::Token(a, b, t)),
+        1 => at.clone().prop_map(ListEdit::Drop),
+        1 => at.clone().prop_map(ListEdit::Double),
+        1 => at.prop_map(ListEdit::Cut),
+    ]
+}
+
+fn edit_list(text: &str, e: &ListEdit) -> String {
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    let pick = |f: f64, n: usize| ((n.saturating_sub(1)) as f64 * f) as usize;
+    let n = lines.len();
+    match e {
+        ListEdit::Token(a, b, t) => {
+            let line = &mut lines[pick(*a, n)];
+            let mut words: Vec<String> = line.split(' ').map(str::to_string).collect();
+            let w = pick(*b, words.len());
+            words[w] = t.to_string();
+            *line = words.join(" ");
+        }
+        ListEdit::Drop(a) => {
+            lines.remove(pick(*a, n));
+        }
+        ListEdit::Double(a) => {
+            let i = pick(*a, n);
+            lines.insert(i, lines[i].clone());
+        }
+        ListEdit::Cut(a) => {
+            let joined = lines.join("\n");
+            let mut cut = (joined.len() as f64 * a) as usize;
+            while !joined.is_char_boundary(cut) {
+                cut -= 1;
+            }
+            return joined[..cut].to_string();
+        }
+    }
+    lines.join("\n") + "\n"
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(fuzz_cases(48)))]
+
+    /// Mutated list files and image bytes of a real TUM folder: the import writes a recording
+    /// that opens, or fails with one line naming the file, never a panic.
+    #[test]
+    fn fuzz_mutated_tum_folders_import_or_fail_cleanly(
+        rgb_edits in proptest::collection::vec(list_edit(), 0..3),
+        depth_edits in proptest::collection::vec(list_edit(), 0..3),
+        image in 0usize..7,
+        at in 0.0f64..1.0,
+        value in proptest::prelude::any::<u8>(),
+        tag in proptest::prelude::any::<u32>(),
+    ) {
+        let d = dataset(&format!("fuzz{tag}"));
+        for (name, edits) in [("rgb.txt", &rgb_edits), ("depth.txt", &depth_edits)] {
+            let path = d.0.join(name);
+            let mut text = std::fs::read_to_string(&path).unwrap();
+            for e in edits {
+                text = edit_list(&text, e);
+            }
+            std::fs::write(&path, text).unwrap();
+        }
+        // One image byte overwritten (6 means none).
+        let images: Vec<PathBuf> = ["rgb", "depth"]
+            .iter()
+            .flat_map(|sub| std::fs::read_dir(d.0.join(sub)).unwrap().map(|e| e.unwrap().path()))
+            .collect();
+        if let Some(path) = images.get(image) {
+            let mut bytes = std::fs::read(path).unwrap();
+            let i = ((bytes.len() - 1) as f64 * at) as usize;
+            bytes[i] = value;
+            std::fs::write(path, bytes).unwrap();
+        }
+        let out = d.0.join("out.mcap");
+        match import_tum(&d.0, &out, &options()) {
+            Ok(s) => {
+                let info = read_info(&out).unwrap();
+                proptest::prop_assert_eq!(info.count(topics::FRAME), s.frames as u64);
+            }
+            Err(e) => {
+                let line = e.to_string();
+                proptest::prop_assert!(!line.contains('\n'), "{}", line);
+                proptest::prop_assert!(line.contains(&d.0.display().to_string()), "{}", line);
+            }
+        }
+    }
+}

@@ -137,10 +137,15 @@ impl TryFrom<AspectParams> for AspectConfig {
 // The expected-range messages below spell these values out.
 const _: () = assert!(MAX_FEATURES == 256 && MAX_ASPECTS == 512);
 
-fn invalid(field: &'static str, value: impl ToString, expected: &'static str) -> AspectError {
+fn invalid(
+    field: &'static str,
+    value: impl std::fmt::Debug,
+    expected: &'static str,
+) -> AspectError {
     AspectError::InvalidParam {
         field,
-        value: value.to_string(),
+        // Debug, not Display: a float prints as 1e308, not with 309 digits.
+        value: format!("{value:?}"),
         expected,
     }
 }

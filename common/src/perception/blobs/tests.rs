@@ -102,6 +102,20 @@ fn parameters_are_validated_with_clear_errors() {
 }
 
 #[test]
+fn a_huge_parameter_prints_in_exponent_form() {
+    let e = LogParams {
+        min_sigma: 1e308,
+        ..Default::default()
+    }
+    .validate()
+    .unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "invalid blob parameter `min_sigma` = 1e308: expected a number in (0, 1000]"
+    );
+}
+
+#[test]
 fn sigmas_follow_numpy_linspace_and_logspace() {
     let lin = LogParams::default().validate().expect("valid");
     let want = [
