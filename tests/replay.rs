@@ -119,6 +119,32 @@ fn inproc_recording_replays_identically_and_divergence_is_reported() {
         err.contains(&format!("no command for cycle {}", cycles - 1)),
         "{err}"
     );
+
+    // One bit flipped in the middle of the recording (inside a chunk of frames): the replay
+    // refuses it at once with one line naming the file and the chunk, as the official readers
+    // do, instead of feeding a different frame.
+    let mut bytes = std::fs::read(&file).unwrap();
+    let middle = bytes.len() / 2;
+    bytes[middle] ^= 0x10;
+    let bad = tmp.path().join("flipped.mcap");
+    std::fs::write(&bad, &bytes).unwrap();
+    let out = imsl_run(
+        &["--mode", "inproc", "--seed", "3"],
+        &tmp.path().join("flipped"),
+        &replay_args(&bad),
+    );
+    assert!(
+        !out.status.success(),
+        "a corrupted recording must not replay"
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    let lines: Vec<&str> = err.lines().collect();
+    assert_eq!(lines.len(), 1, "{err}");
+    assert!(
+        lines[0].starts_with("imsl: error: ")
+            && lines[0].contains(&format!("{}: chunk record at byte ", bad.display())),
+        "{err}"
+    );
 }
 
 #[test]

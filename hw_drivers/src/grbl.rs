@@ -157,7 +157,10 @@ fn parse_report(line: &str, wco: &mut [f64; 3]) -> Option<Report> {
     let mut fields = body.split('|');
     let state = fields.next()?.split(':').next()?.to_string();
     let triple = |v: &str| -> Option<[f64; 3]> {
-        let mut it = v.split(',').map(|x| x.parse::<f64>().ok());
+        // `nan` and `inf` parse as floats but are no position (a garbled report).
+        let mut it = v
+            .split(',')
+            .map(|x| x.parse::<f64>().ok().filter(|x| x.is_finite()));
         Some([it.next()??, it.next()??, it.next()??])
     };
     let mut mpos = None;

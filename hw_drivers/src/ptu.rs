@@ -112,7 +112,9 @@ fn parse_line(line: &str) -> Line {
 /// The first number in a reply's text (`185.1428`, `-3090`, or the number inside a verbose
 /// sentence such as `Current Pan position is 12`).
 fn first_number(text: &str) -> Option<f64> {
-    text.split_whitespace().find_map(|w| w.parse::<f64>().ok())
+    // `nan` and `inf` parse as floats but are no position (a garbled reply).
+    text.split_whitespace()
+        .find_map(|w| w.parse::<f64>().ok().filter(|x| x.is_finite()))
 }
 
 /// Reads lines until one carries a reply; returns it with the limit markers seen on the way.

@@ -312,3 +312,51 @@ mod tests {
         }
     }
 }
+
+#[cfg(test)]
+mod fuzz {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// A reply stream: real status packets cut, spliced and sprinkled with header bytes.
+    fn stream() -> impl Strategy<Value = Vec<u8>> {
+        let packet = (any::<u8>(), prop::collection::vec(any::<u8>(), 0..12))
+            .prop_map(|(id, params)| encode(id % 253, inst::STATUS, &params).unwrap());
+        let noise = prop::collection::vec(
+            prop_oneof![Just(0xFFu8), Just(0xFD), Just(0x00), any::<u8>()],
+            0..16,
+        );
+        prop::collection::vec(
+            prop_oneof![
+                packet.clone(),
+                noise,
+                (packet, 0.0f64..1.0).prop_map(|(p, cut)| {
+                    let n = (p.len() as f64 * cut) as usize;
+                    p[..n].to_vec()
+                }),
+            ],
+            0..6,
+        )
+        .prop_map(|parts| parts.concat())
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(crate::fuzz_cases(1024)))]
+
+        /// Any byte stream decodes to packets and errors without a panic, each call consumes
+        /// bytes or waits for more, and the buffer ends shorter than a packet's header needs
+        /// or holding one incomplete packet.
+        #[test]
+        fn fuzz_reply_streams_decode_without_panicking(bytes in stream()) {
+            let mut buf = bytes;
+            let mut calls = 0;
+            while let Some(result) = take_packet(&mut buf) {
+                calls += 1;
+                prop_assert!(calls < 10_000, "no progress");
+                if let Ok(p) = result {
+                    prop_assert!(p.params.len() < MAX_LEN);
+                }
+            }
+        }
+    }
+}

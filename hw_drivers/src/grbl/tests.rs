@@ -298,3 +298,40 @@ fn rejects_bad_options() {
     .unwrap();
     assert!(e.message.contains("$22=1"), "{e}");
 }
+
+mod fuzz {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// Status reports with their fields garbled.
+    fn report_line() -> impl Strategy<Value = String> {
+        prop_oneof![
+            "<(Idle|Run|Hold:0|Alarm|Home|Jog|)(\\|(MPos|WPos|WCO|FS|Ov|Pn):[-0-9.,eEnaif]{0,24}){0,4}>",
+            "[<>|:,.0-9A-Za-z\\-]{0,40}",
+            any::<String>(),
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(crate::fuzz_cases(1024)))]
+
+        /// Any line gives no report or one with a finite position, and never a non-finite
+        /// work offset; nothing panics.
+        #[test]
+        fn fuzz_status_reports_parse_to_finite_positions(line in report_line()) {
+            let mut wco = [0.0; 3];
+            if let Some(report) = parse_report(&line, &mut wco) {
+                prop_assert!(report.x.is_finite(), "{} from {:?}", report.x, line);
+            }
+            prop_assert!(wco.iter().all(|v| v.is_finite()), "{:?} from {:?}", wco, line);
+        }
+    }
+
+    #[test]
+    fn a_non_finite_position_is_no_report() {
+        let mut wco = [0.0; 3];
+        assert!(parse_report("<Idle|MPos:nan,0,0>", &mut wco).is_none());
+        assert!(parse_report("<Idle|WPos:1,0,0|WCO:inf,0,0>", &mut wco).is_none());
+        assert_eq!(wco, [0.0; 3]);
+    }
+}

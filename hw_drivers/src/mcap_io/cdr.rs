@@ -1,6 +1,21 @@
 //! Hand-written OMG CDR (XCDR1, little endian) as ROS 2 uses it for message payloads: a 4-byte
 //! encapsulation header, then primitives aligned to their size (at most 8) relative to the end
 //! of that header, strings and sequences prefixed by a `u32` length.
+//!
+//! Why not a crate: the two CDR crates were checked against this code (2026-12, a scratch
+//! program outside the workspace, 640x480 `rgb8` `sensor_msgs/msg/Image` and
+//! `imsl_msgs/msg/ActuatorState`). Both `cdr-encoding` 0.11 and `cdr` 0.2.4 (unmaintained
+//! since 2019) write the same bytes as this code (with `serde_bytes` for the pixels; without
+//! it `cdr-encoding` takes 19-34 times as long, element by element) and read ours back.
+//! Encoding takes the same time within the noise of a loaded machine (165-206 us here,
+//! 129-229 us `cdr-encoding`, 87-238 us `cdr`, load average 20 on 2 cores), so speed is no
+//! reason either way. What keeps this code: decoding borrows the pixels (22 ns for the image
+//! against 84-228 us for `cdr-encoding` and 116-311 us for `cdr`, which copy them into a
+//! `Vec`), each error names the field and byte offset (`stamp.k at byte 4`), a sequence
+//! length is checked against the bytes left before anything is allocated, and imsl's messages
+//! (`repr(C)` structs with fixed arrays and a count) would need a serde mirror struct per
+//! message: as much code as the encoders in [`super::schema`], plus `serde` derives on the
+//! wire types.
 
 /// The encapsulation header of a little-endian plain CDR payload (`CDR_LE`).
 pub const CDR_LE: [u8; 4] = [0x00, 0x01, 0x00, 0x00];

@@ -216,3 +216,40 @@ fn rejects_bad_options() {
         .unwrap();
     assert_eq!(e.fault, Fault::Disconnected, "{e}");
 }
+
+mod fuzz {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// Real replies, garbled: characters of the protocol and beyond in any order.
+    fn reply_line() -> impl Strategy<Value = String> {
+        prop_oneof![
+            "[*! PTpt0-9.\\-+eEnaifINAF\r\t]{0,24}",
+            "(\\* |! |!P|!T)?(Current Pan position is |Illegal|)[-0-9.eE ]{0,12}",
+            any::<String>(),
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(crate::fuzz_cases(1024)))]
+
+        /// Any line gives markers and at most one reply, and any number read from a reply
+        /// is finite; nothing panics.
+        #[test]
+        fn fuzz_reply_lines_parse_to_finite_numbers(line in reply_line()) {
+            let parsed = parse_line(&line);
+            prop_assert!(parsed.hits.iter().all(|c| matches!(c, 'P' | 'T')));
+            if let Some(Reply::Ok(text) | Reply::Error(text)) = &parsed.reply
+                && let Some(x) = first_number(text)
+            {
+                prop_assert!(x.is_finite(), "{} from {:?}", x, line);
+            }
+        }
+    }
+
+    #[test]
+    fn non_finite_numbers_are_no_position() {
+        assert_eq!(first_number("nan 12"), Some(12.0));
+        assert_eq!(first_number("inf"), None);
+    }
+}
