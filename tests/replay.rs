@@ -119,6 +119,32 @@ fn inproc_recording_replays_identically_and_divergence_is_reported() {
         err.contains(&format!("no command for cycle {}", cycles - 1)),
         "{err}"
     );
+
+    // One bit flipped in the middle of the recording (inside a chunk of frames): the replay
+    // refuses it at once with one line naming the file and the chunk, as the official readers
+    // do, instead of feeding a different frame.
+    let mut bytes = std::fs::read(&file).unwrap();
+    let middle = bytes.len() / 2;
+    bytes[middle] ^= 0x10;
+    let bad = tmp.path().join("flipped.mcap");
+    std::fs::write(&bad, &bytes).unwrap();
+    let out = imsl_run(
+        &["--mode", "inproc", "--seed", "3"],
+        &tmp.path().join("flipped"),
+        &replay_args(&bad),
+    );
+    assert!(
+        !out.status.success(),
+        "a corrupted recording must not replay"
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    let lines: Vec<&str> = err.lines().collect();
+    assert_eq!(lines.len(), 1, "{err}");
+    assert!(
+        lines[0].starts_with("imsl: error: ")
+            && lines[0].contains(&format!("{}: chunk record at byte ", bad.display())),
+        "{err}"
+    );
 }
 
 #[test]
@@ -250,10 +276,13 @@ fn processes_divergence_and_paced_end_stop_the_run_at_once() {
     assert!(
         err.contains(&format!(
             "imsl: error: the actuator service stopped the run: {}: the recording has no \
-             command for cycle {} (it ends at cycle {})",
+             command for cycle {}: its run ended at cycle {} after {} actions (replay it with \
+             --max-actions {} or fewer)\n",
             file.display(),
             cycles - 1,
-            cycles - 2
+            cycles - 1,
+            cycles - 1,
+            cycles - 1
         )),
         "{err}"
     );
@@ -296,7 +325,7 @@ fn processes_divergence_and_paced_end_stop_the_run_at_once() {
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(
             err.contains("the recording has no frame for cycle")
-                && err.contains(&format!("(it ends at cycle {})", cycles - 1)),
+                && err.contains(&format!("(its last frame is of cycle {})", cycles - 1)),
             "{what}: {err}"
         );
         assert!(!err.contains("restarting it"), "{what}: {err}");
