@@ -443,10 +443,17 @@ pub struct BlobsArgs {
     /// Print a JSON array of {x, y, sigma, radius, response}.
     #[arg(long)]
     pub json: bool,
-    /// Use the pipeline's fast pyramid detector instead of the exact reference (it can miss
-    /// some blobs along long straight edges).
-    #[arg(long)]
+    /// Use the pipeline's fast pyramid detector (the default; it can miss a blob where the
+    /// definition has maxima a few pixels apart, e.g. along long straight edges).
+    #[arg(long, conflicts_with = "exact")]
     pub fast: bool,
+    /// Give exactly the blobs of the definition (the reference's, bit for bit), about 10x
+    /// slower than the default.
+    #[arg(long)]
+    pub exact: bool,
+    /// Run the detection this many times and print its median and least time on stderr.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=10000))]
+    pub repeat: u32,
 }
 
 /// The five services of a run.

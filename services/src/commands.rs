@@ -10,7 +10,9 @@ use crate::inproc::run_inproc;
 use crate::launch::Launch;
 use crate::monitor::Progress;
 use anyhow::{Context, Result};
-use imsl_common::perception::blobs::{BlobDetector, GrayF32, LogParams, reference_blob_log};
+use imsl_common::perception::blobs::{
+    BlobDetector, GrayF32, LogParams, exact_blob_log, exact_memory_bytes,
+};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -367,6 +369,13 @@ fn deploy_systemd(args: &SystemdArgs) -> Result<ExitCode> {
 }
 
 fn blobs(args: &BlobsArgs) -> Result<ExitCode> {
+    // One malloc arena for all threads: glibc reserves 64 MiB of address space for each
+    // further arena, which would make the memory a large image takes depend on timing.
+    #[cfg(target_env = "gnu")]
+    // SAFETY: mallopt only tunes glibc's allocator, before any other thread allocates.
+    unsafe {
+        libc::mallopt(libc::M_ARENA_MAX, 1);
+    }
     let params = LogParams {
         min_sigma: args.min_sigma,
         max_sigma: args.max_sigma,
@@ -377,12 +386,51 @@ fn blobs(args: &BlobsArgs) -> Result<ExitCode> {
         ..LogParams::default()
     };
     let spec = params.validate()?;
-    let image = GrayF32::load(&args.image)?;
-    let blobs = if args.fast {
-        BlobDetector::new(spec).detect(&image)
+    // Refuse, before decoding, an image whose detection cannot fit in the memory there is.
+    let info = GrayF32::probe(&args.image)?;
+    let detection = if args.exact {
+        exact_memory_bytes(&spec, info.width, info.height)
     } else {
-        reference_blob_log(&spec, &image)
+        BlobDetector::memory_bytes(&spec, info.width, info.height)
     };
+    let need = info.load_bytes().max(4 * info.pixels() + detection);
+    if let Some((available, limit)) = crate::memory::available(need) {
+        anyhow::bail!(
+            "image `{}` is {}x{} pixels: blob detection needs about {} of memory, but only {} \
+             is available (the {limit})",
+            args.image.display(),
+            info.width,
+            info.height,
+            crate::memory::human(need),
+            crate::memory::human(available),
+        );
+    }
+    let image = GrayF32::load(&args.image)?;
+    let mut detect = {
+        let mut fast = (!args.exact).then(|| BlobDetector::new(spec.clone()));
+        move || match &mut fast {
+            Some(det) => det.detect(&image),
+            None => exact_blob_log(&spec, &image),
+        }
+    };
+    let mut times = Vec::with_capacity(args.repeat as usize);
+    let mut blobs = Vec::new();
+    for _ in 0..args.repeat {
+        let start = Instant::now();
+        blobs = detect();
+        times.push(start.elapsed());
+    }
+    if args.repeat > 1 {
+        times.sort();
+        eprintln!(
+            "detection ({}): median {:.2} ms, least {:.2} ms of {} runs, {} threads",
+            if args.exact { "exact" } else { "fast" },
+            times[times.len() / 2].as_secs_f64() * 1e3,
+            times[0].as_secs_f64() * 1e3,
+            args.repeat,
+            rayon::current_num_threads()
+        );
+    }
     if args.json {
         let rows: Vec<_> = blobs
             .iter()

@@ -19,6 +19,7 @@ pub mod inproc;
 pub mod introspect;
 pub mod introspect_latency;
 pub mod launch;
+pub mod memory;
 pub mod monitor;
 pub mod node;
 pub mod node_outputs;

@@ -58,9 +58,9 @@ mod tests;
 #[cfg(test)]
 pub(crate) mod testutil;
 
-pub use bounded::exact_blob_log;
+pub use bounded::{exact_blob_log, exact_memory_bytes};
 pub use fast::BlobDetector;
-pub use gray::GrayF32;
+pub use gray::{GrayF32, ImageInfo};
 pub use reference::reference_blob_log;
 
 use serde::{Deserialize, Serialize};

@@ -94,6 +94,25 @@ pub fn exact_blob_log(spec: &LogSpec, img: &GrayF32) -> Vec<Blob> {
     finish(spec, exact_peaks(spec, img))
 }
 
+/// An upper estimate of the memory (bytes) that [`exact_blob_log`] takes for a
+/// `width x height` image, besides the image itself: each thread's band of every sigma's
+/// approximate cube, the lists of peaks, and the exact stage's caches (a few rows per peak,
+/// counted as one byte per pixel).
+pub fn exact_memory_bytes(spec: &LogSpec, width: u32, height: u32) -> u64 {
+    let (w, pixels) = (u64::from(width), u64::from(width) * u64::from(height));
+    let threads = rayon::current_num_threads().max(1) as u64;
+    let n = spec.sigmas().len() as u64;
+    let band = 4 * n * (BAND as u64 + 2) * w;
+    let rmax = spec
+        .sigmas()
+        .iter()
+        .map(|&s| (4.0 * s + 0.5) as u64)
+        .max()
+        .unwrap_or(0);
+    let rows = 4 * 5 * (w + 2 * rmax);
+    threads * (band + rows) + pixels
+}
+
 /// The reference's peaks (unordered).
 pub(crate) fn exact_peaks(spec: &LogSpec, img: &GrayF32) -> Vec<Peak> {
     let data = img.data();
@@ -188,10 +207,16 @@ pub(crate) fn exact_peaks(spec: &LogSpec, img: &GrayF32) -> Vec<Peak> {
                         });
                     }
                 }
+                // The sums are the bulk of a cache: only the cells in progress keep them.
+                cache.forget_sums();
                 out
             })
             .collect();
-        for (key, cache, _) in work {
+        // Only the cells of this sigma keep their exact values, and only those of the sigmas
+        // still to come (forgotten values are recomputed, bit for bit, if needed again).
+        cells.clear();
+        for (key, mut cache, _) in work {
+            cache.forget_above(i);
             cells.insert(key, cache);
         }
         peaks.extend(found.into_iter().flatten());

@@ -172,12 +172,14 @@ impl Hasher for FxHasher {
 }
 
 /// The vertical results of one row at one sigma, for image columns `lo..lo + t0.len()`, and
-/// the responses computed so far on that row (NaN where not yet computed).
+/// the responses computed so far on that row, for columns `vlo..vlo + values.len()` (NaN where
+/// not yet computed).
 #[derive(Debug, Default)]
 struct RowSums {
     lo: usize,
     t0: Vec<f64>,
     t2: Vec<f64>,
+    vlo: usize,
     values: Vec<f64>,
 }
 
@@ -198,6 +200,21 @@ impl<'a> ExactCache<'a> {
             kernels,
             rows: HashMap::default(),
             scratch: Default::default(),
+        }
+    }
+
+    /// Forgets the rows of sigmas above `j` (a detector going down the sigmas needs them no
+    /// more), which bounds the memory of a cache kept across sigmas.
+    pub(crate) fn forget_above(&mut self, j: usize) {
+        self.rows.retain(|&(s, _), _| s <= j);
+    }
+
+    /// Drops the vertical sums of every row (two thirds of the cache), keeping the responses
+    /// computed so far; a row that needs new responses later gets its sums again.
+    pub(crate) fn forget_sums(&mut self) {
+        for row in self.rows.values_mut() {
+            row.t0 = Vec::new();
+            row.t2 = Vec::new();
         }
     }
 
@@ -233,7 +250,6 @@ impl<'a> ExactCache<'a> {
             row.lo = a;
             row.t0.resize(b - a, 0.0);
             row.t2.resize(b - a, 0.0);
-            row.values.resize(b - a, f64::NAN);
             vertical_pair(img, k, y, a..b, &mut row.t0, &mut row.t2);
             return row;
         }
@@ -244,7 +260,6 @@ impl<'a> ExactCache<'a> {
             vertical_pair(img, k, y, a..row.lo, s0, s2);
             row.t0.splice(0..0, s0.iter().copied());
             row.t2.splice(0..0, s2.iter().copied());
-            row.values.splice(0..0, std::iter::repeat_n(f64::NAN, n));
             row.lo = a;
         }
         let hi = row.lo + row.t0.len();
@@ -254,7 +269,6 @@ impl<'a> ExactCache<'a> {
             vertical_pair(img, k, y, hi..b, s0, s2);
             row.t0.extend_from_slice(s0);
             row.t2.extend_from_slice(s2);
-            row.values.resize(b - row.lo, f64::NAN);
         }
         row
     }
@@ -262,7 +276,7 @@ impl<'a> ExactCache<'a> {
     /// The exact response of sigma `j` at pixel `(x, y)`.
     pub(crate) fn value(&mut self, j: usize, x: usize, y: usize) -> f64 {
         if let Some(row) = self.rows.get(&(j, y))
-            && let Some(&v) = x.checked_sub(row.lo).and_then(|i| row.values.get(i))
+            && let Some(&v) = x.checked_sub(row.vlo).and_then(|i| row.values.get(i))
             && !v.is_nan()
         {
             return v;
@@ -273,6 +287,22 @@ impl<'a> ExactCache<'a> {
     /// The exact responses of sigma `j` on row `y`, columns `xa..xb` (inside the image).
     /// Missing values are computed [`SEGMENT`] at a time.
     pub(crate) fn row_values(&mut self, j: usize, y: usize, xa: usize, xb: usize) -> &[f64] {
+        let known = self.rows.get(&(j, y)).is_some_and(|row| {
+            xa >= row.vlo
+                && xb <= row.vlo + row.values.len()
+                && row.values[xa - row.vlo..xb - row.vlo]
+                    .iter()
+                    .all(|v| !v.is_nan())
+        });
+        if !known {
+            self.compute_row_values(j, y, xa, xb);
+        }
+        let row = &self.rows[&(j, y)];
+        &row.values[xa - row.vlo..xb - row.vlo]
+    }
+
+    /// Computes the missing responses of sigma `j` on row `y`, columns `xa..xb`.
+    fn compute_row_values(&mut self, j: usize, y: usize, xa: usize, xb: usize) {
         let w = self.img.width() as usize;
         let kernels = self.kernels;
         let k = &kernels[j];
@@ -286,18 +316,34 @@ impl<'a> ExactCache<'a> {
             cols.fold((usize::MAX, 0), |(lo, hi), c| (lo.min(c), hi.max(c + 1)))
         };
         let row = self.ensure_row(j, y, a, b);
-        let lo = row.lo;
+        // Responses are kept for the columns asked for (and the rest of their segments).
+        let (va, vb) = (xa, (xb + SEGMENT - 1).min(w));
+        if row.values.is_empty() {
+            row.vlo = va;
+            row.values.resize(vb - va, f64::NAN);
+        } else {
+            if va < row.vlo {
+                let n = row.vlo - va;
+                row.values.splice(0..0, std::iter::repeat_n(f64::NAN, n));
+                row.vlo = va;
+            }
+            if vb > row.vlo + row.values.len() {
+                row.values.resize(vb - row.vlo, f64::NAN);
+            }
+        }
+        let (lo, vlo) = (row.lo, row.vlo);
         let hi = lo + row.t0.len();
+        let vhi = vlo + row.values.len();
         let mut x = xa;
         while x < xb {
-            if !row.values[x - lo].is_nan() {
+            if !row.values[x - vlo].is_nan() {
                 x += 1;
                 continue;
             }
-            if x >= lo + r && x + SEGMENT + r <= hi {
+            if x >= lo + r && x + SEGMENT + r <= hi && x + SEGMENT <= vhi {
                 let mut out = [0.0; SEGMENT];
                 segment_values(&row.t0, &row.t2, x - lo, k, &mut out);
-                row.values[x - lo..x - lo + SEGMENT].copy_from_slice(&out);
+                row.values[x - vlo..x - vlo + SEGMENT].copy_from_slice(&out);
                 x += SEGMENT;
                 continue;
             }
@@ -312,10 +358,9 @@ impl<'a> ExactCache<'a> {
                 lyy += (t2[cl] + t2[cr]) * k.k0[d];
                 lxx += (t0[cl] + t0[cr]) * k.k2[d];
             }
-            row.values[c] = -(lyy + lxx) * (k.sigma * k.sigma);
+            row.values[x - vlo] = -(lyy + lxx) * (k.sigma * k.sigma);
             x += 1;
         }
-        &row.values[xa - lo..xb - lo]
     }
 }
 

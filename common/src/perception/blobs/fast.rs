@@ -41,8 +41,7 @@
 
 use super::exact::{ExactCache, ScaleKernels};
 use super::filters::{
-    decimate_cols, decimate_rows, decimation_half, gaussian_half, horizontal, laplacian9, log_pair,
-    vertical,
+    decimate, decimation_half, gaussian_half, horizontal, laplacian9, log_pair, vertical,
 };
 use super::gray::GrayF32;
 use super::prune::{Survivors, blob_overlap};
@@ -75,6 +74,10 @@ const PLATEAU_LIMIT: usize = 256;
 const BLOCK_MAX_LEVEL: usize = 1;
 /// The block and its border fit the fixed window of [`BlobDetector::verify`].
 const _: () = assert!((1 << BLOCK_MAX_LEVEL) + 2 <= 6);
+/// Images of up to this many pixels keep their pyramid and scratch planes for the next one.
+const KEEP_BUFFERS_MAX: usize = 4 << 20;
+/// Per-thread row buffers and bookkeeping, in bytes per image column (generous).
+const ROW_BYTES_SLACK: u64 = 4096;
 /// Longest hill climb from a candidate (each step strictly increases the response).
 const MAX_CLIMB: usize = 64;
 
@@ -171,6 +174,33 @@ impl Plan {
     }
 }
 
+impl Plan {
+    /// Values of the two scratch planes of the blurred levels.
+    fn tmp_sizes(&self) -> (usize, usize) {
+        let blur = self
+            .scales
+            .iter()
+            .filter(|s| matches!(s.method, Method::Blur { .. }))
+            .map(|s| self.sizes[s.level].0 * self.sizes[s.level].1)
+            .max()
+            .unwrap_or(0);
+        (blur, blur)
+    }
+
+    /// Bytes the detector's planes take for this image size: pyramid levels, one response
+    /// plane per sigma on its level, and the scratch planes.
+    fn plane_bytes(&self) -> u64 {
+        let levels: usize = self.sizes[1..].iter().map(|&(w, h)| w * h).sum();
+        let planes: usize = self
+            .scales
+            .iter()
+            .map(|s| self.sizes[s.level].0 * self.sizes[s.level].1)
+            .sum();
+        let (t0, t1) = self.tmp_sizes();
+        4 * (levels + planes + t0 + t1) as u64
+    }
+}
+
 /// A proposal: a sigma index and a full-resolution pixel to start climbing from.
 #[derive(Clone, Copy, Debug)]
 struct Candidate {
@@ -223,6 +253,17 @@ impl BlobDetector {
         &self.spec
     }
 
+    /// An upper estimate of the memory (bytes) that detecting blobs in a `width x height`
+    /// image takes, besides the image itself: the planes, plus per-thread rows and the exact
+    /// stage's caches.
+    pub fn memory_bytes(spec: &LogSpec, width: u32, height: u32) -> u64 {
+        let plan = Plan::new(spec, width.max(1) as usize, height.max(1) as usize);
+        let pixels = u64::from(width) * u64::from(height);
+        // The exact stage's caches and lists, measured at up to 3 bytes per pixel on dense
+        // scenes (a tiled Hubble deep field), counted as 4.
+        plan.plane_bytes() + 4 * pixels + ROW_BYTES_SLACK * u64::from(width)
+    }
+
     /// The blobs of `img`, in the documented order.
     pub fn detect(&mut self, img: &GrayF32) -> Vec<Blob> {
         let peaks = self.peaks(img);
@@ -244,6 +285,12 @@ impl BlobDetector {
             return Vec::new();
         };
         self.approximate(&plan, img);
+        if w * h > KEEP_BUFFERS_MAX {
+            // A large image: the pyramid and scratch planes are not needed past this point,
+            // and keeping them for the next image would cost more memory than time.
+            self.levels = Vec::new();
+            self.tmp = Default::default();
+        }
         let candidates = self.candidates(&plan);
         // Nearby candidates (of any sigma) share exact values: one cache per 64-pixel cell.
         let cells_x = w.div_ceil(GROUP_CELL);
@@ -280,10 +327,17 @@ impl BlobDetector {
                     for c in group.iter() {
                         self.verify(state, &survivors, c, &mut out);
                     }
+                    // The sums are the bulk of a cache: only the cells in progress keep them.
+                    state.cache.forget_sums();
                     out
                 })
                 .collect();
-            for (key, state, _) in work {
+            // Only the cells of this sigma keep their exact values, and only those of the
+            // sigmas still to come: memory stays bounded by the candidates of about three
+            // sigmas. (Forgotten values are recomputed, bit for bit, if needed again.)
+            cells.clear();
+            for (key, mut state, _) in work {
+                state.cache.forget_above(i);
                 cells.insert(key, state);
             }
             peaks.extend(found.into_iter().flatten());
@@ -295,19 +349,17 @@ impl BlobDetector {
 
     /// Builds the pyramid and every sigma's approximate response plane.
     fn approximate(&mut self, plan: &Plan, img: &GrayF32) {
-        let (w0, h0) = plan.sizes[0];
-        for t in &mut self.tmp {
-            t.resize(w0 * h0, 0.0);
-        }
+        let (t0, t1) = plan.tmp_sizes();
+        self.tmp[0].resize(t0, 0.0);
+        self.tmp[1].resize(t1, 0.0);
         self.levels.resize(plan.sizes.len(), Vec::new());
         for l in 1..plan.sizes.len() {
             let (pw, ph) = plan.sizes[l - 1];
             let (lw, lh) = plan.sizes[l];
             let (done, rest) = self.levels.split_at_mut(l);
             let src: &[f32] = if l == 1 { img.data() } else { &done[l - 1] };
-            decimate_rows(src, pw, ph, &plan.decim[l - 1], &mut self.tmp[0]);
             rest[0].resize(lw * lh, 0.0);
-            decimate_cols(&self.tmp[0], pw, lh, &plan.decim[l - 1], &mut rest[0]);
+            decimate(src, pw, ph, &plan.decim[l - 1], &mut rest[0]);
         }
         for (i, sp) in plan.scales.iter().enumerate() {
             let (lw, lh) = plan.sizes[sp.level];
@@ -326,7 +378,7 @@ impl BlobDetector {
                     laplacian9(t1, lw, lh, *factor, out);
                 }
                 Method::Exact { k0, k2, factor } => {
-                    log_pair(src, (lw, lh), (k0, k2), *factor, (t0, t1), out);
+                    log_pair(src, (lw, lh), (k0, k2), *factor, out);
                 }
             }
         }

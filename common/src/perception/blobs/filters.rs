@@ -129,43 +129,24 @@ fn horizontal_row_body(pad: &[f32], k: &[f32], out: &mut [f32]) {
 }
 
 /// The scale-normalized LoG `factor * (Lyy + Lxx)` of a `w x h` image with the separable
-/// Gaussian (`k0`) and second-derivative (`k2`) kernel halves, in two passes: vertical (both
-/// kernels at once, into `t0` and `t2`), then horizontal.
+/// Gaussian (`k0`) and second-derivative (`k2`) kernel halves, row by row: vertical (both
+/// kernels at once), then horizontal; no image-sized temporaries.
 pub(crate) fn log_pair(
     src: &[f32],
     (w, h): (usize, usize),
     (k0, k2): (&[f32], &[f32]),
     factor: f32,
-    (t0, t2): (&mut [f32], &mut [f32]),
     dst: &mut [f32],
 ) {
-    let (t0, t2) = (&mut t0[..w * h], &mut t2[..w * h]);
-    let rows = h.div_ceil(4 * rayon::current_num_threads().max(1)).max(4);
-    let work = |y0: usize, c0: &mut [f32], c2: &mut [f32]| {
-        for (dy, (o0, o2)) in c0
-            .chunks_exact_mut(w)
-            .zip(c2.chunks_exact_mut(w))
-            .enumerate()
-        {
-            vertical_pair_row(src, w, h, (k0, k2), y0 + dy, o0, o2);
-        }
-    };
-    if w * h < PARALLEL_MIN {
-        work(0, t0, t2);
-    } else {
-        t0.par_chunks_mut(rows * w)
-            .zip(t2.par_chunks_mut(rows * w))
-            .enumerate()
-            .for_each(|(c, (c0, c2))| work(c * rows, c0, c2));
-    }
-    let (t0, t2) = (&*t0, &*t2);
     let r = k0.len().max(k2.len()) - 1;
     par_rows(&mut dst[..w * h], w, |rows, chunk| {
+        let (mut t0, mut t2) = (vec![0.0f32; w], vec![0.0f32; w]);
         let (mut p0, mut p2) = (vec![0.0f32; w + 2 * r], vec![0.0f32; w + 2 * r]);
         let mut lxx = vec![0.0f32; w];
         for (y, out) in rows.zip(chunk.chunks_exact_mut(w)) {
-            pad_row(&t0[y * w..(y + 1) * w], r, &mut p0);
-            pad_row(&t2[y * w..(y + 1) * w], r, &mut p2);
+            vertical_pair_row(src, w, h, (k0, k2), y, &mut t0, &mut t2);
+            pad_row(&t0, r, &mut p0);
+            pad_row(&t2, r, &mut p2);
             horizontal_pair_row(&p0, &p2, (k0, k2), factor, &mut lxx, out);
         }
     });
@@ -252,6 +233,7 @@ fn horizontal_pair_row_body(
 
 /// Vertical decimation: output row `j` (of `h / 2`) is the filtered value half-way between
 /// source rows `2j` and `2j + 1`, with decimation halves `k`.
+#[cfg(test)]
 pub(crate) fn decimate_rows(src: &[f32], w: usize, h: usize, k: &[f32], dst: &mut [f32]) {
     par_rows(&mut dst[..w * (h / 2)], w, |rows, chunk| {
         for (j, out) in rows.zip(chunk.chunks_exact_mut(w)) {
@@ -280,33 +262,69 @@ fn decimate_rows_row_body(src: &[f32], w: usize, h: usize, k: &[f32], j: usize, 
 
 /// Horizontal decimation: output column `i` (of `w / 2`) is the filtered value half-way between
 /// source columns `2i` and `2i + 1`, with decimation halves `k`.
+#[cfg(test)]
 pub(crate) fn decimate_cols(src: &[f32], w: usize, h: usize, k: &[f32], dst: &mut [f32]) {
     let w2 = w / 2;
-    let n = k.len();
-    // Output i pairs source columns 2i - m and 2i + 1 + m with weight k[m]. With
-    // even[t] = column 2(t - n) and odd[t] = column 2(t - n) + 1, for m = 2q these are
-    // even[i + n - q] and odd[i + n + q], for m = 2q + 1 odd[i + n - q - 1] and even[i + n + q + 1]:
-    // contiguous in i for every m.
     par_rows(&mut dst[..w2 * h], w2, |rows, chunk| {
-        let len = w2 + 2 * n + 1;
-        let (mut even, mut odd) = (vec![0.0f32; len], vec![0.0f32; len]);
+        let mut halves = Halves::new(w, k.len());
         for (y, out) in rows.zip(chunk.chunks_exact_mut(w2)) {
-            let row = &src[y * w..(y + 1) * w];
-            // even[t] and odd[t] read columns 2(t - n) and 2(t - n) + 1: reflected only near
-            // the borders.
-            for t in 0..len {
-                let base = 2 * (t as isize - n as isize);
-                if base >= 0 && (base as usize) + 1 < w {
-                    even[t] = row[base as usize];
-                    odd[t] = row[base as usize + 1];
-                } else {
-                    even[t] = row[reflect(base, w)];
-                    odd[t] = row[reflect(base + 1, w)];
-                }
-            }
-            decimate_cols_row(&even, &odd, k, out);
+            halves.decimate(&src[y * w..(y + 1) * w], k, out);
         }
     });
+}
+
+/// Decimation by two in both directions: [`decimate_rows`] then [`decimate_cols`] with the
+/// same halves `k`, row by row, so no half-size temporary is needed (the same values).
+pub(crate) fn decimate(src: &[f32], w: usize, h: usize, k: &[f32], dst: &mut [f32]) {
+    let w2 = w / 2;
+    par_rows(&mut dst[..w2 * (h / 2)], w2, |rows, chunk| {
+        let mut halves = Halves::new(w, k.len());
+        let mut row = vec![0.0f32; w];
+        for (j, out) in rows.zip(chunk.chunks_exact_mut(w2)) {
+            decimate_rows_row(src, w, h, k, j, &mut row);
+            halves.decimate(&row, k, out);
+        }
+    });
+}
+
+/// The even and odd columns of a row for horizontal decimation with `n` halves: output `i`
+/// pairs source columns `2i - m` and `2i + 1 + m` with weight `k[m]`. With
+/// `even[t]` = column `2(t - n)` and `odd[t]` = column `2(t - n) + 1`, for `m = 2q` these are
+/// `even[i + n - q]` and `odd[i + n + q]`, for `m = 2q + 1` `odd[i + n - q - 1]` and
+/// `even[i + n + q + 1]`: contiguous in `i` for every `m`.
+struct Halves {
+    n: usize,
+    even: Vec<f32>,
+    odd: Vec<f32>,
+}
+
+impl Halves {
+    fn new(w: usize, n: usize) -> Self {
+        let len = w / 2 + 2 * n + 1;
+        Halves {
+            n,
+            even: vec![0.0; len],
+            odd: vec![0.0; len],
+        }
+    }
+
+    /// Decimates one row into `out` (`row.len() / 2` values).
+    fn decimate(&mut self, row: &[f32], k: &[f32], out: &mut [f32]) {
+        let (w, n) = (row.len(), self.n);
+        // even[t] and odd[t] read columns 2(t - n) and 2(t - n) + 1: reflected only near the
+        // borders.
+        for t in 0..self.even.len() {
+            let base = 2 * (t as isize - n as isize);
+            if base >= 0 && (base as usize) + 1 < w {
+                self.even[t] = row[base as usize];
+                self.odd[t] = row[base as usize + 1];
+            } else {
+                self.even[t] = row[reflect(base, w)];
+                self.odd[t] = row[reflect(base + 1, w)];
+            }
+        }
+        decimate_cols_row(&self.even, &self.odd, k, out);
+    }
 }
 
 dispatch! {
@@ -444,6 +462,12 @@ mod tests {
                 assert!((out[j * w + x] - naive(&col, h, j)).abs() < 1e-5);
             }
         }
+        // Both at once, row by row, gives the very values of the two passes.
+        let mut both = vec![0.0; (w / 2) * (h / 2)];
+        decimate(&src, w, h, &k, &mut both);
+        let mut cols = vec![0.0; (w / 2) * (h / 2)];
+        decimate_cols(&out, w, h / 2, &k, &mut cols);
+        assert_eq!(both, cols);
     }
 
     #[test]
@@ -486,8 +510,7 @@ mod tests {
         horizontal(&a, w, h, &k0, &mut b);
         vertical(&src, w, h, &k0, &mut a);
         horizontal(&a, w, h, &k2, &mut c);
-        let (mut t0, mut t2) = (vec![0.0; w * h], vec![0.0; w * h]);
-        log_pair(&src, (w, h), (&k0, &k2), -2.0, (&mut t0, &mut t2), &mut d);
+        log_pair(&src, (w, h), (&k0, &k2), -2.0, &mut d);
         for i in 0..w * h {
             assert!(
                 (d[i] + 2.0 * (b[i] + c[i])).abs() < 1e-5,

@@ -2,7 +2,7 @@
 //! files with the `image` crate.
 
 use super::BlobError;
-use image::{DynamicImage, ImageError, ImageReader};
+use image::{DynamicImage, ImageDecoder, ImageError, ImageReader};
 use std::path::Path;
 
 /// scikit-image's `rgb2gray` weights (ITU-R BT.709 luma).
@@ -130,46 +130,29 @@ impl GrayF32 {
         self.data.resize(pixels, 0.0);
     }
 
+    /// The size of a PNG or JPEG file's image, read from its header.
+    pub fn probe(path: impl AsRef<Path>) -> Result<ImageInfo, BlobError> {
+        let path = path.as_ref();
+        let decoder = open_decoder(path)?;
+        let (width, height) = decoder.dimensions();
+        Ok(ImageInfo {
+            width,
+            height,
+            decoded_bytes: decoder.total_bytes(),
+        })
+    }
+
     /// Loads a PNG or JPEG file as grayscale in [0, 1]: gray images as they are, colour images
-    /// with `rgb2gray`, alpha dropped, 16-bit samples divided by 65535.
+    /// with `rgb2gray`, alpha dropped, 16-bit samples divided by 65535. It takes
+    /// [`ImageInfo::load_bytes`] at most (the decoded samples and the grayscale image).
     pub fn load(path: impl AsRef<Path>) -> Result<Self, BlobError> {
         let path = path.as_ref();
         let not_image = |reason: String| BlobError::NotAnImage {
             path: path.to_path_buf(),
             reason,
         };
-        let reader = ImageReader::open(path).map_err(|e| match e.kind() {
-            std::io::ErrorKind::NotFound => BlobError::ImageMissing {
-                path: path.to_path_buf(),
-            },
-            _ => BlobError::ImageIo {
-                path: path.to_path_buf(),
-                source: e,
-            },
-        })?;
-        let reader = reader
-            .with_guessed_format()
-            .map_err(|e| BlobError::ImageIo {
-                path: path.to_path_buf(),
-                source: e,
-            })?;
-        if reader.format().is_none() {
-            return Err(not_image(
-                "unrecognised content (expected a PNG or JPEG file)".into(),
-            ));
-        }
-        let img = reader.decode().map_err(|e| match e {
-            ImageError::Decoding(d) => not_image(d.to_string()),
-            ImageError::IoError(io) => not_image(io.to_string()),
-            ImageError::Unsupported(u) => BlobError::UnsupportedImage {
-                path: path.to_path_buf(),
-                reason: format!("{u} (PNG and JPEG are supported)"),
-            },
-            other => BlobError::UnsupportedImage {
-                path: path.to_path_buf(),
-                reason: other.to_string(),
-            },
-        })?;
+        let decoder = open_decoder(path)?;
+        let img = DynamicImage::from_decoder(decoder).map_err(|e| decode_error(path, e))?;
         let (w, h) = (img.width(), img.height());
         let data: Vec<f32> = match img {
             DynamicImage::ImageLuma8(b) => b
@@ -240,6 +223,75 @@ impl GrayF32 {
     /// Gives back the pixel buffer.
     pub fn into_data(self) -> Vec<f32> {
         self.data
+    }
+}
+
+/// What a file's header says about its image.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ImageInfo {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Bytes of the decoded samples.
+    pub decoded_bytes: u64,
+}
+
+impl ImageInfo {
+    /// Pixels of the image.
+    pub fn pixels(&self) -> u64 {
+        u64::from(self.width) * u64::from(self.height)
+    }
+
+    /// Bytes [`GrayF32::load`] takes at its peak: the decoded samples and the grayscale image.
+    pub fn load_bytes(&self) -> u64 {
+        self.decoded_bytes + 4 * self.pixels()
+    }
+}
+
+/// Opens an image file's decoder (its header read), with the errors of [`GrayF32::load`].
+fn open_decoder(path: &Path) -> Result<impl ImageDecoder, BlobError> {
+    let reader = ImageReader::open(path).map_err(|e| match e.kind() {
+        std::io::ErrorKind::NotFound => BlobError::ImageMissing {
+            path: path.to_path_buf(),
+        },
+        _ => BlobError::ImageIo {
+            path: path.to_path_buf(),
+            source: e,
+        },
+    })?;
+    let reader = reader
+        .with_guessed_format()
+        .map_err(|e| BlobError::ImageIo {
+            path: path.to_path_buf(),
+            source: e,
+        })?;
+    if reader.format().is_none() {
+        return Err(BlobError::NotAnImage {
+            path: path.to_path_buf(),
+            reason: "unrecognised content (expected a PNG or JPEG file)".into(),
+        });
+    }
+    reader.into_decoder().map_err(|e| decode_error(path, e))
+}
+
+/// The error for an image the decoder rejects.
+fn decode_error(path: &Path, e: ImageError) -> BlobError {
+    let not_image = |reason: String| BlobError::NotAnImage {
+        path: path.to_path_buf(),
+        reason,
+    };
+    match e {
+        ImageError::Decoding(d) => not_image(d.to_string()),
+        ImageError::IoError(io) => not_image(io.to_string()),
+        ImageError::Unsupported(u) => BlobError::UnsupportedImage {
+            path: path.to_path_buf(),
+            reason: format!("{u} (PNG and JPEG are supported)"),
+        },
+        other => BlobError::UnsupportedImage {
+            path: path.to_path_buf(),
+            reason: other.to_string(),
+        },
     }
 }
 
