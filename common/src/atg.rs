@@ -247,13 +247,13 @@ pub struct Atg {
 
 /// `x ln x` with `0 ln 0 = 0`.
 fn xlnx(x: f64) -> f64 {
-    if x > 0.0 { x * x.ln() } else { 0.0 }
+    if x > 0.0 { x * crate::math::ln(x) } else { 0.0 }
 }
 
 /// Entropy of a row from its total `t` and `s = sum c ln c`: `ln t - s / t`, clamped at 0.
 fn entropy_from_sums(t: f64, s: f64) -> f64 {
     if t > 0.0 {
-        (t.ln() - s / t).max(0.0)
+        (crate::math::ln(t) - s / t).max(0.0)
     } else {
         0.0
     }

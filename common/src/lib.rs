@@ -6,6 +6,7 @@
 pub mod atg;
 pub mod driver;
 pub mod learner;
+pub mod math;
 pub mod metrics;
 pub mod msg;
 pub mod perception;

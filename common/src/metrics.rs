@@ -57,7 +57,7 @@ pub(crate) fn entropy_with_total(weights: &[f64], total: f64) -> f64 {
             // p <= 1 because a floating-point sum of non-negative terms is at least each term,
             // so every term -p ln p is non-negative.
             let p = w / total;
-            h -= p * p.ln();
+            h -= p * crate::math::ln(p);
         }
     }
     h

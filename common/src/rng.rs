@@ -44,7 +44,7 @@ pub fn standard_normal<R: Rng + ?Sized>(rng: &mut R) -> f64 {
     // 1 - u keeps the logarithm's argument in (0, 1].
     let u1: f64 = 1.0 - rng.random::<f64>();
     let u2: f64 = rng.random::<f64>();
-    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    (-2.0 * crate::math::ln(u1)).sqrt() * (std::f64::consts::TAU * u2).cos()
 }
 
 #[cfg(test)]

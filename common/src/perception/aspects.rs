@@ -230,7 +230,7 @@ fn normalize(logs: &[f64]) -> Vec<f64> {
     if !max.is_finite() {
         return vec![1.0 / logs.len() as f64; logs.len()];
     }
-    let w: Vec<f64> = logs.iter().map(|&l| (l - max).exp()).collect();
+    let w: Vec<f64> = logs.iter().map(|&l| crate::math::exp(l - max)).collect();
     let total: f64 = w.iter().sum();
     w.into_iter().map(|x| x / total).collect()
 }

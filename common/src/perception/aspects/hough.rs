@@ -260,7 +260,7 @@ pub(crate) fn score_with_table_limit(
             }
             let z2 = view.z2(x.i, y.i, obs.dist(x.a, y.a));
             if z2 <= gate2 {
-                let w = (-0.5 * z2).exp();
+                let w = crate::math::exp(-0.5 * z2);
                 if table {
                     weight[c * nc + d] = w;
                     weight[d * nc + c] = w;
@@ -340,7 +340,7 @@ impl Space<'_> {
         }
         let z2 = self.view.z2(x.i, y.i, self.obs.dist(x.a, y.a));
         if z2 <= self.gate2 {
-            (-0.5 * z2).exp()
+            crate::math::exp(-0.5 * z2)
         } else {
             INCONSISTENT
         }

@@ -27,7 +27,7 @@ impl Colour {
         let e = COLOUR_EPS / 3.0;
         Colour {
             chroma: [(rgb[0] + e) / s, (rgb[1] + e) / s, (rgb[2] + e) / s],
-            ln_brightness: s.ln(),
+            ln_brightness: crate::math::ln(s),
         }
     }
 

@@ -257,9 +257,9 @@ impl AspectParams {
             colour_gate2: self.colour_gate * self.colour_gate,
             chroma_var: self.chroma_tol * self.chroma_tol,
             brightness_var: self.brightness_tol * self.brightness_tol,
-            ln_miss: self.miss_penalty.ln(),
-            ln_extra: self.extra_penalty.ln(),
-            ln_novelty: self.novelty_likelihood.ln(),
+            ln_miss: crate::math::ln(self.miss_penalty),
+            ln_extra: crate::math::ln(self.extra_penalty),
+            ln_novelty: crate::math::ln(self.novelty_likelihood),
         })
     }
 }

@@ -40,7 +40,9 @@ impl ScaleKernels {
         let s2 = sigma * sigma;
         let c = -0.5 / s2;
         let r = radius as isize;
-        let phi: Vec<f64> = (-r..=r).map(|x| (c * (x * x) as f64).exp()).collect();
+        let phi: Vec<f64> = (-r..=r)
+            .map(|x| crate::math::exp(c * (x * x) as f64))
+            .collect();
         let sum: f64 = phi.iter().sum();
         // scipy: q(x) = q0 + q2 x^2 with q0 = 1/-s2 and q2 = (1/-s2)^2.
         let q0 = 1.0 / -s2;

@@ -40,7 +40,7 @@ where
 pub(crate) fn gaussian_half(sigma: f64, truncate: f64) -> Vec<f32> {
     let r = (truncate * sigma).ceil().max(1.0) as usize;
     let g: Vec<f64> = (0..=r)
-        .map(|j| (-0.5 * (j * j) as f64 / (sigma * sigma)).exp())
+        .map(|j| crate::math::exp(-0.5 * (j * j) as f64 / (sigma * sigma)))
         .collect();
     let sum = g[0] + 2.0 * g[1..].iter().sum::<f64>();
     g.iter().map(|v| (v / sum) as f32).collect()
@@ -51,7 +51,7 @@ pub(crate) fn gaussian_half(sigma: f64, truncate: f64) -> Vec<f32> {
 pub(crate) fn decimation_half(sigma: f64, truncate: f64) -> Vec<f32> {
     let n = (truncate * sigma).ceil().max(1.0) as usize;
     let g: Vec<f64> = (0..n)
-        .map(|m| (-0.5 * (m as f64 + 0.5).powi(2) / (sigma * sigma)).exp())
+        .map(|m| crate::math::exp(-0.5 * (m as f64 + 0.5).powi(2) / (sigma * sigma)))
         .collect();
     let sum = 2.0 * g.iter().sum::<f64>();
     g.iter().map(|v| (v / sum) as f32).collect()
