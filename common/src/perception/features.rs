@@ -6,7 +6,8 @@
 //! filter, then for each blob its mean colour and the back-projection of its median depth.
 
 use super::blobs::{Blob, BlobDetector, BlobError, GrayF32, LogParams, LogSpec};
-use crate::msg::{Feature, FeatureSet, FrameRef, MAX_FEATURES};
+use crate::msg::{Feature, FeatureSet, FrameHeader, FrameRef, MAX_FEATURES};
+use nalgebra::{Point2, Point3, Vector2};
 use serde::{Deserialize, Serialize};
 
 /// What went wrong with feature parameters or a frame.
@@ -224,6 +225,7 @@ impl FeatureExtractor {
                 && blob.x <= (w - 1) as f32 - b
                 && blob.y <= (h - 1) as f32 - b
         };
+        let camera = Pinhole::of(hd);
         out.stamp = hd.stamp;
         out.theta = hd.theta;
         out.action = hd.action;
@@ -232,12 +234,9 @@ impl FeatureExtractor {
             let rgb = mean_colour(frame, blob, p.colour_radius_frac);
             let xyz = match median_depth(frame, blob, p.depth_radius_frac, &mut self.depths) {
                 Some(raw) => {
-                    let z = raw * hd.depth_scale;
-                    [
-                        ((f64::from(blob.x) - hd.cx) * z / hd.fx) as f32,
-                        ((f64::from(blob.y) - hd.cy) * z / hd.fy) as f32,
-                        z as f32,
-                    ]
+                    let pixel = Point2::new(f64::from(blob.x), f64::from(blob.y));
+                    let q = camera.back_project(pixel, raw * hd.depth_scale);
+                    [q.x as f32, q.y as f32, q.z as f32]
                 }
                 None => [f32::NAN; 3],
             };
@@ -254,6 +253,28 @@ impl FeatureExtractor {
         out.count = n as u32;
         out.features[n..].fill(Feature::default());
         Ok(())
+    }
+}
+
+/// A pinhole camera's intrinsics, in pixels.
+struct Pinhole {
+    focal: Vector2<f64>,
+    centre: Point2<f64>,
+}
+
+impl Pinhole {
+    fn of(hd: &FrameHeader) -> Self {
+        Pinhole {
+            focal: Vector2::new(hd.fx, hd.fy),
+            centre: Point2::new(hd.cx, hd.cy),
+        }
+    }
+
+    /// The camera-frame point at depth `z` seen at `pixel`: `((u - cx) z / fx, (v - cy) z / fy,
+    /// z)` (x right, y down, z forward).
+    fn back_project(&self, pixel: Point2<f64>, z: f64) -> Point3<f64> {
+        let xy = ((pixel - self.centre) * z).component_div(&self.focal);
+        Point3::new(xy.x, xy.y, z)
     }
 }
 
