@@ -145,6 +145,34 @@ fn inproc_recording_replays_identically_and_divergence_is_reported() {
             && lines[0].contains(&format!("{}: chunk record at byte ", bad.display())),
         "{err}"
     );
+    // An empty file, a directory and a missing file: one line each, the cause said once.
+    let empty = tmp.path().join("empty.mcap");
+    std::fs::write(&empty, b"").unwrap();
+    let dir = tmp.path().join("dir.mcap");
+    std::fs::create_dir_all(&dir).unwrap();
+    let missing = tmp.path().join("missing.mcap");
+    for (path, cause) in [
+        (&empty, "the file is empty (0 bytes), not an MCAP recording"),
+        (&dir, "is a directory, not an MCAP recording"),
+        (&missing, "No such file or directory (os error 2)"),
+    ] {
+        let out = imsl_run(
+            &[
+                "--mode",
+                "inproc",
+                "--camera",
+                &format!("replay:{}", path.display()),
+            ],
+            &tmp.path().join("bad"),
+            &[],
+        );
+        assert!(!out.status.success());
+        let p = path.display();
+        assert_eq!(
+            String::from_utf8_lossy(&out.stderr),
+            format!("imsl: error: --camera replay:{p}: {p}: {cause}\n")
+        );
+    }
 }
 
 #[test]

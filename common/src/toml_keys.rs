@@ -14,15 +14,39 @@ pub struct KeyError {
     pub message: String,
 }
 
+/// `text` with every number written out in more than 24 characters (a float such as 1e308 or
+/// 1e-300 printed positionally, 309 digits long) in exponent form; no integer type of a
+/// configuration file has that many digits.
+pub fn compact_numbers(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    let mut rest = text;
+    while let Some(start) = rest.find(|c: char| c.is_ascii_digit() || c == '-' || c == '.') {
+        out.push_str(&rest[..start]);
+        let run = &rest[start..];
+        let len = run
+            .find(|c: char| !(c.is_ascii_digit() || c == '-' || c == '.'))
+            .unwrap_or(run.len());
+        let token = &run[..len];
+        match token.parse::<f64>() {
+            Ok(x) if len > 24 => out.push_str(&format!("{x:?}")),
+            _ => out.push_str(token),
+        }
+        rest = &run[len..];
+    }
+    out.push_str(rest);
+    out
+}
+
 /// Parses `text` into `T`; an error names the key path and the line.
 pub fn parse<T: DeserializeOwned>(text: &str) -> Result<T, KeyError> {
     let error = |key: String, e: &toml::de::Error| {
         let line = e
             .span()
             .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+        let message = compact_numbers(e.message());
         let message = match line {
-            Some(l) => format!("{} (line {l})", e.message()),
-            None => e.message().to_string(),
+            Some(l) => format!("{message} (line {l})"),
+            None => message,
         };
         KeyError { key, message }
     };
@@ -62,6 +86,10 @@ mod tests {
         let e = parse::<File>("[run]\nseed = 1\nseed = 2\n").unwrap_err();
         assert_eq!(e.key, "(file)");
         assert!(e.message.contains("line 3"), "{e}");
+        assert_eq!(
+            compact_numbers(&format!("value {} and -{} or 12.5", 1e308, 1e-300)),
+            "value 1e308 and -1e-300 or 12.5"
+        );
         assert!(parse::<File>("[run]\nseed = 4\n").is_ok());
     }
 }

@@ -765,7 +765,7 @@ impl Validator<'_> {
         WorldError::Invalid {
             origin: self.origin.to_string(),
             key: key.into(),
-            value: value.to_string(),
+            value: imsl_common::toml_keys::compact_numbers(&value.to_string()),
             expected: expected.to_string(),
         }
     }

@@ -77,6 +77,9 @@ fn mutation() -> impl Strategy<Value = Mutation> {
 
 fn apply(text: &str, m: &Mutation) -> String {
     let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    if lines.is_empty() {
+        lines.push(String::new());
+    }
     let pick = |f: f64, n: usize| ((n.saturating_sub(1)) as f64 * f) as usize;
     let n = lines.len();
     let set_value = |line: &mut String, value: &str| {
@@ -133,4 +136,13 @@ proptest! {
 fn the_unmutated_files_load() {
     World::from_toml_named(ROOM, "room.toml").unwrap();
     World::from_toml_named(TURNTABLE, "turntable.toml").unwrap();
+}
+
+#[test]
+fn a_huge_value_prints_in_exponent_form() {
+    let text = ROOM.replacen("radius = ", "radius = 1e308 #", 1);
+    let e = World::from_toml_named(&text, "room.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains(".radius = 1e308: expected"), "{e}");
 }

@@ -637,7 +637,7 @@ impl Validator<'_> {
         LaunchError::Invalid {
             origin: self.origin.to_string(),
             key: key.to_string(),
-            value: value.to_string(),
+            value: imsl_common::toml_keys::compact_numbers(&value.to_string()),
             expected: expected.to_string(),
         }
     }
@@ -998,6 +998,18 @@ mod tests {
         let message = e.to_string();
         assert!(message.contains("test.toml"), "{message}");
         e.key().to_string()
+    }
+
+    #[test]
+    fn a_huge_value_prints_in_exponent_form() {
+        let e = parse("[run]\nthreshold = -1e308\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("run.threshold = -1e308: expected"), "{e}");
+        let e = parse("[services.learner]\nrestart = { policy = \"on-failure\", initial_backoff_ms = 1e308 }\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("floating point `1e308`"), "{e}");
     }
 
     #[test]

@@ -6,6 +6,8 @@ pub mod config;
 mod fault_tests;
 pub mod inproc;
 pub mod launch;
+#[cfg(test)]
+mod launch_fuzz;
 pub mod record;
 pub mod replay;
 pub mod status;

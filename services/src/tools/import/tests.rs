@@ -277,6 +277,9 @@ fn list_edit() -> impl proptest::strategy::Strategy<Value = ListEdit> {
 
 fn edit_list(text: &str, e: &ListEdit) -> String {
     let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    if lines.is_empty() {
+        lines.push(String::new());
+    }
     let pick = |f: f64, n: usize| ((n.saturating_sub(1)) as f64 * f) as usize;
     let n = lines.len();
     match e {
