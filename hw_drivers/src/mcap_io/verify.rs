@@ -200,7 +200,7 @@ pub fn verify(path: &Path) -> Result<Verified, RecordingError> {
             Record::Footer(_) => {
                 return Err(scan.corrupt(format!("{name} comes before the data end record")));
             }
-            Record::Chunk { header, data } => {
+            Record::Chunk { header, .. } => {
                 let (start, end) = (header.message_start_time, header.message_end_time);
                 let chunk = format!("{name} (messages logged at {start} to {end} ns)");
                 // A corrupted size must fail here, not in an allocation the decompressor makes.
@@ -212,7 +212,6 @@ pub fn verify(path: &Path) -> Result<Verified, RecordingError> {
                         header.compression
                     )));
                 }
-                let _ = data;
                 check_chunk(&bytes, max_uncompressed(&header.compression, packed))
                     .map_err(|e| scan.corrupt(format!("{chunk}: {e}")))?;
                 verified.chunks += 1;

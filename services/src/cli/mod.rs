@@ -207,7 +207,8 @@ pub struct DevsimArgs {
     /// Inject a fault SECONDS after the start: SECONDS:FAULT with FAULT one of drop=N (swallow
     /// the next N replies), corrupt=N (corrupt the next N replies), limit (the next move hits
     /// a limit or an obstruction), unplug=SECONDS (the port vanishes and comes back after that
-    /// long). Repeatable. The same FAULT forms typed on standard input are injected at once.
+    /// long), refuse=CODE (GRBL: every move is answered error:CODE until refuse=off).
+    /// Repeatable. The same FAULT forms typed on standard input are injected at once.
     #[arg(long = "fault", value_name = "SECONDS:FAULT")]
     pub faults: Vec<String>,
 }

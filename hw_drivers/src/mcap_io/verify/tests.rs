@@ -1,7 +1,7 @@
 //! Bit flips in every section of a recording written by [`RecordingWriter`]: each is one error
 //! naming the file and the record, at opening and in the message stream.
 
-use super::super::{Recorded, RecordingReader, RecordingWriter, Select, read_info};
+use super::super::{RecordingReader, RecordingWriter, Select, read_info};
 use super::*;
 use imsl_common::msg::{
     ActuatorState, Belief, Command, FeatureSet, FrameHeader, FrameLayout, NO_ACTION, Stamp,
@@ -250,11 +250,7 @@ fn the_stream_stops_on_a_corruption_the_opening_did_not_see() {
     let items: Vec<_> = reader.by_ref().collect();
     let last = items.last().unwrap().as_ref().unwrap_err().to_string();
     assert!(last.contains("the data section"), "{last}");
-    assert!(
-        items[..items.len() - 1]
-            .iter()
-            .all(|i| matches!(i, Ok(Recorded::State(_) | Recorded::Command(_)) | Ok(_)))
-    );
+    assert!(items[..items.len() - 1].iter().all(Result::is_ok));
 }
 
 proptest! {
