@@ -5,7 +5,7 @@
 
 mod support;
 
-use imsl_services::transport::leftover_files;
+use imsl_transport::leftover_files;
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, Stdio};
@@ -227,7 +227,7 @@ fn a_grbl_refusing_every_move_ends_the_run_with_its_answer() {
         // The backoff: 100 ms doubling to 1 s between the eight refusals.
         assert!(took >= Duration::from_millis(4500), "{mode}: {took:?}");
         if mode == "processes" {
-            let status = imsl_services::status::read_status(&out.join(".imsl"))
+            let status = imsl_services::run::status::read_status(&out.join(".imsl"))
                 .expect("the status of the stopped run");
             assert_eq!(status.fatal.expect("a fatal service").service, "actuator");
         }
@@ -338,7 +338,7 @@ fn a_fakenect_dump_made_by_devsim_kinect_runs_through_the_five_processes() {
                 "{what}: {line}"
             );
             assert!(!err.contains("restarting it"), "{what}: {err}");
-            let status = imsl_services::status::read_status(&out.join(".imsl"))
+            let status = imsl_services::run::status::read_status(&out.join(".imsl"))
                 .expect("the status of the stopped run");
             let fatal = status.fatal.expect("the camera stopped the run");
             assert_eq!(fatal.service, "camera", "{what}");

@@ -8,11 +8,11 @@
 //! sample out of shared memory at once (so a publisher waits at most for that copy, never for
 //! the disk), and the services do not know it exists.
 
-use crate::config::Run;
-use crate::transport::{Transport, TransportError};
+use crate::run::config::Run;
 use anyhow::{Context, Result, anyhow};
 use imsl_common::msg::{ActuatorState, Belief, Command, FeatureSet, FrameHeader, flags};
 use imsl_hw::mcap_io::RecordingWriter;
+use imsl_transport::{Transport, TransportError};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -75,7 +75,7 @@ impl Recorder {
     /// Creates `path` with the metadata `metadata` and starts the writer thread.
     pub fn create(path: &Path, metadata: &BTreeMap<String, String>) -> Result<Recorder> {
         // The services stamp with CLOCK_MONOTONIC; the recording's stamps are wall-clock.
-        let to_wall = i128::from(now_ns()) - i128::from(crate::clock::monotonic_ns());
+        let to_wall = i128::from(now_ns()) - i128::from(crate::node::clock::monotonic_ns());
         let to_wall = i64::try_from(to_wall).unwrap_or(0);
         let mut writer = RecordingWriter::create_monotonic(path, metadata, to_wall)
             .with_context(|| format!("--record {}", path.display()))?;

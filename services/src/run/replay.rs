@@ -14,9 +14,9 @@
 //! such error is kept ([`ReplayGuard::fatal`]) so that a service can exit with it as a
 //! configuration error, which its supervisor does not restart.
 
-use crate::config::Run;
-use crate::freerun::PollInbox;
-use crate::ports::{Inbox, PortError};
+use crate::node::freerun::PollInbox;
+use crate::node::ports::{Inbox, PortError};
+use crate::run::config::Run;
 use anyhow::{Context, Result};
 use imsl_common::driver::{ActuatorDriver, CameraDriver, DriverSpec};
 use imsl_common::msg::{ActuatorState, Command, PlainMessage, flags};
@@ -96,7 +96,7 @@ impl ReplayGuard {
         match &self.script {
             Some(script) => Ok(Box::new(ReplayActuator::from_script(script.clone()))),
             None => {
-                let driver = crate::inproc::actuator_driver_at(run, pose)?;
+                let driver = crate::run::inproc::actuator_driver_at(run, pose)?;
                 if matches!(run.actuator, DriverSpec::Sim) {
                     return Ok(driver);
                 }
@@ -125,7 +125,7 @@ impl ReplayGuard {
                 let _ = self.dump.set((camera.describe(), camera.end_signal()));
                 Ok(Box::new(camera))
             }
-            _ => crate::inproc::camera_driver(run),
+            _ => crate::run::inproc::camera_driver(run),
         }
     }
 

@@ -3,9 +3,9 @@
 //! from the launch file) plus `imsl-<run>.target` that pulls them all in.
 
 use crate::cli::Service;
-use crate::freerun::ClockSpec;
-use crate::health::producer;
-use crate::launch::{EXIT_CONFIG, Launch, Restart};
+use crate::node::freerun::ClockSpec;
+use crate::run::launch::{EXIT_CONFIG, Launch, Restart};
+use crate::supervise::health::producer;
 use imsl_common::msg::Topic;
 use std::fmt::Write;
 use std::path::Path;
@@ -87,7 +87,7 @@ pub fn exec_word(word: &str, argument: bool) -> String {
 /// and `RestartMaxDelaySec=` and waits `RestartSec=` before every restart: with the mean, the
 /// restarts take as long in all as under the supervisor (instead of all coming within a few
 /// seconds and using up the start limit); 254 and later grow it to the maximum.
-pub fn restart_sec(b: &crate::launch::Backoff) -> std::time::Duration {
+pub fn restart_sec(b: &crate::run::launch::Backoff) -> std::time::Duration {
     let n = b.max_restarts.max(1);
     let total: std::time::Duration = (1..=n).map(|i| b.delay(i)).sum();
     (total / n).max(b.initial)
@@ -292,7 +292,7 @@ mod tests {
             assert_eq!(exec_word(word, true), quoted, "{word:?}");
         }
         assert_eq!(exec_word("/opt/a$b/imsl", false), "/opt/a$b/imsl");
-        let b = crate::launch::Backoff {
+        let b = crate::run::launch::Backoff {
             initial: std::time::Duration::from_millis(100),
             max: std::time::Duration::from_secs(5),
             max_restarts: 20,
