@@ -1,10 +1,11 @@
-//! Perception benches: the fast LoG blob detector against the plain reference on a 640x480
-//! frame, and frame feature extraction; prints one summary line with the speed ratio.
+//! Perception benches: the fast and exact LoG blob detectors against the plain reference on a
+//! 640x480 frame, and frame feature extraction; prints one summary line with the speed ratios.
+//! (`benches/blobs_vs_skimage.py` compares `imsl blobs` with scikit-image itself.)
 
 use criterion::{Criterion, criterion_group};
 use imsl_common::msg::{FeatureSet, FrameHeader, FrameRef, Stamp};
 use imsl_common::perception::blobs::{
-    BlobDetector, GrayF32, LogParams, LogSpec, reference_blob_log,
+    BlobDetector, GrayF32, LogParams, LogSpec, exact_blob_log, reference_blob_log,
 };
 use imsl_common::perception::features::{FeatureExtractor, FeatureParams};
 use std::hint::black_box;
@@ -78,6 +79,11 @@ fn bench_blobs(c: &mut Criterion) {
         fast, reference,
         "fast and reference detectors disagree on the bench scene"
     );
+    assert_eq!(
+        exact_blob_log(&spec, &img),
+        reference,
+        "exact and reference detectors disagree on the bench scene"
+    );
     let mut g = c.benchmark_group("blob_log_640x480");
     g.bench_function("fast_detect", |b| {
         b.iter(|| black_box(det.detect(black_box(&img))))
@@ -91,16 +97,22 @@ fn bench_blobs(c: &mut Criterion) {
     let tf = median_time(51, || {
         black_box(det.detect(&img));
     });
+    let te = median_time(11, || {
+        black_box(exact_blob_log(&spec, &img));
+    });
     let tr = median_time(3, || {
         black_box(reference_blob_log(&spec, &img));
     });
     println!(
-        "blob_log 640x480, sigma 1..30 x10, {} blobs, {} threads: fast {:.2} ms, reference {:.1} ms, ratio {:.0}x",
+        "blob_log 640x480, sigma 1..30 x10, {} blobs, {} threads: fast {:.2} ms, exact {:.1} ms, \
+         reference {:.1} ms; reference / fast {:.0}x, reference / exact {:.1}x",
         fast.len(),
         rayon::current_num_threads(),
         tf.as_secs_f64() * 1e3,
+        te.as_secs_f64() * 1e3,
         tr.as_secs_f64() * 1e3,
-        tr.as_secs_f64() / tf.as_secs_f64()
+        tr.as_secs_f64() / tf.as_secs_f64(),
+        tr.as_secs_f64() / te.as_secs_f64()
     );
 }
 
