@@ -1,0 +1,169 @@
+//! A run's configuration: `RunSpec` is what `imsl run` writes to `run.json` for its services;
+//! `Run` is the validated form every mode and service builds its stages from.
+
+use crate::cli::{LoopArgs, Mode};
+use crate::node::freerun::{ClockError, ClockSpec, Pacing};
+use anyhow::{Context, Result, bail};
+use imsl_common::driver::DriverSpec;
+use imsl_common::learner::{LearnerConfig, LearnerParams};
+use imsl_common::perception::aspects::{AspectConfig, AspectParams};
+use imsl_common::perception::features::{FeatureParams, FeatureSpec};
+use imsl_common::strategy;
+use imsl_sim::world::World;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Everything that determines a run, as written to `run.json`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunSpec {
+    /// Name isolating the run's iceoryx2 services.
+    pub run: String,
+    /// The world as the user named it (`room`, `turntable` or a file).
+    pub world: String,
+    /// The world file's text, so every service reads the same world.
+    pub world_toml: String,
+    pub strategy: String,
+    pub seed: u64,
+    pub mode: Mode,
+    pub learner: LearnerParams,
+    pub features: FeatureParams,
+    pub aspects: AspectParams,
+    pub camera: String,
+    pub actuator: String,
+    /// Lockstep or free-running camera (absent in older run files: lockstep).
+    #[serde(default)]
+    pub clock: ClockSpec,
+}
+
+/// A validated run.
+pub struct Run {
+    pub spec: RunSpec,
+    pub world: World,
+    pub learner: LearnerConfig,
+    pub features: FeatureSpec,
+    pub aspects: AspectConfig,
+    pub camera: DriverSpec,
+    pub actuator: DriverSpec,
+    pub pacing: Pacing,
+    /// `--record FILE.mcap`: where to record every topic, if anywhere.
+    pub record: Option<std::path::PathBuf>,
+}
+
+/// Reads a world argument: a built-in name or a file; returns its TOML text.
+pub fn world_text(arg: &str) -> Result<String> {
+    match arg {
+        "room" => return Ok(imsl_sim::world::ROOM_TOML.to_string()),
+        "turntable" => return Ok(imsl_sim::world::TURNTABLE_TOML.to_string()),
+        _ => {}
+    }
+    let path = Path::new(arg);
+    std::fs::read_to_string(path).with_context(|| {
+        format!(
+            "reading world file {} (or use a built-in world: room, turntable)",
+            path.display()
+        )
+    })
+}
+
+impl RunSpec {
+    /// A spec from the loop arguments shared by `run` and the experiments.
+    pub fn from_args(
+        args: &LoopArgs,
+        run: String,
+        strategy: &str,
+        seed: u64,
+        mode: Mode,
+        camera: &str,
+        actuator: &str,
+    ) -> Result<RunSpec> {
+        let reading = args
+            .reading
+            .parse()
+            .map_err(|e| anyhow::anyhow!("--reading: {e}"))?;
+        let learner = LearnerParams {
+            window: args.window,
+            initial_reward: args.initial_reward,
+            reading,
+            threshold: args.threshold,
+            max_actions: Some(args.max_actions),
+        };
+        Ok(RunSpec {
+            run,
+            world: args.world.clone(),
+            world_toml: world_text(&args.world)?,
+            strategy: strategy.to_string(),
+            seed,
+            mode,
+            learner,
+            features: FeatureParams::default(),
+            aspects: AspectParams {
+                confirm_views: args.confirm_views,
+                ..AspectParams::default()
+            },
+            camera: camera.to_string(),
+            actuator: actuator.to_string(),
+            clock: ClockSpec::Lockstep,
+        })
+    }
+
+    /// Validates every part of the spec.
+    pub fn validate(self) -> Result<Run> {
+        let world = World::from_toml_named(&self.world_toml, &self.world)?;
+        let learner = self.learner.validate().context("learner parameters")?;
+        strategy::by_name(&self.strategy).context("--strategy")?;
+        let mut features = self.features.clone();
+        features.border_px = world.border_px();
+        let features = features.validate().context("feature parameters")?;
+        let aspects = self
+            .aspects
+            .clone()
+            .validate()
+            .context("aspect parameters")?;
+        let camera = DriverSpec::parse(&self.camera).context("--camera")?;
+        if !camera.is_camera() {
+            bail!("--camera: driver '{}' is not a camera", self.camera);
+        }
+        let actuator = DriverSpec::parse(&self.actuator).context("--actuator")?;
+        if !actuator.is_actuator() {
+            bail!("--actuator: driver '{}' is not an actuator", self.actuator);
+        }
+        let pacing = self.clock.validate()?;
+        if pacing.is_free() && self.mode == Mode::Inproc {
+            return Err(ClockError::Inproc.into());
+        }
+        Ok(Run {
+            pacing,
+            spec: self,
+            world,
+            learner,
+            features,
+            aspects,
+            camera,
+            actuator,
+            record: None,
+        })
+    }
+}
+
+/// The room with the sim drivers, strategy `im` and `seed`, for `actions` actions, as a
+/// process-set run named `fake`: the fixture the services' unit tests run their loops on.
+#[cfg(test)]
+pub(crate) fn test_room(actions: u64, seed: u64) -> Run {
+    let args = LoopArgs {
+        max_actions: actions,
+        ..LoopArgs::default()
+    };
+    RunSpec::from_args(
+        &args,
+        "fake".into(),
+        "im",
+        seed,
+        Mode::Processes,
+        "sim",
+        "sim",
+    )
+    .unwrap()
+    .validate()
+    .unwrap()
+}

@@ -1,0 +1,612 @@
+//! `imsl run --mode processes` and `imsl launch`: starts the five services of a [`Launch`] as
+//! child processes (with their CPU affinity and scheduling), restarts one that fails according
+//! to its restart policy (with backoff), watches every topic's deadline and handles a service
+//! that stops producing like a failure, monitors the run's beliefs and commands, writes
+//! `status.json` for `imsl status`, and collects the result.
+//!
+//! The supervisor is not in the data path: the services run in lockstep among themselves; the
+//! supervisor only subscribes to the belief and command topics (like `ros2 topic echo`), listens
+//! to the topics' notifications for their deadlines, and checks its children between messages.
+
+use crate::cli::Service;
+use crate::node::entry::{RUN_FILE, aspects_checkpoint, learner_checkpoint};
+use crate::report::monitor::{Monitor, Progress};
+use crate::run::config::Run;
+use crate::run::inproc::{RunResult, monitor};
+use crate::run::launch::{EXIT_CONFIG, Launch, Restart, ServicePlan};
+use crate::run::status::{self, FatalStatus, RunStatus, ServiceStatus, TopicStatus};
+use crate::supervise::health::{HealthEvent, HealthWatch, producer};
+use anyhow::{Context, Result, bail};
+use imsl_common::msg::{Belief, Command};
+use imsl_transport::{Subscriber, Transport, TransportError, cleanup_run};
+use std::collections::BTreeMap;
+use std::os::unix::process::CommandExt as _;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command as Process, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+/// How often the supervisor looks at its children while no message arrives.
+const CHECK_INTERVAL: Duration = Duration::from_millis(100);
+/// How often `status.json` is rewritten.
+const STATUS_INTERVAL: Duration = Duration::from_millis(250);
+/// How long children get to exit after SIGTERM before they are killed.
+const TERM_GRACE: Duration = Duration::from_secs(5);
+/// A service that ran this long before failing starts its backoff from the initial delay again.
+const BACKOFF_RESET: Duration = Duration::from_secs(10);
+
+/// The outcome of a supervised run.
+pub struct Supervised {
+    pub result: RunResult,
+    pub restarts: u64,
+    /// Whether SIGINT/SIGTERM stopped the run before the learner finished.
+    pub interrupted: bool,
+    /// Why the supervisor stopped the run early (a failed service whose policy is `never`).
+    pub stopped: Option<String>,
+}
+
+struct Slot {
+    plan: ServicePlan,
+    child: Option<Child>,
+    started: Instant,
+    finished: bool,
+    failed: bool,
+    stalled: bool,
+    restarts: u32,
+    /// Failures since the service last ran for [`BACKOFF_RESET`].
+    consecutive: u32,
+    /// When a scheduled restart is due.
+    restart_at: Option<Instant>,
+    last_exit: Option<String>,
+}
+
+impl Slot {
+    fn state(&self) -> &'static str {
+        if self.finished {
+            "finished"
+        } else if self.failed {
+            "failed"
+        } else if self.restart_at.is_some() {
+            "restarting"
+        } else if self.stalled {
+            "stalled"
+        } else if self.child.is_some() {
+            "running"
+        } else {
+            "starting"
+        }
+    }
+}
+
+/// The children of a run; kills whatever is still running when dropped.
+struct Children {
+    exe: PathBuf,
+    dir: PathBuf,
+    slots: Vec<Slot>,
+    /// The error of the service that stopped the run, once one did.
+    fatal: Option<FatalStatus>,
+}
+
+impl Children {
+    fn spawn(&self, plan: &ServicePlan) -> Result<Child> {
+        let mut cmd = Process::new(&self.exe);
+        cmd.arg("node")
+            .arg(plan.service.name())
+            .arg("--dir")
+            .arg(&self.dir);
+        if let Some(cpus) = &plan.affinity {
+            cmd.arg("--cpus").arg(cpus.arg());
+        }
+        if let Some(s) = &plan.scheduling {
+            cmd.arg("--sched").arg(s.arg());
+        }
+        // A service ends (SIGTERM: it saves its state) when its supervisor dies, even by
+        // SIGKILL, rather than running on unsupervised. systemd-started services are not
+        // children of a supervisor and are unaffected.
+        // SAFETY: the closure runs between fork and exec and only calls prctl, which is
+        // async-signal-safe.
+        unsafe {
+            cmd.pre_exec(|| {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) == -1 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+        cmd.stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .with_context(|| format!("starting the {} service", plan.service.name()))
+    }
+
+    fn start_all(&mut self) -> Result<()> {
+        for i in 0..self.slots.len() {
+            let child = self.spawn(&self.slots[i].plan)?;
+            self.slots[i].child = Some(child);
+            self.slots[i].started = Instant::now();
+        }
+        Ok(())
+    }
+
+    fn slot_mut(&mut self, service: Service) -> Option<&mut Slot> {
+        self.slots.iter_mut().find(|s| s.plan.service == service)
+    }
+
+    /// Reaps exited children, schedules restarts of those that failed (by their policy) and
+    /// starts those whose backoff has passed. Returns the restarts made, or why the run must
+    /// stop (a failed service whose policy is `never`).
+    fn check(&mut self, log: &mut dyn FnMut(&str)) -> Result<(u64, Option<String>)> {
+        let mut restarted = 0;
+        let mut stop = None;
+        let now = Instant::now();
+        for i in 0..self.slots.len() {
+            if let Some(due) = self.slots[i].restart_at
+                && now >= due
+            {
+                let child = self.spawn(&self.slots[i].plan)?;
+                let slot = &mut self.slots[i];
+                slot.child = Some(child);
+                slot.started = now;
+                slot.restart_at = None;
+                slot.stalled = false;
+                restarted += 1;
+                continue;
+            }
+            let status = match self.slots[i].child.as_mut() {
+                Some(child) => child.try_wait().context("checking a service")?,
+                None => continue,
+            };
+            let Some(status) = status else { continue };
+            let slot = &mut self.slots[i];
+            slot.child = None;
+            let name = slot.plan.service.name();
+            if status.success() {
+                slot.finished = true;
+                slot.stalled = false;
+                continue;
+            }
+            let how = describe(status);
+            slot.last_exit = Some(how.clone());
+            if status.code() == Some(i32::from(EXIT_CONFIG)) {
+                // The service left its one-line error in the run folder (a replay divergence,
+                // the end of a recording, a placement that is not permitted).
+                let fatal = crate::node::entry::fatal_file(&self.dir, slot.plan.service);
+                if let Ok(message) = std::fs::read_to_string(&fatal)
+                    && !message.trim().is_empty()
+                {
+                    let message = message.trim().to_string();
+                    self.fatal = Some(FatalStatus {
+                        service: name.to_string(),
+                        message: message.clone(),
+                    });
+                    bail!("the {name} service stopped the run: {message}");
+                }
+                bail!(
+                    "the {name} service cannot run with its configuration ({how}; its error is above)"
+                );
+            }
+            match slot.plan.restart {
+                Restart::Never => {
+                    slot.failed = true;
+                    let why = format!("the {name} service {how} and its restart policy is never");
+                    log(&format!("{why}; stopping the run"));
+                    stop = Some(why);
+                }
+                Restart::OnFailure(backoff) => {
+                    if slot.restarts >= backoff.max_restarts {
+                        bail!(
+                            "the {name} service failed {} times (last: {how})",
+                            backoff.max_restarts + 1
+                        );
+                    }
+                    slot.restarts += 1;
+                    slot.consecutive = if now.duration_since(slot.started) >= BACKOFF_RESET {
+                        1
+                    } else {
+                        slot.consecutive + 1
+                    };
+                    let delay = backoff.delay(slot.consecutive);
+                    log(&format!(
+                        "{name} service {how}; restarting it in {} ms (restart {} of {})",
+                        delay.as_millis(),
+                        slot.restarts,
+                        backoff.max_restarts
+                    ));
+                    slot.restart_at = Some(now + delay);
+                }
+            }
+        }
+        Ok((restarted, stop))
+    }
+
+    /// A service stopped producing: with the on-failure policy it is killed (and then restarted
+    /// like any failed service); with `never` it is left alone and reported.
+    fn stalled(&mut self, service: Service, log: &mut dyn FnMut(&str), why: &str) {
+        let Some(slot) = self.slot_mut(service) else {
+            return;
+        };
+        slot.stalled = true;
+        let name = service.name();
+        match (&slot.plan.restart, &mut slot.child) {
+            (Restart::OnFailure(_), Some(child)) => {
+                log(&format!(
+                    "health: the {name} service stopped producing ({why}); killing it (restart policy on-failure)"
+                ));
+                let _ = child.kill();
+            }
+            _ => log(&format!(
+                "health: the {name} service stopped producing ({why}); left running (restart policy never)"
+            )),
+        }
+    }
+
+    /// The output of `service` flows again; whether it had been reported stalled.
+    fn recovered(&mut self, service: Service) -> bool {
+        self.slot_mut(service)
+            .is_some_and(|slot| std::mem::replace(&mut slot.stalled, false))
+    }
+
+    fn all_finished(&self) -> bool {
+        self.slots.iter().all(|s| s.finished)
+    }
+
+    /// Sends SIGTERM to every running child, waits for them, and kills stragglers.
+    fn stop(&mut self) {
+        for slot in &mut self.slots {
+            slot.restart_at = None;
+            if let Some(child) = &slot.child {
+                // SAFETY: sends a signal to a child process we spawned and have not reaped.
+                unsafe {
+                    libc::kill(child.id() as libc::pid_t, libc::SIGTERM);
+                }
+            }
+        }
+        let deadline = Instant::now() + TERM_GRACE;
+        for slot in &mut self.slots {
+            if let Some(child) = &mut slot.child {
+                while Instant::now() < deadline {
+                    match child.try_wait() {
+                        Ok(Some(_)) | Err(_) => break,
+                        Ok(None) => std::thread::sleep(Duration::from_millis(10)),
+                    }
+                }
+                if matches!(child.try_wait(), Ok(None)) {
+                    let _ = child.kill();
+                }
+                let _ = child.wait();
+                slot.child = None;
+            }
+        }
+    }
+
+    fn status(&self) -> Vec<ServiceStatus> {
+        self.slots
+            .iter()
+            .map(|s| ServiceStatus {
+                service: s.plan.service.name().to_string(),
+                pid: s.child.as_ref().map(Child::id),
+                state: s.state().to_string(),
+                restarts: s.restarts,
+                last_exit: s.last_exit.clone(),
+                restart_policy: match s.plan.restart {
+                    Restart::Never => "never".into(),
+                    Restart::OnFailure(_) => "on-failure".into(),
+                },
+                affinity: s.plan.affinity.as_ref().map(|c| c.cores().to_vec()),
+                scheduling: s.plan.scheduling.as_ref().map(|s| s.arg()),
+            })
+            .collect()
+    }
+}
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+fn describe(status: ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (status.code(), status.signal()) {
+        (Some(code), _) => format!("exited with status {code}"),
+        (None, Some(sig)) => format!("was killed by signal {sig}"),
+        _ => "exited".to_string(),
+    }
+}
+
+/// Pairs each belief with the command decided from it and feeds the monitor.
+struct Pairing {
+    beliefs: BTreeMap<u64, Box<Belief>>,
+    commands: BTreeMap<u64, Command>,
+    next_k: u64,
+}
+
+impl Pairing {
+    fn feed(&mut self, monitor: &mut Monitor) {
+        while let (Some(b), Some(c)) = (
+            self.beliefs.get(&self.next_k),
+            self.commands.get(&self.next_k),
+        ) {
+            monitor.observe(b, c);
+            self.beliefs.remove(&self.next_k);
+            self.commands.remove(&self.next_k);
+            self.next_k += 1;
+        }
+    }
+}
+
+fn drain(
+    beliefs: &mut Subscriber<Belief>,
+    commands: &mut Subscriber<Command>,
+    pairing: &mut Pairing,
+) -> Result<(), TransportError> {
+    while let Some(b) = beliefs.try_recv()? {
+        let k = b.stamp.k;
+        // Resends after a restart repeat a cycle already seen: keep the first copy.
+        if k >= pairing.next_k && !pairing.beliefs.contains_key(&k) {
+            pairing.beliefs.insert(k, Box::new(*b));
+        }
+    }
+    while let Some(c) = commands.try_recv()? {
+        let k = c.stamp.k;
+        if k >= pairing.next_k {
+            pairing.commands.entry(k).or_insert(*c);
+        }
+    }
+    Ok(())
+}
+
+/// Runs the process set of `run` as `launch` says, with its run folder `dir`, until the learner
+/// is done.
+pub fn run_processes(
+    run: &Run,
+    launch: &Launch,
+    dir: &Path,
+    on_progress: &mut dyn FnMut(&Progress),
+    log: &mut dyn FnMut(&str),
+) -> Result<Supervised> {
+    // A fresh run folder: checkpoints of an earlier run must not be resumed by this one.
+    if dir.exists() {
+        std::fs::remove_dir_all(dir).with_context(|| format!("clearing {}", dir.display()))?;
+    }
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let spec = serde_json::to_string_pretty(&run.spec).context("encoding the run")?;
+    crate::report::outputs::write_text(&dir.join(RUN_FILE), &spec)?;
+    let name = run.spec.run.clone();
+    status::register(&name, dir)?;
+    let outcome = supervise(run, launch, dir, on_progress, log);
+    status::unregister(&name);
+    // Every resource of the run goes, however the run ended.
+    if let Err(e) = cleanup_run(&name) {
+        log(&format!("cleaning up run {name}: {e}"));
+    }
+    outcome
+}
+
+/// What the status file says about the run as a whole.
+struct RunState {
+    name: String,
+    started_unix_ms: u64,
+    last_write: Option<Instant>,
+    /// Why the run is stalled, while it is.
+    stall: Option<String>,
+}
+
+impl RunState {
+    fn write(
+        &mut self,
+        dir: &Path,
+        (state, reason): (&str, Option<String>),
+        (progress, cycle, restarts): (&Progress, u64, u64),
+        children: &Children,
+        health: &HealthWatch,
+    ) -> Result<()> {
+        self.last_write = Some(Instant::now());
+        let topics = health.topics();
+        let report = RunStatus {
+            run: self.name.clone(),
+            state: state.to_string(),
+            reason,
+            fatal: children.fatal.clone(),
+            supervisor_pid: std::process::id(),
+            started_unix_ms: self.started_unix_ms,
+            updated_unix_ms: status::unix_ms(),
+            cycle,
+            aspects: progress.aspects,
+            m1: progress.m1,
+            habituated_or_done: progress.done,
+            restarts,
+            services: children.status(),
+            topics: topics
+                .iter()
+                .map(|t| TopicStatus {
+                    topic: t.topic.name().to_string(),
+                    deadline_ms: t.deadline.as_millis() as u64,
+                    last_ms_ago: t.since_last.map(|d| d.as_millis() as u64),
+                    misses: t.misses,
+                    stalled: t.stalled,
+                })
+                .collect(),
+        };
+        status::write_status(dir, &report)
+    }
+
+    fn due(&self) -> bool {
+        self.last_write
+            .is_none_or(|t| t.elapsed() >= STATUS_INTERVAL)
+    }
+}
+
+fn supervise(
+    run: &Run,
+    launch: &Launch,
+    dir: &Path,
+    on_progress: &mut dyn FnMut(&Progress),
+    log: &mut dyn FnMut(&str),
+) -> Result<Supervised> {
+    let transport = Transport::open(&run.spec.run, "supervisor")?;
+    let mut beliefs = transport.subscriber::<Belief>()?;
+    let mut commands = transport.subscriber::<Command>()?;
+    let health = HealthWatch::start(&run.spec.run, &launch.health)?;
+    let mut monitor = monitor(run);
+    let mut pairing = Pairing {
+        beliefs: BTreeMap::new(),
+        commands: BTreeMap::new(),
+        next_k: 0,
+    };
+    let exe = std::env::current_exe().context("locating the imsl executable")?;
+    // Downstream first, so every subscriber exists before the actuator publishes cycle 0.
+    let order = [
+        Service::Learner,
+        Service::AspectInference,
+        Service::FeatureExtraction,
+        Service::Camera,
+        Service::Actuator,
+    ];
+    let mut children = Children {
+        exe,
+        dir: dir.to_path_buf(),
+        slots: order
+            .iter()
+            .map(|&service| Slot {
+                plan: launch.plan(service).clone(),
+                child: None,
+                started: Instant::now(),
+                finished: false,
+                failed: false,
+                stalled: false,
+                restarts: 0,
+                consecutive: 0,
+                restart_at: None,
+                last_exit: None,
+            })
+            .collect(),
+        fatal: None,
+    };
+    // A recorder subscribes before any service starts, so it sees every message.
+    let mut recorder = match &run.record {
+        Some(path) => Some(crate::run::record::ProcessRecorder::start(run, path)?),
+        None => None,
+    };
+    let mut state = RunState {
+        name: run.spec.run.clone(),
+        started_unix_ms: status::unix_ms(),
+        last_write: None,
+        stall: None,
+    };
+    children.start_all()?;
+    let mut restarts = 0;
+    let mut interrupted = false;
+    let mut stopped = None;
+    let outcome: Result<()> = (|| {
+        loop {
+            match transport.wait_any(&[&beliefs, &commands], Some(CHECK_INTERVAL)) {
+                Ok(_) => {}
+                Err(e) if e.is_interrupted() => {
+                    interrupted = true;
+                    return Ok(());
+                }
+                Err(e) => return Err(e.into()),
+            }
+            drain(&mut beliefs, &mut commands, &mut pairing)?;
+            pairing.feed(&mut monitor);
+            on_progress(monitor.progress());
+            let (made, stop) = children.check(log)?;
+            restarts += made;
+            if let Some(why) = stop {
+                stopped = Some(why);
+                return Ok(());
+            }
+            let done = monitor.progress().done;
+            for event in health.take_events() {
+                // Once the learner is done the ring winds down: silence is expected.
+                if done {
+                    continue;
+                }
+                match event {
+                    HealthEvent::Stalled {
+                        topic,
+                        silent,
+                        deadline,
+                        suspect: Some(service),
+                    } => {
+                        let why = format!(
+                            "no {} for {:.1} s, deadline {} ms",
+                            topic.name(),
+                            silent.as_secs_f64(),
+                            deadline.as_millis()
+                        );
+                        state.stall = Some(format!("{}: {why}", service.name()));
+                        children.stalled(service, log, &why);
+                    }
+                    // Downstream of the stalled service: shown in the status, not logged.
+                    HealthEvent::Stalled { suspect: None, .. } => {}
+                    HealthEvent::Recovered { topic } => {
+                        if children.recovered(producer(topic)) {
+                            log(&format!("health: {} has messages again", topic.name()));
+                            state.stall = None;
+                        }
+                    }
+                }
+            }
+            if state.due() {
+                let stalled = health.topics().iter().any(|t| t.stalled) && !done;
+                let (label, reason) = if stalled {
+                    ("stalled", state.stall.clone())
+                } else {
+                    ("running", None)
+                };
+                state.write(
+                    dir,
+                    (label, reason),
+                    (monitor.progress(), pairing.next_k, restarts),
+                    &children,
+                    &health,
+                )?;
+            }
+            if done && children.all_finished() {
+                return Ok(());
+            }
+        }
+    })();
+    children.stop();
+    let (label, reason) = match (&outcome, interrupted, &stopped) {
+        (Err(e), _, _) => ("failed", Some(format!("{e:#}"))),
+        (Ok(()), true, _) => ("interrupted", None),
+        (Ok(()), false, Some(why)) => ("failed", Some(why.clone())),
+        (Ok(()), false, None) => ("done", None),
+    };
+    let final_write = state.write(
+        dir,
+        (label, reason),
+        (monitor.progress(), pairing.next_k, restarts),
+        &children,
+        &health,
+    );
+    // The recording is finished even when the run failed, so what was recorded stays readable.
+    let recorded = recorder.as_mut().map(|r| r.finish());
+    outcome?;
+    final_write?;
+    if let Some(r) = recorded {
+        r?;
+    }
+    drop(health);
+    drop((beliefs, commands, transport));
+    let learner = learner_checkpoint(dir)?
+        .context("the learner left no checkpoint: the run ended before its first cycle")?
+        .learner;
+    let bank = match aspects_checkpoint(dir)? {
+        Some(state) => state.bank,
+        None => imsl_common::perception::aspects::AspectBank::new(run.aspects.clone()),
+    };
+    Ok(Supervised {
+        result: RunResult {
+            monitor,
+            learner,
+            bank,
+        },
+        restarts,
+        interrupted,
+        stopped,
+    })
+}
