@@ -963,7 +963,14 @@ fn quantize_body(gauss: &[f32; 4096], s: Sensor, sc: &mut RowScratch) {
     let noise = &sc.noise[..4 * w];
     let (qr, qg, qb) = (&mut sc.qr[..w], &mut sc.qg[..w], &mut sc.qb[..w]);
     let qdepth = &mut sc.qdepth[..w];
-    let byte = |v: f32| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
+    // `clamp` and the saturating `as` casts written as `max`, `min` and a plain conversion of
+    // a value known to be in range, which vectorize: the same results, NaN included (it
+    // becomes 0 both ways).
+    let byte = |v: f32| {
+        let q = v.max(0.0).min(1.0) * 255.0 + 0.5;
+        // SAFETY: `q` lies in [0.5, 255.5] (`max` turns a NaN into 0).
+        unsafe { q.to_int_unchecked::<i32>() as u8 }
+    };
     for i in 0..w {
         let n = &noise[4 * i..4 * i + 4];
         qr[i] = byte(r[i] + s.rgb_std * n[0]);
@@ -971,8 +978,11 @@ fn quantize_body(gauss: &[f32; 4096], s: Sensor, sc: &mut RowScratch) {
         qb[i] = byte(b[i] + s.rgb_std * n[2]);
         let t = t[i];
         let z = t + s.depth_std * t * t * n[3];
-        let raw = (z * s.inv_scale + 0.5).clamp(1.0, f32::from(u16::MAX)) as u16;
-        qdepth[i] = if t < s.min_range || t > s.max_range {
+        let q = z * s.inv_scale + 0.5;
+        let c = q.max(1.0).min(f32::from(u16::MAX));
+        // SAFETY: `c` lies in [1, 65535] (`max` turns a NaN into 1).
+        let raw = unsafe { c.to_int_unchecked::<i32>() as u16 };
+        qdepth[i] = if t < s.min_range || t > s.max_range || q.is_nan() {
             0
         } else {
             raw
