@@ -1109,6 +1109,16 @@ impl Hits {
             b: z,
         }
     }
+
+    /// Whether every array holds at least `w` columns.
+    #[cfg(target_arch = "x86_64")]
+    fn covers(&self, w: usize) -> bool {
+        [
+            &self.t, &self.nx, &self.ny, &self.nz, &self.r, &self.g, &self.b,
+        ]
+        .iter()
+        .all(|v| v.len() >= w)
+    }
 }
 
 impl HitSink for Hits {

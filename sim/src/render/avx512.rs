@@ -4,7 +4,8 @@
 //! Every value goes through the IEEE operations of [`super::Renderer::render_row_reference`] in
 //! the same order (no fused multiply-add, no reassociation), so the bytes are the reference's;
 //! the comments below name the few places where an instruction's NaN or signed-zero rule
-//! differs from Rust's and why the result cannot (the unit tests compare every byte).
+//! differs from Rust's and why the result is the same anyway (the unit tests compare every
+//! byte).
 
 use super::{
     CubeJob, FrameJob, GAMMA, Hits, Lighting, PlatformJob, Renderer, RowRay, Sensor, SphereJob,
@@ -60,7 +61,7 @@ pub(super) unsafe fn render_row(job: &RowJob<'_>, rgb: &mut [u8], depth: &mut [u
     let w = job.xs.len();
     assert!(rgb.len() >= 3 * w && depth.len() >= 2 * w);
     if let Some(l) = &job.layer {
-        assert!(l.hi <= w && l.lo <= l.hi && l.hits.t.len() >= w);
+        assert!(l.hi <= w && l.lo <= l.hi && l.hits.covers(w));
     }
     let k = Consts::new(job);
     let mut i0 = 0;
@@ -362,7 +363,7 @@ pub(super) unsafe fn objects(
     hits: &mut Hits,
 ) {
     let w = r.ray_x.len();
-    assert!(hits.t.len() >= w && hits.b.len() >= w);
+    assert!(hits.covers(w));
     let ray = Ray8 {
         o: job.pose.origin(),
         row_dir,
