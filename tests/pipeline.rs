@@ -13,6 +13,17 @@ const WATCHDOG: Duration = Duration::from_secs(900);
 const ACTIONS: &str = "80";
 
 fn run(mode: &str, seed: u64, out: &Path, run: &str, extra: &[&str]) -> std::process::Output {
+    run_for(ACTIONS, mode, seed, out, run, extra)
+}
+
+fn run_for(
+    actions: &str,
+    mode: &str,
+    seed: u64,
+    out: &Path,
+    run: &str,
+    extra: &[&str],
+) -> std::process::Output {
     let mut cmd = imsl();
     cmd.args([
         "run",
@@ -22,7 +33,7 @@ fn run(mode: &str, seed: u64, out: &Path, run: &str, extra: &[&str]) -> std::pro
         "--seed",
         &seed.to_string(),
     ])
-    .args(["--max-actions", ACTIONS, "--run", run, "--out"])
+    .args(["--max-actions", actions, "--run", run, "--out"])
     .arg(out)
     .args(extra);
     let output = run_to_end(&mut cmd, WATCHDOG);
@@ -88,10 +99,14 @@ fn processes_match_inproc_bit_for_bit() {
 }
 
 /// Kills `service` with SIGKILL once the run is under way and checks the result is unchanged.
+///
+/// The run is long enough (about 2 s on a fast machine) that the kill, sent as soon as the learner
+/// has checkpointed its first cycle and the service's process is seen, lands mid-run.
 fn kill_mid_run(service: &str) {
+    const KILL_ACTIONS: &str = "300";
     let tmp = TempDir::new(service);
     let base = tmp.path().join("base");
-    run("inproc", 9, &base, &run_name("base"), &[]);
+    run_for(KILL_ACTIONS, "inproc", 9, &base, &run_name("base"), &[]);
     let out = tmp.path().join("killed");
     let name = run_name("kill");
     let dir = out.join(".imsl");
@@ -100,23 +115,19 @@ fn kill_mid_run(service: &str) {
         let service = service.to_string();
         std::thread::spawn(move || {
             // Under way: the learner has checkpointed at least one cycle.
-            for _ in 0..6000 {
-                if dir.join("learner.ckpt").exists() {
-                    break;
-                }
-                std::thread::sleep(Duration::from_millis(5));
-            }
-            std::thread::sleep(Duration::from_millis(150));
-            match service_pid(&service, &dir) {
-                Some(pid) => {
+            for _ in 0..60_000 {
+                if dir.join("learner.ckpt").exists()
+                    && let Some(pid) = service_pid(&service, &dir)
+                {
                     signal(pid, "KILL");
-                    true
+                    return true;
                 }
-                None => false,
+                std::thread::sleep(Duration::from_millis(1));
             }
+            false
         })
     };
-    run("processes", 9, &out, &name, &[]);
+    run_for(KILL_ACTIONS, "processes", 9, &out, &name, &[]);
     assert!(
         killer.join().unwrap(),
         "the {service} process was not found to kill"
