@@ -137,10 +137,15 @@ impl TryFrom<AspectParams> for AspectConfig {
 // The expected-range messages below spell these values out.
 const _: () = assert!(MAX_FEATURES == 256 && MAX_ASPECTS == 512);
 
-fn invalid(field: &'static str, value: impl ToString, expected: &'static str) -> AspectError {
+fn invalid(
+    field: &'static str,
+    value: impl std::fmt::Debug,
+    expected: &'static str,
+) -> AspectError {
     AspectError::InvalidParam {
         field,
-        value: value.to_string(),
+        // Debug, not Display: a float prints as 1e308, not with 309 digits.
+        value: format!("{value:?}"),
         expected,
     }
 }
@@ -257,9 +262,9 @@ impl AspectParams {
             colour_gate2: self.colour_gate * self.colour_gate,
             chroma_var: self.chroma_tol * self.chroma_tol,
             brightness_var: self.brightness_tol * self.brightness_tol,
-            ln_miss: self.miss_penalty.ln(),
-            ln_extra: self.extra_penalty.ln(),
-            ln_novelty: self.novelty_likelihood.ln(),
+            ln_miss: crate::math::ln(self.miss_penalty),
+            ln_extra: crate::math::ln(self.extra_penalty),
+            ln_novelty: crate::math::ln(self.novelty_likelihood),
         })
     }
 }
