@@ -1,6 +1,7 @@
 //! No import circles: within each crate of the workspace, the graph of which source file uses
 //! which (every `use` item and every `crate::`/`super::`/`self::` path in code, tests included)
-//! must have no cycle. Run `scripts/import-circles` to print the circles and the layers.
+//! must have no cycle, and no file outside `transport/` may name iceoryx2. Run
+//! `scripts/import-circles` to print the circles and the layers.
 //!
 //! A file's use of its own ancestor modules (`super::X` in a child, a parent's `mod` and
 //! `pub use child::X`) is the module tree itself, not an import, and is not counted. Paths into
@@ -678,5 +679,36 @@ fn the_checker_finds_a_circle_and_resolves_paths() {
             &BTreeMap::from([(0, BTreeSet::from([1])), (1, BTreeSet::from([2]))])
         ),
         vec![2, 1, 0]
+    );
+}
+
+#[test]
+fn iceoryx2_is_named_only_in_the_transport() {
+    // Cargo keeps iceoryx2 out of every other crate's [dependencies]; `services` has it as a
+    // dev-dependency for the benches that measure raw iceoryx2, so its sources and tests are
+    // checked here. The transport bench (which the pipeline bench includes) is the only file
+    // outside transport/ allowed to name it.
+    let root = repo_root();
+    let allowed = [root.join("benches/transport.rs")];
+    let mut files = Vec::new();
+    for dir in crate_sources(&root)
+        .into_iter()
+        .filter(|src| !src.starts_with("transport/"))
+        .chain(["tests".to_string(), "benches".to_string()])
+    {
+        rust_files(&root.join(dir), &mut files);
+    }
+    let offenders: Vec<String> = files
+        .iter()
+        .filter(|f| !allowed.contains(f))
+        .filter(|f| {
+            let code = blank_non_code(&std::fs::read_to_string(f).expect("a source file"));
+            code.contains("iceoryx2::") || code.contains("iceoryx2_bb")
+        })
+        .map(|f| f.strip_prefix(&root).unwrap_or(f).display().to_string())
+        .collect();
+    assert!(
+        offenders.is_empty(),
+        "files outside transport/ name iceoryx2: {offenders:?}"
     );
 }
