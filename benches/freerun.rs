@@ -19,8 +19,9 @@
 //! table's max column shows whether such a write makes a slow cycle. `cargo bench -p imsl
 //! --bench freerun -- WORD` runs only the cases whose label contains WORD (and the baseline).
 
-use imsl_services::node::affinity::pin_to_cores;
+use imsl_services::node::placement::apply_affinity;
 use imsl_services::node::timing::{Spread, TIMING_ENV, TimingLog, read_timing};
+use imsl_services::run::launch::plan::CpuSet;
 use imsl_services::run::service::Service;
 use imsl_transport::leftover_files;
 use std::collections::BTreeMap;
@@ -177,7 +178,8 @@ impl Busy {
                 let stop = stop.clone();
                 std::thread::spawn(move || {
                     if matches!(load, Load::Core0) {
-                        pin_to_cores(&[0]).expect("pin a load thread");
+                        let core0 = CpuSet::parse_list("0").expect("core 0");
+                        apply_affinity(&core0).expect("pin a load thread");
                     }
                     let mut x = 0u64;
                     while !stop.load(Ordering::Relaxed) {

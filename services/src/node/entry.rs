@@ -88,9 +88,6 @@ pub fn run_node(options: &NodeOptions) -> Result<ExitCode> {
             ),
         }
     }
-    if let Some(cores) = crate::node::affinity::pin_from_env(service.name())? {
-        eprintln!("imsl {}: pinned to cores {cores:?}", service.name());
-    }
     let transport = Transport::open(&run.spec.run, service.name())
         .with_context(|| format!("opening the transport of run {}", run.spec.run))?;
     let dir = setup.dir.as_path();

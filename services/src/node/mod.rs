@@ -4,7 +4,6 @@
 //! and the clock, the outputs a deployed learner writes, systemd notification, and CPU
 //! placement.
 
-pub mod affinity;
 pub mod checkpoint;
 pub mod clock;
 pub mod entry;

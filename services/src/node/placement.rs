@@ -1,6 +1,8 @@
 //! CPU affinity and real-time scheduling of the calling service process (`sched_setaffinity`,
 //! `sched_setscheduler`), applied at startup before any thread exists, so every thread the
-//! service creates inherits them.
+//! service creates inherits them. The one affinity path: the cores come from the environment's
+//! `IMSL_CPU_<SERVICE>` if it is set, else `--cpus`, else the launch file's `affinity`
+//! ([`choose_affinity`]); all three are parsed by [`CpuSet`].
 
 use crate::run::launch::plan::{CpuSet, SchedPolicy, Scheduling};
 
@@ -16,6 +18,40 @@ pub enum PlacementError {
     /// A required real-time priority is not permitted.
     #[error("scheduling {what} is required but not permitted: {why}")]
     Required { what: String, why: String },
+}
+
+/// The environment variable that pins `service` (upper-cased, `-` as `_`:
+/// `IMSL_CPU_FEATURE_EXTRACTION`).
+pub fn cpu_env_var(service: &str) -> String {
+    format!(
+        "IMSL_CPU_{}",
+        service.to_ascii_uppercase().replace('-', "_")
+    )
+}
+
+/// The cores a service is pinned to and the line that says why, if one is due: `env` is the
+/// value of `var` (`IMSL_CPU_<SERVICE>`) if set, `planned` the cores of `--cpus` or the launch
+/// file's `affinity` with where they came from. The environment wins (an operator's override on
+/// one machine), and the line names both when it overrides a planned affinity. `Err`: the
+/// variable is not a core list.
+pub fn choose_affinity(
+    var: &str,
+    env: Option<&str>,
+    planned: Option<(CpuSet, String)>,
+) -> Result<(Option<CpuSet>, Option<String>), String> {
+    let Some(value) = env else {
+        return Ok((planned.map(|(cpus, _)| cpus), None));
+    };
+    let cpus = CpuSet::parse_list(value).map_err(|e| format!("{var}={value:?}: expected {e}"))?;
+    let line = match planned {
+        Some((p, from)) if p != cpus => format!(
+            "{var}={value} overrides {from} (cores {}): pinned to cores {}",
+            p.arg(),
+            cpus.arg()
+        ),
+        _ => format!("pinned to cores {} by {var}", cpus.arg()),
+    };
+    Ok((Some(cpus), Some(line)))
 }
 
 /// Pins the calling process (its main thread, and every thread it creates later) to `cpus`.
@@ -106,6 +142,58 @@ mod tests {
         (0..1024)
             .filter(|&c| unsafe { libc::CPU_ISSET(c, &set) })
             .collect()
+    }
+
+    #[test]
+    fn the_environment_overrides_the_planned_affinity_and_says_so() {
+        let var = cpu_env_var("feature-extraction");
+        assert_eq!(var, "IMSL_CPU_FEATURE_EXTRACTION");
+        let planned = || {
+            Some((
+                CpuSet::parse_list("0").unwrap(),
+                "the launch file's affinity".to_string(),
+            ))
+        };
+        // No variable: the plan, silently.
+        let (cpus, line) = choose_affinity(&var, None, planned()).unwrap();
+        assert_eq!(cpus.unwrap().cores(), &[0]);
+        assert_eq!(line, None);
+        assert_eq!(choose_affinity(&var, None, None).unwrap(), (None, None));
+        // The variable wins, with one line naming both.
+        let (cpus, line) = choose_affinity(&var, Some("1-2"), planned()).unwrap();
+        assert_eq!(cpus.unwrap().cores(), &[1, 2]);
+        let line = line.unwrap();
+        assert!(line.contains("IMSL_CPU_FEATURE_EXTRACTION=1-2"), "{line}");
+        assert!(
+            line.contains("overrides the launch file's affinity (cores 0)"),
+            "{line}"
+        );
+        // Alone, or agreeing with the plan, it is still reported once.
+        let (_, line) = choose_affinity(&var, Some("0"), None).unwrap();
+        assert_eq!(
+            line.unwrap(),
+            "pinned to cores 0 by IMSL_CPU_FEATURE_EXTRACTION"
+        );
+        // A bad value names the variable and the expected form.
+        let e = choose_affinity(&var, Some("3-1"), planned()).unwrap_err();
+        assert!(
+            e.starts_with("IMSL_CPU_FEATURE_EXTRACTION=\"3-1\": expected"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn core_lists_parse() {
+        let cores = |t: &str| CpuSet::parse_list(t).map(|c| c.cores().to_vec());
+        assert_eq!(cores("1"), Ok(vec![1]));
+        assert_eq!(cores("0, 2"), Ok(vec![0, 2]));
+        assert_eq!(cores("1-3,0"), Ok(vec![0, 1, 2, 3]));
+        assert_eq!(cores("3,1"), Ok(vec![1, 3]));
+        for bad in [
+            "", "x", "3-1", "-1", "1-", "99999", "0-99999", "1-3,2", "0,0",
+        ] {
+            assert!(cores(bad).is_err(), "{bad}");
+        }
     }
 
     #[test]

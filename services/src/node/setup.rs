@@ -2,7 +2,9 @@
 //! run folder's `run.json`), the run folder, where a deployed learner writes the outputs, and
 //! the service's placement.
 
-use crate::node::placement::{PlacementError, apply_affinity, apply_scheduling};
+use crate::node::placement::{
+    PlacementError, apply_affinity, apply_scheduling, choose_affinity, cpu_env_var,
+};
 use crate::run::config::{Run, load_run};
 use crate::run::launch::plan::{CpuSet, Launch, Scheduling};
 use crate::run::service::Service;
@@ -30,6 +32,9 @@ pub struct NodeSetup {
     pub out: Option<PathBuf>,
     pub affinity: Option<CpuSet>,
     pub scheduling: Option<Scheduling>,
+    /// Said once when the service is placed: the cores `IMSL_CPU_<SERVICE>` pins it to, and
+    /// the planned affinity it overrides.
+    pub affinity_note: Option<String>,
 }
 
 impl NodeSetup {
@@ -38,7 +43,7 @@ impl NodeSetup {
     /// without, from `--dir DIR/run.json` (whose name `--run` must match if given).
     pub fn resolve(args: &NodeOptions) -> anyhow::Result<NodeSetup> {
         use anyhow::{Context, bail};
-        let (run, dir, out, mut affinity, mut scheduling) = match &args.launch {
+        let (run, dir, out, mut planned, mut scheduling) = match &args.launch {
             Some(file) => {
                 let launch = Launch::load(file)?;
                 let Some(name) = launch.run_name(args.run.as_deref()) else {
@@ -53,7 +58,14 @@ impl NodeSetup {
                     .with_context(|| format!("creating the run folder {}", dir.display()))?;
                 let plan = launch.plan(args.service);
                 let out = args.out.clone().unwrap_or_else(|| launch.out.clone());
-                (run, dir, Some(out), plan.affinity.clone(), plan.scheduling)
+                let planned = plan.affinity.clone().map(|cpus| {
+                    let from = format!(
+                        "the launch file's services.{}.affinity",
+                        args.service.name()
+                    );
+                    (cpus, from)
+                });
+                (run, dir, Some(out), planned, plan.scheduling)
             }
             None => {
                 let Some(dir) = args.dir.clone() else {
@@ -73,8 +85,13 @@ impl NodeSetup {
             }
         };
         if let Some(cpus) = &args.cpus {
-            affinity = Some(CpuSet::parse_arg(cpus).map_err(anyhow::Error::msg)?);
+            let set = CpuSet::parse_arg(cpus).map_err(anyhow::Error::msg)?;
+            planned = Some((set, format!("--cpus {cpus}")));
         }
+        let var = cpu_env_var(args.service.name());
+        let env = std::env::var_os(&var).map(|v| v.to_string_lossy().into_owned());
+        let (affinity, affinity_note) =
+            choose_affinity(&var, env.as_deref(), planned).map_err(anyhow::Error::msg)?;
         if let Some(sched) = &args.sched {
             scheduling = Some(Scheduling::parse_arg(sched).map_err(anyhow::Error::msg)?);
         }
@@ -84,6 +101,7 @@ impl NodeSetup {
             out,
             affinity,
             scheduling,
+            affinity_note,
         })
     }
 
@@ -92,6 +110,9 @@ impl NodeSetup {
     pub fn apply_placement(&self, log: &mut dyn FnMut(&str)) -> Result<(), PlacementError> {
         if let Some(cpus) = &self.affinity {
             apply_affinity(cpus)?;
+        }
+        if let Some(note) = &self.affinity_note {
+            log(note);
         }
         if let Some(s) = &self.scheduling
             && let Some(warning) = apply_scheduling(s)?

@@ -141,13 +141,37 @@ impl CpuSet {
         cores.join(",")
     }
 
-    /// Parses the `--cpus` form.
+    /// Parses the text form of a core list, the one parser of `--cpus` and
+    /// `IMSL_CPU_<SERVICE>`: core numbers and ranges, `0`, `0,2`, `1-3`, `0,2-3`, each core
+    /// once. `Err` holds what was expected.
+    pub fn parse_list(text: &str) -> Result<CpuSet, String> {
+        let expected = || {
+            format!(
+                "a comma-separated list of distinct core numbers or ranges 0-{MAX_CPU} \
+                 (like 0,2 or 1-3)"
+            )
+        };
+        let mut values = Vec::new();
+        for part in text.split(',').map(str::trim) {
+            let (lo, hi) = match part.split_once('-') {
+                Some((a, b)) => (a.trim().parse::<i64>(), b.trim().parse::<i64>()),
+                None => (part.parse::<i64>(), part.parse::<i64>()),
+            };
+            let (Ok(lo), Ok(hi)) = (lo, hi) else {
+                return Err(expected());
+            };
+            // Bounded before expanding, so a huge range allocates nothing.
+            if lo > hi || hi > MAX_CPU as i64 {
+                return Err(expected());
+            }
+            values.extend(lo..=hi);
+        }
+        CpuSet::from_values(&values).map_err(|_| expected())
+    }
+
+    /// Parses the `--cpus` form (as [`CpuSet::parse_list`]).
     pub fn parse_arg(arg: &str) -> Result<CpuSet, String> {
-        let values: Result<Vec<i64>, _> = arg.split(',').map(|c| c.trim().parse()).collect();
-        let values = values.map_err(|_| {
-            format!("--cpus {arg}: expected a comma-separated list of core numbers")
-        })?;
-        CpuSet::from_values(&values).map_err(|e| format!("--cpus {arg}: expected {e}"))
+        CpuSet::parse_list(arg).map_err(|e| format!("--cpus {arg}: expected {e}"))
     }
 
     /// A set from a launch file's list; `Err` holds what was expected.
