@@ -4,6 +4,7 @@
 
 use crate::cli::{BlobsArgs, Command, Deploy, Experiment, Import, RenderArgs};
 use crate::cli::{deploy, run, tools};
+use crate::experiment::config::{AlphaConfig, Table1Config, Table2Config};
 use crate::node::setup::NodeOptions;
 use anyhow::{Context, Result};
 use imsl_common::perception::blobs::{
@@ -19,6 +20,7 @@ pub fn dispatch(command: Command) -> Result<ExitCode> {
         Command::Blobs(args) => blobs(&args),
         Command::Render(args) => render(&args),
         Command::Experiment(Experiment::Table1(args)) => {
+            let args = Table1Config::from(args);
             print!("{}", crate::experiment::table1(&args)?);
             println!(
                 "wrote {} (and table1.png, fig3_m1.png, fig3_m2.png, model_error.png)",
@@ -27,6 +29,7 @@ pub fn dispatch(command: Command) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Experiment(Experiment::Table2(args)) => {
+            let args = Table2Config::from(args);
             print!("{}", crate::experiment::table2(&args)?);
             println!(
                 "wrote {} (and table2.png)",
@@ -35,6 +38,7 @@ pub fn dispatch(command: Command) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Experiment(Experiment::Alpha(args)) => {
+            let args = AlphaConfig::from(args);
             print!("{}", crate::experiment::alpha(&args)?);
             println!(
                 "wrote {} (and compute.csv, alpha.png)",

@@ -8,7 +8,8 @@ pub mod memory;
 pub mod run;
 pub mod tools;
 
-pub use crate::experiment::timing::ComputeScope;
+use crate::experiment::config::{AlphaConfig, Table1Config, Table2Config};
+use crate::experiment::timing::ComputeScope;
 use crate::run::clock::ClockArg;
 use crate::run::config::{DEFAULT_FPS, DEFAULT_OUT, DEFAULT_SEED, DEFAULT_STRATEGY, LoopArgs};
 use crate::run::mode::Mode;
@@ -554,6 +555,64 @@ impl ValueEnum for Service {
 
     fn to_possible_value(&self) -> Option<PossibleValue> {
         Some(PossibleValue::new(self.name()))
+    }
+}
+
+impl ValueEnum for ComputeScope {
+    fn value_variants<'a>() -> &'a [Self] {
+        &[ComputeScope::Chain, ComputeScope::Decision]
+    }
+
+    fn to_possible_value(&self) -> Option<PossibleValue> {
+        let help = match self {
+            ComputeScope::Chain => {
+                "Everything the robot's computer does from a frame to the command: feature \
+                 extraction, aspect inference and the learner (the simulated render and actuator \
+                 stand in for the camera and the motion, so they are not compute)"
+            }
+            ComputeScope::Decision => {
+                "Only the learner's step (model update and the strategy's choice), the paper's \
+                 notion in which random exploration needs no computation"
+            }
+        };
+        Some(PossibleValue::new(self.name()).help(help))
+    }
+}
+
+impl From<Table1Args> for Table1Config {
+    fn from(a: Table1Args) -> Table1Config {
+        Table1Config {
+            common: a.common,
+            seeds: a.seeds,
+            thresholds: a.thresholds,
+            strategies: a.strategies,
+            same_actions: a.same_actions,
+            out: a.out,
+        }
+    }
+}
+
+impl From<Table2Args> for Table2Config {
+    fn from(a: Table2Args) -> Table2Config {
+        Table2Config {
+            common: a.common,
+            seeds: a.seeds,
+            out: a.out,
+        }
+    }
+}
+
+impl From<AlphaArgs> for AlphaConfig {
+    fn from(a: AlphaArgs) -> AlphaConfig {
+        AlphaConfig {
+            common: a.common,
+            seeds: a.seeds,
+            execute_ms: a.execute_ms,
+            alphas: a.alphas,
+            compute: a.compute,
+            jobs: a.jobs,
+            out: a.out,
+        }
     }
 }
 

@@ -20,9 +20,9 @@
 //!   pays off where it is above the crossover, i.e. on a robot whose action takes longer than
 //!   `(N_IM C_IM - N_random C_random) / (N_random - N_IM)`.
 
+use super::config::AlphaConfig;
 use super::timing::{ComputeScope, StageTimes, run_timed};
 use super::{actions_to_threshold, fan_out, median, seed_runs};
-use crate::cli::AlphaArgs;
 use crate::report::monitor::TraceRow;
 use crate::report::outputs::write_text;
 use crate::report::plot::{Panel, Series, plot_panels_log_x};
@@ -140,7 +140,7 @@ pub fn cost(runs: &[AlphaRun], strategy: &str, scope: ComputeScope) -> Cost {
 }
 
 /// Runs one timed learning run per (strategy, seed), `args.jobs` at a time.
-pub fn run_alpha(args: &AlphaArgs) -> Result<Vec<AlphaRun>> {
+pub fn run_alpha(args: &AlphaConfig) -> Result<Vec<AlphaRun>> {
     if args.seeds == 0 || args.jobs == 0 {
         bail!("alpha needs at least one seed and one job");
     }
@@ -451,7 +451,7 @@ pub fn format_report(
 
 /// Runs the experiment, writes `alpha.csv`, `compute.csv` and `alpha.png` under `args.out`,
 /// and returns the printed report.
-pub fn alpha(args: &AlphaArgs) -> Result<String> {
+pub fn alpha(args: &AlphaConfig) -> Result<String> {
     if let Some(a) = args
         .alphas
         .iter()
@@ -649,7 +649,7 @@ mod tests {
     #[test]
     fn a_small_alpha_experiment_writes_consistent_files() {
         let out = std::env::temp_dir().join(format!("imsl-alpha-test-{}", std::process::id()));
-        let args = AlphaArgs {
+        let args = AlphaConfig {
             common: LoopArgs {
                 // M1 falls below 1 once every (aspect, action) pair has been tried.
                 threshold: 1.0,

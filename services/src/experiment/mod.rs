@@ -3,6 +3,7 @@
 //! statistics across seeds they share.
 
 pub mod alpha;
+pub mod config;
 pub mod table1;
 pub mod table2;
 pub mod timing;

@@ -6,7 +6,7 @@
 //! (strategy, seed) at the smallest threshold yields every larger threshold too: a run with
 //! threshold `T` is exactly the prefix of that run up to the first cycle whose M1 is below `T`.
 
-use crate::cli::Table1Args;
+use super::config::Table1Config;
 use crate::experiment::{band, fan_out, median, strategy_runs};
 use crate::report::monitor::TraceRow;
 use crate::report::outputs::write_text;
@@ -135,7 +135,7 @@ pub struct Table1Run {
 
 /// Runs `jobs` (strategy, seed, action cap) in parallel, each at `threshold`.
 fn run_jobs(
-    args: &Table1Args,
+    args: &Table1Config,
     jobs: &[(String, u64, u64)],
     threshold: f64,
 ) -> Result<Vec<Table1Run>> {
@@ -176,7 +176,7 @@ fn run_jobs(
 /// actions as random did with the same seed (paired), continuing past its habituation, as the
 /// paper did for its figures. The table cuts each run at its first crossing of each threshold
 /// either way, so `--same-actions` changes only the traces (plots), never the table.
-pub fn run_table1(args: &Table1Args) -> Result<Vec<Table1Run>> {
+pub fn run_table1(args: &Table1Config) -> Result<Vec<Table1Run>> {
     if args.thresholds.is_empty() || args.strategies.is_empty() || args.seeds == 0 {
         bail!("table1 needs at least one threshold, one strategy and one seed");
     }
@@ -373,7 +373,7 @@ pub fn model_error_panel(runs: &[Table1Run], strategies: &[String]) -> Panel {
 
 /// Runs Table I and writes `table1.csv`, `table1.png` (seed 0), `fig3_m1.png`, `fig3_m2.png`
 /// and `model_error.png` (across seeds) under `args.out`; returns the printed table.
-pub fn table1(args: &Table1Args) -> Result<String> {
+pub fn table1(args: &Table1Config) -> Result<String> {
     let runs = run_table1(args)?;
     let min_t = args
         .thresholds
@@ -519,8 +519,8 @@ mod tests {
         );
     }
 
-    fn small_args(out: &std::path::Path, same_actions: bool, cap: u64) -> Table1Args {
-        Table1Args {
+    fn small_args(out: &std::path::Path, same_actions: bool, cap: u64) -> Table1Config {
+        Table1Config {
             common: crate::run::config::LoopArgs {
                 max_actions: cap,
                 // With a short window M1 falls below 1 soon after every pair was tried.
@@ -543,7 +543,7 @@ mod tests {
         let out = std::env::temp_dir().join(format!("imsl-t1-same-{}", std::process::id()));
         let plain = run_table1(&small_args(&out, false, 120)).expect("table1");
         // Random cannot reach 0.001 within 100 actions: it runs all 100, and IM with it.
-        let same_args = Table1Args {
+        let same_args = Table1Config {
             thresholds: vec![1.0, 0.001],
             ..small_args(&out, true, 100)
         };
@@ -602,7 +602,7 @@ mod tests {
             ["0.001", "random", "0", "100", lines[4][4], "false"]
         );
         assert!(
-            run_table1(&Table1Args {
+            run_table1(&Table1Config {
                 strategies: vec!["im".into()],
                 ..small_args(&out, true, 10)
             })

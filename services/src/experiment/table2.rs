@@ -3,8 +3,8 @@
 //! actions to habituate, the number of aspects discovered and when the last one appeared (the
 //! paper: aspects discovered late in the run delay habituation).
 
+use super::config::Table2Config;
 use super::{fan_out, median, seed_runs};
-use crate::cli::Table2Args;
 use crate::report::monitor::TraceRow;
 use crate::report::outputs::write_text;
 use crate::report::plot::{PALETTE, Panel, Series, plot_panels};
@@ -45,7 +45,7 @@ pub fn last_new_aspect(trace: &[TraceRow]) -> u64 {
 }
 
 /// Runs both strategies over the seeds in parallel, each until habituation or the cap.
-pub fn run_table2(args: &Table2Args) -> Result<Vec<Table2Run>> {
+pub fn run_table2(args: &Table2Config) -> Result<Vec<Table2Run>> {
     if args.seeds == 0 {
         bail!("table2 needs at least one seed");
     }
@@ -216,7 +216,7 @@ pub fn fig5_panels(runs: &[Table2Run], threshold: f64, world: &str) -> Vec<Panel
 }
 
 /// Runs Table II, writes `table2.csv` and `table2.png` under `args.out`, returns the table.
-pub fn table2(args: &Table2Args) -> Result<String> {
+pub fn table2(args: &Table2Config) -> Result<String> {
     let runs = run_table2(args)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
@@ -269,7 +269,7 @@ mod tests {
     #[test]
     fn a_small_table2_run_writes_consistent_outputs() {
         let out = std::env::temp_dir().join(format!("imsl-table2-test-{}", std::process::id()));
-        let args = Table2Args {
+        let args = Table2Config {
             common: LoopArgs {
                 world: "turntable".into(),
                 max_actions: 12,

@@ -26,7 +26,7 @@ pub struct StageTimes {
 }
 
 /// Which stage calls count as the compute of one control decision.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ComputeScope {
     /// Everything the robot's computer does from a frame to the command: feature extraction,
     /// aspect inference and the learner (the simulated render and actuator stand in for the

@@ -6,8 +6,8 @@
 //! cycle end to end; and for each topic, the publish-to-receive delivery latency to this
 //! observer (a subscriber woken by the same notification as the pipeline's own).
 
-use crate::node::clock::{Clock, MonotonicClock};
 use crate::node::timing::Spread;
+use crate::run::timebase::{Clock, MonotonicClock};
 use anyhow::{Result, bail};
 use imsl_common::msg::{Topic, flags};
 use imsl_transport::{Observed, Observer};

@@ -8,7 +8,6 @@ use crate::node::checkpoint::{
     ACTUATOR_CHECKPOINT, ACTUATOR_KIND, ASPECTS_CHECKPOINT, ASPECTS_KIND, LEARNER_CHECKPOINT,
     LEARNER_KIND, aspects_checkpoint, learner_checkpoint, load_checkpoint, saver,
 };
-use crate::node::clock::MonotonicClock;
 use crate::node::freerun::{run_camera_free, run_features_free};
 use crate::node::guarded::GuardedInbox;
 use crate::node::loops::{
@@ -26,6 +25,7 @@ use crate::run::factory;
 use crate::run::replay::ReplayGuard;
 use crate::run::service::Service;
 use crate::run::status::{EXIT_CONFIG, record_clean_stop, record_start, write_fatal};
+use crate::run::timebase::MonotonicClock;
 use anyhow::{Context, Result};
 use imsl_common::msg::{ActuatorState, Belief, Command, FeatureSet};
 use imsl_common::pipeline::{ActuatorRecord, CameraStage};

@@ -13,9 +13,9 @@
 //! simulated camera the frames of one cycle are identical, so in practice they are; with real
 //! cameras they are not).
 
-use crate::node::clock::Clock;
 use crate::node::loops::{Exit, NodeError, done_stamp, publish_done_frame};
 use crate::node::ports::{FrameInbox, FrameOutbox, Outbox, PollInbox};
+use crate::run::timebase::Clock;
 use imsl_common::msg::{ActuatorState, FeatureSet, flags};
 use imsl_common::pipeline::{CameraStage, FeatureStage};
 use std::time::Duration;

@@ -1,11 +1,10 @@
 //! One service process (`imsl node SERVICE`): its setup and entry, its ports (the loops' port
 //! traits, their timed implementations over the transport, the replay guard's wrapper), the
-//! five receive-step-publish loops (lockstep and free-running), checkpoints, per-cycle timing
-//! and the clock, the outputs a deployed learner writes, systemd notification, and CPU
+//! five receive-step-publish loops (lockstep and free-running), checkpoints, per-cycle timing,
+//! the outputs a deployed learner writes, systemd notification, and CPU
 //! placement.
 
 pub mod checkpoint;
-pub mod clock;
 pub mod entry;
 pub mod freerun;
 pub mod guarded;

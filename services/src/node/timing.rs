@@ -5,7 +5,7 @@
 //! `<run dir>/timing-<service>.csv`; otherwise nothing is written. Also the order statistics
 //! (median, p99) the latency bench and `imsl latency` print.
 
-use crate::node::clock::Clock;
+use crate::run::timebase::Clock;
 use imsl_common::msg::Stamp;
 use std::cell::{Cell, RefCell};
 use std::fs::{File, OpenOptions};
@@ -256,7 +256,7 @@ pub fn percentile(sorted: &[u64], p: f64) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::node::clock::StepClock;
+    use crate::run::timebase::StepClock;
     use proptest::prelude::*;
 
     fn stamp(k: u64, t: u64) -> Stamp {

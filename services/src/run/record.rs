@@ -75,7 +75,7 @@ impl Recorder {
     /// Creates `path` with the metadata `metadata` and starts the writer thread.
     pub fn create(path: &Path, metadata: &BTreeMap<String, String>) -> Result<Recorder> {
         // The services stamp with CLOCK_MONOTONIC; the recording's stamps are wall-clock.
-        let to_wall = i128::from(now_ns()) - i128::from(crate::node::clock::monotonic_ns());
+        let to_wall = i128::from(now_ns()) - i128::from(crate::run::timebase::monotonic_ns());
         let to_wall = i64::try_from(to_wall).unwrap_or(0);
         let mut writer = RecordingWriter::create_monotonic(path, metadata, to_wall)
             .with_context(|| format!("--record {}", path.display()))?;
