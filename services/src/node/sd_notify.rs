@@ -6,6 +6,8 @@
 //!
 //! A service process uses the process-wide notifier ([`init`], [`ready`], [`tick`],
 //! [`set_learner_progress`], [`stopping`]); [`Notifier`] and [`Watchdog`] are the parts.
+//! Not the `sd-notify` crate: its `notify` sends on a fresh blocking socket (a full systemd
+//! queue would stall the loop) and takes `@` abstract names for paths (ARCHITECTURE.md).
 
 use std::os::unix::net::{SocketAddr, UnixDatagram};
 use std::path::Path;
