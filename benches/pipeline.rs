@@ -21,7 +21,7 @@ use imsl_transport::leftover_files;
 use std::path::Path;
 use std::process::{Command as Process, Stdio};
 use std::time::{Duration, Instant};
-use transport_bench::{Case, Res, run_case, run_peer_if_asked};
+use transport_bench::{Case, Res, fill_cost, run_case_sized, run_peer_if_asked};
 
 /// Cycles per run; the first `WARMUP` of them are dropped.
 const CYCLES: u64 = 300;
@@ -40,7 +40,7 @@ const STAGES: [(&str, &str); 5] = [
 /// The hop into each service, in the order of [`STAGES`].
 const HOPS: [&str; 5] = [
     "actuator -> camera (state)",
-    "camera -> features (frame 1.5 MB)",
+    "camera -> features (frame)",
     "features -> aspects (features)",
     "aspects -> learner (belief)",
     "learner -> actuator (command)",
@@ -114,7 +114,8 @@ fn run_inproc_cycles(rep: usize, cycles: &mut Vec<u64>) -> Res<()> {
     let run = RunSpec::from_args(&loop_args(), name, "im", SEED, Mode::Inproc, "sim", "sim")?
         .validate()?;
     let mut stamps = Vec::with_capacity(CYCLES as usize);
-    run_inproc(&run, &mut |_| stamps.push(Instant::now()))?;
+    // On a pool thread, as `imsl run --mode inproc` runs it.
+    rayon::scope(|_| run_inproc(&run, &mut |_| stamps.push(Instant::now())))?;
     let steady = &stamps[WARMUP as usize..stamps.len().saturating_sub(2)];
     cycles.extend(steady.windows(2).map(|w| (w[1] - w[0]).as_nanos() as u64));
     Ok(())
@@ -140,7 +141,27 @@ fn main() -> Res<()> {
     let root = std::env::temp_dir().join(format!("imsl-bench-pipeline-{}", std::process::id()));
     std::fs::create_dir_all(&root)?;
 
-    // Round-trip baselines across two processes (the transport bench's cases).
+    // Round-trip baselines across two processes (the transport bench's cases), the frame cases
+    // with the room's frames, the ones the pipeline's frame hop carries.
+    let room = RunSpec::from_args(
+        &loop_args(),
+        "bench-layout".into(),
+        "im",
+        SEED,
+        Mode::Inproc,
+        "sim",
+        "sim",
+    )?
+    .validate()?;
+    let layout = imsl_sim::Renderer::new(&room.world).layout();
+    let fill = dur_ns(fill_cost(layout)?);
+    eprintln!(
+        "frames {}x{} ({} bytes); writing one into a loan: {:.1} us",
+        layout.width,
+        layout.height,
+        layout.len(),
+        us(fill)
+    );
     let baseline_cases = [
         Case::RawSmall,
         Case::ImslSmall,
@@ -151,7 +172,7 @@ fn main() -> Res<()> {
     ];
     let mut baselines = Vec::new();
     for case in baseline_cases {
-        let (median, p99) = run_case(case)?;
+        let (median, p99) = run_case_sized(case, layout)?;
         eprintln!(
             "baseline {:<44} median {:>8.1} us",
             case.name(),
@@ -280,6 +301,15 @@ fn main() -> Res<()> {
     println!(
         "Unix socket plain-copy frame RTT / frame hop:       {:.1}x",
         base(Case::UdsFrameBytes) as f64 / frame_hop as f64
+    );
+    // The socket round trips write every byte of the frame first; without that writing (the
+    // camera renders into the loan in the pipeline) the socket costs this much more than the hop.
+    println!(
+        "(socket postcard RTT - frame writing) / frame hop:  {:.1}x ({}x{} frames, writing {:.1} us)",
+        base(Case::UdsFramePostcard).saturating_sub(fill) as f64 / frame_hop as f64,
+        layout.width,
+        layout.height,
+        us(fill)
     );
     Ok(())
 }

@@ -19,10 +19,13 @@ use std::time::{Duration, Instant};
 
 pub(crate) type Res<T> = Result<T, Box<dyn std::error::Error>>;
 
-const LAYOUT: FrameLayout = FrameLayout {
+/// The frame of the frame cases unless a caller names another ([`run_case_sized`]).
+pub(crate) const LAYOUT: FrameLayout = FrameLayout {
     width: 640,
     height: 480,
 };
+/// The environment variable that hands a peer its frame size (`WIDTHxHEIGHT`).
+const FRAME_ENV: &str = "IMSL_BENCH_FRAME";
 const SMALL_ITERS: usize = 5000;
 const FRAME_ITERS: usize = 300;
 const WARMUP_FRACTION: usize = 10;
@@ -107,11 +110,11 @@ fn state(k: u64) -> ActuatorState {
     }
 }
 
-fn header(k: u64) -> FrameHeader {
+fn header(k: u64, layout: FrameLayout) -> FrameHeader {
     FrameHeader {
         stamp: Stamp::new(k),
-        width: LAYOUT.width,
-        height: LAYOUT.height,
+        width: layout.width,
+        height: layout.height,
         ..Default::default()
     }
 }
@@ -296,7 +299,7 @@ fn raw_wait<R>(
 // ---------------------------------------------------------------------------------------------
 // The ping side (this process) of every case; returns the round trips.
 
-fn ping(case: Case, run: &str, peer: &mut Peer) -> Res<Vec<Duration>> {
+fn ping(case: Case, layout: FrameLayout, run: &str, peer: &mut Peer) -> Res<Vec<Duration>> {
     let n = case.iterations();
     let mut rtts = Vec::with_capacity(n);
     match case {
@@ -315,14 +318,14 @@ fn ping(case: Case, run: &str, peer: &mut Peer) -> Res<Vec<Duration>> {
         }
         Case::ImslFrame | Case::ImslFrameHeader => {
             let t = Transport::open(run, "ping")?;
-            let frames = t.frame_publisher(LAYOUT)?;
+            let frames = t.frame_publisher(layout)?;
             let mut states = t.subscriber::<ActuatorState>()?;
             peer.ready()?;
             for k in 0..n as u64 {
                 let start = Instant::now();
-                let mut loan = frames.loan(LAYOUT.len())?;
+                let mut loan = frames.loan(layout.len())?;
                 let (h, payload) = loan.parts_mut();
-                *h = header(k);
+                *h = header(k, layout);
                 if case.writes_frame() {
                     render(payload, k);
                 }
@@ -364,7 +367,7 @@ fn ping(case: Case, run: &str, peer: &mut Peer) -> Res<Vec<Duration>> {
             let pong_event = raw.event("pong")?;
             let publisher = frame_service
                 .publisher_builder()
-                .initial_max_slice_len(LAYOUT.len())
+                .initial_max_slice_len(layout.len())
                 .create()?;
             let notifier = ping_event.notifier_builder().create()?;
             let listener = pong_event.listener_builder().create()?;
@@ -373,10 +376,10 @@ fn ping(case: Case, run: &str, peer: &mut Peer) -> Res<Vec<Duration>> {
             publisher.update_connections()?;
             for k in 0..n as u64 {
                 let start = Instant::now();
-                let uninit = publisher.loan_slice_uninit(LAYOUT.len())?;
+                let uninit = publisher.loan_slice_uninit(layout.len())?;
                 // SAFETY: mapped shared memory always holds defined bytes; every byte is a valid u8.
                 let mut sample = unsafe { uninit.assume_init() };
-                sample.user_header_mut().0 = header(k);
+                sample.user_header_mut().0 = header(k, layout);
                 render(sample.payload_mut(), k);
                 sample.send()?;
                 notifier.notify()?;
@@ -421,11 +424,11 @@ fn ping(case: Case, run: &str, peer: &mut Peer) -> Res<Vec<Duration>> {
         }
         Case::UdsFrameBytes => {
             let mut stream = peer.connect()?;
-            let mut payload = vec![0u8; LAYOUT.len()];
+            let mut payload = vec![0u8; layout.len()];
             for k in 0..n as u64 {
                 let start = Instant::now();
                 render(&mut payload, k);
-                stream.write_all(bytes_of(&header(k)))?;
+                stream.write_all(bytes_of(&header(k, layout)))?;
                 stream.write_all(&payload)?;
                 let reply: ActuatorState = read_value(&mut stream)?;
                 rtts.push(start.elapsed());
@@ -437,11 +440,11 @@ fn ping(case: Case, run: &str, peer: &mut Peer) -> Res<Vec<Duration>> {
             let mut buffer = Vec::new();
             let mut frame = PcFrame {
                 k: 0,
-                width: LAYOUT.width,
-                height: LAYOUT.height,
+                width: layout.width,
+                height: layout.height,
                 intrinsics: [500.0, 500.0, 320.0, 240.0, 0.001, 0.0],
                 action: 0,
-                payload: Bytes(vec![0u8; LAYOUT.len()]),
+                payload: Bytes(vec![0u8; layout.len()]),
             };
             for k in 0..n as u64 {
                 let start = Instant::now();
@@ -461,7 +464,7 @@ fn ping(case: Case, run: &str, peer: &mut Peer) -> Res<Vec<Duration>> {
 // ---------------------------------------------------------------------------------------------
 // The peer side, run in the child process.
 
-fn pong(case: Case, run: &str, socket: &str) -> Res<()> {
+fn pong(case: Case, layout: FrameLayout, run: &str, socket: &str) -> Res<()> {
     let n = case.iterations() as u64;
     let ready = || {
         println!("@ready");
@@ -487,7 +490,7 @@ fn pong(case: Case, run: &str, socket: &str) -> Res<()> {
                 let frame = frames.recv(PATIENCE)?.ok_or("no ping")?;
                 let k = frame.header().stamp.k;
                 if case.writes_frame() {
-                    assert_eq!(frame.payload()[LAYOUT.len() - 1], k as u8);
+                    assert_eq!(frame.payload()[layout.len() - 1], k as u8);
                 }
                 drop(frame);
                 states.send(&state(k))?;
@@ -525,7 +528,7 @@ fn pong(case: Case, run: &str, socket: &str) -> Res<()> {
                     let k = raw_wait(&listener, || {
                         Ok(subscriber.receive()?.map(|s| {
                             let k = s.user_header().0.stamp.k;
-                            assert_eq!(s.payload()[LAYOUT.len() - 1], k as u8);
+                            assert_eq!(s.payload()[layout.len() - 1], k as u8);
                             k
                         }))
                     })?;
@@ -545,7 +548,7 @@ fn pong(case: Case, run: &str, socket: &str) -> Res<()> {
             ready()?;
             let (mut stream, _) = listener.accept()?;
             let mut buffer = Vec::new();
-            let mut payload = vec![0u8; LAYOUT.len()];
+            let mut payload = vec![0u8; layout.len()];
             for _ in 0..n {
                 match case {
                     Case::UdsSmallBytes => {
@@ -555,7 +558,7 @@ fn pong(case: Case, run: &str, socket: &str) -> Res<()> {
                     Case::UdsFrameBytes => {
                         let h: FrameHeader = read_value(&mut stream)?;
                         stream.read_exact(&mut payload)?;
-                        assert_eq!(payload[LAYOUT.len() - 1], h.stamp.k as u8);
+                        assert_eq!(payload[layout.len() - 1], h.stamp.k as u8);
                         stream.write_all(bytes_of(&state(h.stamp.k)))?;
                     }
                     _ => {
@@ -564,7 +567,7 @@ fn pong(case: Case, run: &str, socket: &str) -> Res<()> {
                             postcard::from_bytes::<PcCommand>(&buffer)?.k
                         } else {
                             let frame: PcFrame = postcard::from_bytes(&buffer)?;
-                            assert_eq!(frame.payload.0[LAYOUT.len() - 1], frame.k as u8);
+                            assert_eq!(frame.payload.0[layout.len() - 1], frame.k as u8);
                             frame.k
                         };
                         let reply = PcState {
@@ -595,9 +598,10 @@ struct Peer {
 }
 
 impl Peer {
-    fn spawn(case: Case, run: &str, socket: &str) -> Res<Peer> {
+    fn spawn(case: Case, layout: FrameLayout, run: &str, socket: &str) -> Res<Peer> {
         let mut child = Process::new(std::env::current_exe()?)
             .env("IMSL_BENCH_PEER", case.key())
+            .env(FRAME_ENV, format!("{}x{}", layout.width, layout.height))
             .env("IMSL_BENCH_RUN", run)
             .env("IMSL_BENCH_SOCKET", socket)
             .stdout(Stdio::piped())
@@ -637,6 +641,11 @@ fn micros(d: Duration) -> f64 {
 /// Runs `case` against a peer process (this executable, re-run with `IMSL_BENCH_PEER`; its
 /// `main` must call [`run_peer_if_asked`] first); the median and p99 round trip.
 pub(crate) fn run_case(case: Case) -> Res<(Duration, Duration)> {
+    run_case_sized(case, LAYOUT)
+}
+
+/// [`run_case`] with frames of `layout` in the frame cases.
+pub(crate) fn run_case_sized(case: Case, layout: FrameLayout) -> Res<(Duration, Duration)> {
     let run = format!("bench-{}-{}", std::process::id(), case.key().to_lowercase());
     let socket = format!(
         "/tmp/imsl-bench-{}-{}.sock",
@@ -644,8 +653,8 @@ pub(crate) fn run_case(case: Case) -> Res<(Duration, Duration)> {
         case.key().to_lowercase()
     );
     let _ = std::fs::remove_file(&socket);
-    let mut peer = Peer::spawn(case, &run, &socket)?;
-    let result = ping(case, &run, &mut peer);
+    let mut peer = Peer::spawn(case, layout, &run, &socket)?;
+    let result = ping(case, layout, &run, &mut peer);
     let status = peer.child.wait()?;
     let _ = std::fs::remove_file(&socket);
     cleanup_run(&run)?;
@@ -659,14 +668,14 @@ pub(crate) fn run_case(case: Case) -> Res<(Duration, Duration)> {
 }
 
 /// Time to write every byte of one frame into a loaned shared-memory sample (no send).
-fn fill_cost() -> Res<Duration> {
+pub(crate) fn fill_cost(layout: FrameLayout) -> Res<Duration> {
     let run = format!("bench-{}-fill", std::process::id());
     let mut times = Vec::new();
     {
         let t = Transport::open(&run, "fill")?;
-        let frames = t.frame_publisher(LAYOUT)?;
+        let frames = t.frame_publisher(layout)?;
         for k in 0..FRAME_ITERS as u64 {
-            let mut loan = frames.loan(LAYOUT.len())?;
+            let mut loan = frames.loan(layout.len())?;
             let start = Instant::now();
             render(loan.payload_mut(), k);
             times.push(start.elapsed());
@@ -684,7 +693,17 @@ pub(crate) fn run_peer_if_asked() -> Option<Res<()>> {
         let case = Case::from_key(&key).ok_or("unknown case")?;
         let run = std::env::var("IMSL_BENCH_RUN")?;
         let socket = std::env::var("IMSL_BENCH_SOCKET")?;
-        pong(case, &run, &socket)
+        let frame = std::env::var(FRAME_ENV)?;
+        let layout = frame
+            .split_once('x')
+            .and_then(|(w, h)| {
+                Some(FrameLayout {
+                    width: w.parse().ok()?,
+                    height: h.parse().ok()?,
+                })
+            })
+            .ok_or_else(|| format!("{FRAME_ENV}={frame}: expected WIDTHxHEIGHT"))?;
+        pong(case, layout, &run, &socket)
     })())
 }
 
@@ -705,7 +724,7 @@ fn main() -> Res<()> {
         );
         results.push((case, median, p99));
     }
-    let fill = fill_cost()?;
+    let fill = fill_cost(LAYOUT)?;
     let get = |case: Case| {
         results
             .iter()

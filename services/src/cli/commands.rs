@@ -257,7 +257,9 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
     let mut run = spec.validate()?;
     run.record = args.record.clone();
     let line = ProgressLine::new(args.quiet);
-    let result = run_inproc(&run, &mut |p| line.update(p))?;
+    // On a thread of rayon's pool, so the stages' parallel loops start on the calling thread
+    // instead of handing their work over and sleeping (see `node::entry::run_node`).
+    let result = rayon::scope(|_| run_inproc(&run, &mut |p| line.update(p)))?;
     line.finish();
     let summary = write_outputs(
         &args.out,

@@ -255,6 +255,18 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
     if let Some(cores) = crate::node::affinity::pin_from_env(args.service.name())? {
         eprintln!("imsl {}: pinned to cores {cores:?}", args.service.name());
     }
+    // The stages' parallel loops (render bands, blob filter rows) run on rayon's pool. Called
+    // from a thread outside the pool, each of them hands its work to a pool thread and sleeps
+    // until it is done: two thread wake-ups per call, dozens of calls per frame, each a wait for
+    // the scheduler on a busy machine. The service runs on a pool thread instead, where a
+    // parallel loop starts on the calling thread and idle pool threads only steal from it.
+    let (dir, out) = (setup.dir, setup.out);
+    rayon::scope(|_| serve(args, &dir, out.as_deref(), run))
+}
+
+/// The service's ports and loop, run on a thread of rayon's pool by [`run_node`].
+fn serve(args: &NodeArgs, dir: &Path, out: Option<&Path>, run: Run) -> Result<ExitCode> {
+    let mut log = |m: &str| eprintln!("imsl {}: {m}", args.service.name());
     // Free runs never block the camera on frames; every other topic stays lossless.
     let frames = match run.pacing {
         Pacing::Lockstep => FrameDelivery::Lossless,
@@ -262,7 +274,6 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
     };
     let transport = Transport::open(&run.spec.run, args.service.name())
         .with_context(|| format!("opening the transport of run {}", run.spec.run))?;
-    let dir = &setup.dir;
     let timing_log = TimingLog::from_env(dir, args.service.name())?;
     let timing = Rc::new(Timing::new(Box::new(MonotonicClock), timing_log));
     let guard = crate::run::replay::ReplayGuard::for_run(&run)?;
@@ -328,7 +339,7 @@ pub fn run_node(args: &NodeArgs) -> Result<ExitCode> {
         Service::Learner => std::thread::scope(|scope| -> Result<Result<Exit, NodeError>> {
             let path = dir.join(LEARNER_CHECKPOINT);
             let resumed = learner_checkpoint(dir)?;
-            let mut outputs = match &setup.out {
+            let mut outputs = match out {
                 Some(out) => {
                     let (outputs, writer) = NodeOutputs::open(&run, dir, out, resumed.as_ref())?;
                     std::thread::Builder::new()
