@@ -8,6 +8,7 @@
 //! the run folder. A hop is the input's publish stamp to its receive; a stage is the receive to
 //! the publish of the output; the cycle is actuator state k to k+1. The in-process run calls
 //! `run_inproc` in this process and times each cycle. Modes alternate, `REPEATS` runs each.
+//! The CPU time of both modes' runs (all processes, user and system) is printed per cycle too.
 
 #[allow(dead_code)]
 #[path = "transport.rs"]
@@ -59,6 +60,21 @@ struct ProcessFigures {
     stages: [Vec<u64>; 5],
     hops: [Vec<u64>; 5],
     cycles: Vec<u64>,
+    /// CPU seconds of all processes of the runs (user and system).
+    cpu: f64,
+}
+
+/// User plus system CPU seconds of this process (`RUSAGE_SELF`) or of its waited-for children
+/// (`RUSAGE_CHILDREN`).
+fn cpu_seconds(who: libc::c_int) -> f64 {
+    // SAFETY: `usage` is a plain struct getrusage fills; `who` is one of the two constants.
+    let usage = unsafe {
+        let mut usage: libc::rusage = std::mem::zeroed();
+        assert_eq!(libc::getrusage(who, &mut usage), 0, "getrusage failed");
+        usage
+    };
+    let secs = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    secs(usage.ru_utime) + secs(usage.ru_stime)
 }
 
 fn steady(rows: Vec<CycleTiming>) -> Vec<CycleTiming> {
@@ -71,6 +87,7 @@ fn steady(rows: Vec<CycleTiming>) -> Vec<CycleTiming> {
 fn run_processes(root: &Path, rep: usize, figures: &mut ProcessFigures) -> Res<()> {
     let out = root.join(format!("processes-{rep}"));
     let run = format!("bench-pipe-{}-{rep}", std::process::id());
+    let cpu_before = cpu_seconds(libc::RUSAGE_CHILDREN);
     let status = Process::new(env!("CARGO_BIN_EXE_imsl"))
         .args(["run", "--quiet", "--mode", "processes", "--world", "room"])
         .args([
@@ -85,6 +102,7 @@ fn run_processes(root: &Path, rep: usize, figures: &mut ProcessFigures) -> Res<(
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .status()?;
+    figures.cpu += cpu_seconds(libc::RUSAGE_CHILDREN) - cpu_before;
     if !status.success() {
         return Err(format!("imsl run --mode processes failed: {status}").into());
     }
@@ -109,13 +127,15 @@ fn run_processes(root: &Path, rep: usize, figures: &mut ProcessFigures) -> Res<(
     Ok(())
 }
 
-fn run_inproc_cycles(rep: usize, cycles: &mut Vec<u64>) -> Res<()> {
+fn run_inproc_cycles(rep: usize, cycles: &mut Vec<u64>, cpu: &mut f64) -> Res<()> {
     let name = format!("bench-inproc-{}-{rep}", std::process::id());
     let run = RunSpec::from_args(&loop_args(), name, "im", SEED, Mode::Inproc, "sim", "sim")?
         .validate()?;
     let mut stamps = Vec::with_capacity(CYCLES as usize);
+    let cpu_before = cpu_seconds(libc::RUSAGE_SELF);
     // On a pool thread, as `imsl run --mode inproc` runs it.
     rayon::scope(|_| run_inproc(&run, &mut |_| stamps.push(Instant::now())))?;
+    *cpu += cpu_seconds(libc::RUSAGE_SELF) - cpu_before;
     let steady = &stamps[WARMUP as usize..stamps.len().saturating_sub(2)];
     cycles.extend(steady.windows(2).map(|w| (w[1] - w[0]).as_nanos() as u64));
     Ok(())
@@ -189,9 +209,10 @@ fn main() -> Res<()> {
 
     let mut processes = ProcessFigures::default();
     let mut inproc = Vec::new();
+    let mut inproc_cpu = 0.0;
     let started = Instant::now();
     for rep in 0..REPEATS {
-        run_inproc_cycles(rep, &mut inproc)?;
+        run_inproc_cycles(rep, &mut inproc, &mut inproc_cpu)?;
         eprintln!(
             "inproc run {rep} done ({:.0} s)",
             started.elapsed().as_secs_f64()
@@ -278,6 +299,15 @@ fn main() -> Res<()> {
     println!(
         "overhead, processes cycle / inproc cycle (median):  {:.3}x (goal <= 1.10)",
         cycle_p.median_ns as f64 / cycle_i.median_ns as f64
+    );
+    // CPU time per cycle, whole runs (start-up included) in both modes: what the process set
+    // costs in work, which a loaded machine disturbs far less than the cycle's wall time.
+    let cycles = (REPEATS as u64 * CYCLES) as f64;
+    println!(
+        "CPU per cycle, processes / inproc (whole runs):    {:.3}x ({:.2} / {:.2} ms; goal for the cycle time <= 1.10)",
+        processes.cpu / inproc_cpu,
+        processes.cpu / cycles * 1e3,
+        inproc_cpu / cycles * 1e3
     );
     let worst_small = [0usize, 2, 3, 4]
         .iter()
