@@ -3,19 +3,19 @@
 //! swapped, the text cut short, a stray key) give a launch plan or an error naming the file,
 //! never a panic. The budget is `PROPTEST_CASES` (a long run: `scripts/fuzz`).
 
-use super::launch::Launch;
+use super::plan::Launch;
 use proptest::prelude::*;
 use std::path::Path;
 
 const EXAMPLES: [(&str, &str); 3] = [
-    ("room.toml", include_str!("../../../launch/room.toml")),
+    ("room.toml", include_str!("../../../../launch/room.toml")),
     (
         "ptu-replay.toml",
-        include_str!("../../../launch/ptu-replay.toml"),
+        include_str!("../../../../launch/ptu-replay.toml"),
     ),
     (
         "turntable.toml",
-        include_str!("../../../launch/turntable.toml"),
+        include_str!("../../../../launch/turntable.toml"),
     ),
 ];
 
