@@ -88,16 +88,27 @@ pub fn run_node(options: &NodeOptions) -> Result<ExitCode> {
             ),
         }
     }
+    // The stages' parallel loops (render bands, blob filter rows) run on rayon's pool. Called
+    // from a thread outside the pool, each of them hands its work to a pool thread and sleeps
+    // until it is done: two thread wake-ups per call, dozens of calls per frame, each a wait for
+    // the scheduler on a busy machine. The service runs on a pool thread instead, where a
+    // parallel loop starts on the calling thread and idle pool threads only steal from it.
+    let (dir, out) = (setup.dir.as_path(), setup.out.as_deref());
+    rayon::scope(|_| serve(service, dir, out, &run))
+}
+
+/// The service's ports and loop, run on a thread of rayon's pool by [`run_node`].
+fn serve(service: Service, dir: &Path, out: Option<&Path>, run: &Run) -> Result<ExitCode> {
+    let mut log = |m: &str| eprintln!("imsl {}: {m}", service.name());
     let transport = Transport::open(&run.spec.run, service.name())
         .with_context(|| format!("opening the transport of run {}", run.spec.run))?;
-    let dir = setup.dir.as_path();
     let timing_log = TimingLog::from_env(dir, service.name())?;
     let timing = Rc::new(Timing::new(Box::new(MonotonicClock), timing_log));
-    let guard = ReplayGuard::for_run(&run)?;
+    let guard = ReplayGuard::for_run(run)?;
     let node = Node {
-        run: &run,
+        run,
         dir,
-        out: setup.out.as_deref(),
+        out,
         transport: &transport,
         timing: &timing,
         guard: &guard,
