@@ -1,6 +1,6 @@
 //! `imsl blobs` as a user runs it: the default (fast) and `--exact` detectors on a PNG, the
 //! same blobs as the library gives, bounded memory under an address-space limit, and one clear
-//! error for an image that cannot fit.
+//! error for an image that cannot fit; `--overlay` of `imsl blobs` and `imsl render`.
 
 mod support;
 
@@ -135,4 +135,103 @@ fn blobs_are_exact_or_fast_within_bounded_memory_and_too_big_is_one_clear_error(
         "{err}"
     );
     assert!(refused.stdout.is_empty());
+}
+
+/// The pixel on the rightmost point of the circle `--overlay` draws for `blob` (x, y, radius as
+/// `--json` prints them), if it lies inside a `w x h` image.
+fn rightmost(x: f64, y: f64, radius: f64, w: u32, h: u32) -> Option<(u32, u32)> {
+    let (cx, cy, r) = (
+        x.round() as i64,
+        y.round() as i64,
+        radius.round().max(1.0) as i64,
+    );
+    let px = cx + r;
+    (px < i64::from(w) && cy >= 0 && cy < i64::from(h)).then_some((px as u32, cy as u32))
+}
+
+#[test]
+fn blobs_overlay_draws_a_circle_for_each_blob_on_the_image() {
+    let dir = TempDir::new("blobs-overlay");
+    let png = dir.path().join("field.png");
+    let over = dir.path().join("over.png");
+    let (w, h) = (320u32, 240u32);
+    write_blob_png(&png, w, h);
+    let out = blobs(
+        &[
+            png.to_str().expect("utf-8"),
+            "--json",
+            "--overlay",
+            over.to_str().expect("utf-8"),
+        ],
+        None,
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let rows: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).expect("json");
+    assert!(!rows.is_empty());
+    let input = image::open(&png).expect("input").to_rgb8();
+    let drawn = image::open(&over).expect("overlay written").to_rgb8();
+    assert_eq!(drawn.dimensions(), (w, h));
+    let mut checked = 0;
+    for b in &rows {
+        let f = |k: &str| b[k].as_f64().expect("number");
+        if let Some((x, y)) = rightmost(f("x"), f("y"), f("radius"), w, h) {
+            assert_eq!(drawn.get_pixel(x, y).0, [255, 40, 40], "blob {b}");
+            checked += 1;
+        }
+    }
+    assert!(checked > 0);
+    // Only circle pixels change: far from every blob the image is untouched.
+    let near = |x: u32, y: u32| {
+        rows.iter().any(|b| {
+            let f = |k: &str| b[k].as_f64().expect("number");
+            let d = ((f64::from(x) - f("x")).powi(2) + (f64::from(y) - f("y")).powi(2)).sqrt();
+            (d - f("radius")).abs() <= 2.0
+        })
+    };
+    for (x, y, p) in drawn.enumerate_pixels() {
+        if !near(x, y) {
+            assert_eq!(p, input.get_pixel(x, y), "({x}, {y}) is off every circle");
+        }
+    }
+}
+
+#[test]
+fn render_overlay_draws_the_chains_blobs_and_prints_the_believed_aspect() {
+    let dir = TempDir::new("render-overlay");
+    let frame = dir.path().join("frame.png");
+    let over = dir.path().join("over.png");
+    let mut cmd = imsl();
+    cmd.args(["render", "--world", "room", "--out"])
+        .arg(&frame)
+        .arg("--overlay")
+        .arg(&over);
+    let out = run_to_end(&mut cmd, Duration::from_secs(60));
+    assert!(out.status.success(), "{}", stderr(&out));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    // A fresh bank creates its first aspect from the frame and believes in it.
+    assert!(
+        stdout.contains("believed aspect 0 with P(s|z) 1.0000"),
+        "{stdout}"
+    );
+    let input = image::open(&frame).expect("frame").to_rgb8();
+    let drawn = image::open(&over).expect("overlay written").to_rgb8();
+    assert_eq!(drawn.dimensions(), input.dimensions());
+    let green = drawn.pixels().filter(|p| p.0 == [40, 255, 40]).count();
+    let changed = drawn
+        .pixels()
+        .zip(input.pixels())
+        .filter(|(a, b)| a != b)
+        .count();
+    assert!(green > 20, "{green} pixels of the believed aspect's blobs");
+    assert!(
+        changed < input.pixels().len() / 10,
+        "{changed} pixels changed: only circles are drawn"
+    );
+    // Every changed pixel is a circle's colour.
+    for (a, b) in drawn.pixels().zip(input.pixels()) {
+        assert!(
+            a == b || a.0 == [40, 255, 40] || a.0 == [255, 40, 40],
+            "{a:?}"
+        );
+    }
 }

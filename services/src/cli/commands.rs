@@ -6,10 +6,16 @@ use crate::cli::{BlobsArgs, Command, Deploy, Experiment, Import, RenderArgs};
 use crate::cli::{deploy, run, tools};
 use crate::experiment::config::{AlphaConfig, Table1Config, Table2Config};
 use crate::node::setup::NodeOptions;
+use crate::report::overlay::{self, Mark};
 use anyhow::{Context, Result};
+use imsl_common::msg::{FeatureSet, FrameHeader};
+use imsl_common::perception::aspects::{AspectBank, AspectParams};
 use imsl_common::perception::blobs::{
     BlobDetector, GrayF32, LogParams, exact_blob_log, exact_memory_bytes,
 };
+use imsl_common::perception::features::{FeatureExtractor, FeatureParams};
+use imsl_common::pipeline::FeatureStage;
+use std::path::Path;
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -103,7 +109,13 @@ fn blobs(args: &BlobsArgs) -> Result<ExitCode> {
     } else {
         BlobDetector::memory_bytes(&spec, info.width, info.height)
     };
-    let need = info.load_bytes().max(4 * info.pixels() + detection);
+    // The overlay holds the image once more, as 8-bit RGB.
+    let overlay = if args.overlay.is_some() {
+        3 * info.pixels()
+    } else {
+        0
+    };
+    let need = info.load_bytes().max(4 * info.pixels() + detection) + overlay;
     if let Some((available, limit)) = crate::cli::memory::available(need) {
         anyhow::bail!(
             "image `{}` is {}x{} pixels: blob detection needs about {} of memory, but only {} \
@@ -168,6 +180,23 @@ fn blobs(args: &BlobsArgs) -> Result<ExitCode> {
         }
         eprintln!("{} blobs in {}", blobs.len(), args.image.display());
     }
+    if let Some(out) = &args.overlay {
+        let mut canvas = image::open(&args.image)
+            .with_context(|| format!("reading image {} for the overlay", args.image.display()))?
+            .to_rgb8();
+        let marks: Vec<Mark> = blobs
+            .iter()
+            .map(|b| Mark {
+                x: b.x,
+                y: b.y,
+                radius: b.radius(),
+                colour: overlay::BLOB,
+            })
+            .collect();
+        overlay::draw_marks(&mut canvas, &marks);
+        save_overlay(&canvas, out)?;
+        eprintln!("wrote the overlay to {}", out.display());
+    }
     Ok(ExitCode::SUCCESS)
 }
 
@@ -196,5 +225,79 @@ fn render(args: &RenderArgs) -> Result<ExitCode> {
         header.height,
         args.out.display()
     );
+    if let Some(out) = &args.overlay {
+        render_overlay(&world, &header, args.seed, out)?;
+    }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Writes the frame `header` describes with the blobs of the real feature extraction, those
+/// matched to the aspect a fresh aspect bank believes in green, and prints that aspect and its
+/// belief `P(s|z)`.
+fn render_overlay(
+    world: &imsl_sim::world::World,
+    header: &FrameHeader,
+    seed: u64,
+    out: &Path,
+) -> Result<()> {
+    // The same frame again: rendering is deterministic in the world, pose, seed and cycle.
+    let (mut frame, payload) =
+        imsl_sim::render::render_frame(world, header.theta, seed, header.stamp.k);
+    frame.action = header.action;
+    // The feature and aspect parameters of a run on this world (`RunSpec::validate`).
+    let spec = FeatureParams {
+        border_px: world.border_px(),
+        ..FeatureParams::default()
+    }
+    .validate()
+    .context("feature parameters")?;
+    let mut features = Box::<FeatureSet>::default();
+    FeatureStage::new(FeatureExtractor::new(spec)).step(&frame, &payload, &mut features)?;
+    let config = AspectParams::default()
+        .validate()
+        .context("aspect parameters")?;
+    let inference = AspectBank::new(config).infer(features.features());
+    let believed = (0..inference.probs.len())
+        .max_by(|&a, &b| inference.probs[a].total_cmp(&inference.probs[b]));
+    let mut marks: Vec<Mark> = features
+        .features()
+        .iter()
+        .map(|f| Mark {
+            x: f.x,
+            y: f.y,
+            radius: std::f32::consts::SQRT_2 * f.sigma,
+            colour: overlay::BLOB,
+        })
+        .collect();
+    if let Some(s) = believed {
+        for &i in inference.supports[s].assignment.iter().flatten() {
+            marks[i].colour = overlay::ASPECT;
+        }
+    }
+    let (rgb, _) = frame.layout().split(&payload);
+    let mut canvas = image::RgbImage::from_raw(frame.width, frame.height, rgb.to_vec())
+        .context("the rendered frame has the wrong size")?;
+    overlay::draw_marks(&mut canvas, &marks);
+    save_overlay(&canvas, out)?;
+    match believed {
+        Some(s) => println!(
+            "believed aspect {s} with P(s|z) {:.4} ({} of {} blobs matched), overlay in {}",
+            inference.probs[s],
+            inference.supports[s].matched,
+            marks.len(),
+            out.display()
+        ),
+        None => println!(
+            "no aspect believed ({} blobs), overlay in {}",
+            marks.len(),
+            out.display()
+        ),
+    }
+    Ok(())
+}
+
+fn save_overlay(canvas: &image::RgbImage, out: &Path) -> Result<()> {
+    canvas
+        .save_with_format(out, image::ImageFormat::Png)
+        .with_context(|| format!("writing overlay {}", out.display()))
 }

@@ -452,6 +452,10 @@ pub struct RenderArgs {
     /// Depth image to write (16-bit PNG, millimetres).
     #[arg(long)]
     pub depth: Option<PathBuf>,
+    /// Also write the frame with the blobs feature extraction finds (PNG); those of the aspect
+    /// a fresh aspect bank believes in are green, the others red.
+    #[arg(long)]
+    pub overlay: Option<PathBuf>,
 }
 
 #[derive(Clone, Debug, Args)]
@@ -490,6 +494,9 @@ pub struct BlobsArgs {
     /// Run the detection this many times and print its median and least time on stderr.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=10000))]
     pub repeat: u32,
+    /// Also write the image with each blob drawn as a circle of radius sqrt(2)*sigma (PNG).
+    #[arg(long)]
+    pub overlay: Option<PathBuf>,
 }
 
 #[derive(Clone, Debug, Args)]
