@@ -8,10 +8,13 @@
 //!
 //! `cargo bench -p imsl-sim --bench dynamics -- [--world room] [--seeds 20]
 //! [--thresholds 0.007,0.003,0.001] [--max-actions 100000] [--reading R] [--window W]
-//! [--initial-reward X] [--noise-std S] [--p-stuck P] [--belief-floor F] [--blame] [--sweep]`
+//! [--initial-reward X] [--initial-exit E] [--weight-floor F] [--noise-std S] [--p-stuck P]
+//! [--belief-floor F] [--blame] [--sweep] [--rule-sweep]`
 //!
 //! Prints, per configuration, the median number of actions to reach each threshold for IM and
-//! random and their ratio. `--sweep` runs the grid behind the README's findings.
+//! random and their ratio. `--sweep` runs the grid of readings and noise levels;
+//! `--rule-sweep` the grid of the rule's open points (how the initial reward leaves a row, the
+//! window, the weight floor) behind the defaults' table in docs/experiments.md.
 //! `--belief-floor F` gives every other known aspect probability `F` before normalizing (the
 //! real chain's Hough beliefs leave about 0.01 in all on the other aspects, see `belief_max` in
 //! trace.csv). `--blame` also prints, summed over IM's runs, what held M1 while it was between
@@ -19,7 +22,7 @@
 //! row of the current aspect, and the mean belief mass that row had received so far.
 
 use imsl_common::driver::ActuatorDriver as _;
-use imsl_common::learner::{Learner, LearnerParams, Reading};
+use imsl_common::learner::{InitialExit, Learner, LearnerParams, Reading};
 use imsl_common::rng::{Stream, stream_rng};
 use imsl_sim::{AspectMap, SimActuator, Truth, World, tv_stats};
 use rayon::prelude::*;
@@ -35,6 +38,9 @@ struct Setup {
     reading: Reading,
     window: f64,
     initial_reward: f64,
+    initial_exit: InitialExit,
+    weight_floor: f64,
+    belief_cut: f64,
     /// Probability mass given to every known aspect other than the true one (then normalized):
     /// models the small scores Hough inference leaves on the other aspects.
     floor: f64,
@@ -43,8 +49,13 @@ struct Setup {
 impl Setup {
     fn label(&self) -> String {
         let mut s = format!(
-            "{} reading={} W={} R0={}",
-            self.world, self.reading, self.window, self.initial_reward
+            "{} reading={} W={} R0={} exit={} weight-floor={}",
+            self.world,
+            self.reading,
+            self.window,
+            self.initial_reward,
+            self.initial_exit,
+            self.weight_floor
         );
         if let Some(n) = self.noise_std {
             s += &format!(" noise={n}");
@@ -55,6 +66,9 @@ impl Setup {
         if self.floor > 0.0 {
             s += &format!(" floor={}", self.floor);
         }
+        if self.belief_cut > 0.0 {
+            s += &format!(" cut={}", self.belief_cut);
+        }
         s
     }
 
@@ -64,10 +78,10 @@ impl Setup {
         if self.noise_std.is_none() && self.p_stuck.is_none() {
             return Ok(base);
         }
-        let text = match self.world.as_str() {
-            "room" => imsl_sim::world::ROOM_TOML.to_string(),
-            "turntable" => imsl_sim::world::TURNTABLE_TOML.to_string(),
-            path => std::fs::read_to_string(path).map_err(|e| format!("{path}: {e}"))?,
+        let text = match imsl_sim::world::built_in(&self.world) {
+            Some(text) => text.to_string(),
+            None => std::fs::read_to_string(&self.world)
+                .map_err(|e| format!("{}: {e}", self.world))?,
         };
         let text: String = text
             .lines()
@@ -128,6 +142,9 @@ fn run(
     let params = LearnerParams {
         window: setup.window,
         initial_reward: setup.initial_reward,
+        initial_exit: setup.initial_exit,
+        weight_floor: setup.weight_floor,
+        belief_cut: setup.belief_cut,
         reading: setup.reading,
         threshold: thresholds.iter().copied().fold(f64::INFINITY, f64::min),
         max_actions: Some(max_actions),
@@ -149,7 +166,7 @@ fn run(
     loop {
         let pose = actuator.pose();
         let next = ids.len();
-        let true_aspect = truth.aspect_of(pose);
+        let true_aspect = truth.segment_aspect(pose);
         let id = *ids.entry(true_aspect).or_insert(next);
         if let Some(t) = true_aspect {
             map.observe(id, t);
@@ -360,8 +377,16 @@ fn main_inner() -> Result<(), String> {
             .map(|r| r.parse::<Reading>().map_err(|e| e.to_string()))
             .transpose()?
             .unwrap_or(Reading::BeliefWeighted),
-        window: value(&args, "--window")?.unwrap_or(10.0),
-        initial_reward: value(&args, "--initial-reward")?.unwrap_or(1.0),
+        window: value(&args, "--window")?.unwrap_or(LearnerParams::default().window),
+        initial_reward: value(&args, "--initial-reward")?
+            .unwrap_or(LearnerParams::default().initial_reward),
+        initial_exit: value::<String>(&args, "--initial-exit")?
+            .map(|r| r.parse::<InitialExit>().map_err(|e| e.to_string()))
+            .transpose()?
+            .unwrap_or(LearnerParams::default().initial_exit),
+        weight_floor: value(&args, "--weight-floor")?
+            .unwrap_or(LearnerParams::default().weight_floor),
+        belief_cut: value(&args, "--belief-cut")?.unwrap_or(LearnerParams::default().belief_cut),
         floor: value(&args, "--belief-floor")?.unwrap_or(0.0),
     };
     let blame = args.iter().any(|a| a == "--blame");
@@ -382,6 +407,21 @@ fn main_inner() -> Result<(), String> {
                 window,
                 ..base.clone()
             });
+        }
+        v
+    } else if args.iter().any(|a| a == "--rule-sweep") {
+        let mut v = Vec::new();
+        for initial_exit in InitialExit::ALL {
+            for window in [3.0, 5.0, 10.0, 20.0] {
+                for weight_floor in [0.0, 1e-4, 1e-3] {
+                    v.push(Setup {
+                        initial_exit,
+                        window,
+                        weight_floor,
+                        ..base.clone()
+                    });
+                }
+            }
         }
         v
     } else {

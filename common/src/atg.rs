@@ -78,13 +78,82 @@ impl FromStr for Reading {
     }
 }
 
+/// How the initial reward of a new (aspect, action) row leaves its moving average (the paper
+/// only says the rewards are "initialized as a uniformly high value").
+///
+/// - [`InitialExit::Window`] (`window`): the initial reward is one sample with the whole
+///   window's weight `W`; real samples push it out gradually, so after `n < W` units of belief
+///   mass the reward is at least `(W - n) R0 / W` and a row needs `W` visits before it can
+///   fall below any threshold.
+/// - [`InitialExit::Sample`] (`sample`): the initial reward is one sample of weight 1 (one visit's
+///   worth): the reward is `|R0 + sum dH| / (n + 1)` until the window holds `W` real units, then
+///   the moving average of real samples.
+/// - [`InitialExit::Replace`] (`replace`): the initial reward is one sample of weight 1 that the
+///   row's first unit of real belief mass replaces: every real sample of weight `w` takes `w`
+///   off it (so with certain beliefs the first visit removes it, while the small shares a split
+///   belief leaks into rows that were not visited barely touch it); from then on the reward is
+///   the moving average of the real samples alone (over fewer than `W` units until the window
+///   has filled).
+///   The update that gives a row its first counts creates its distribution rather than changing
+///   one, so its sample is 0 (under the other options it is the entropy of that first evidence,
+///   which is above 0 when the belief is split).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum InitialExit {
+    #[default]
+    Window,
+    Sample,
+    Replace,
+}
+
+impl InitialExit {
+    /// Every option, in the order of [`InitialExit::NAMES`].
+    pub const ALL: [InitialExit; 3] = [InitialExit::Window, InitialExit::Sample, InitialExit::Replace];
+    /// The names [`InitialExit`] parses and displays.
+    pub const NAMES: [&'static str; 3] = ["window", "sample", "replace"];
+
+    /// The kebab-case name of this option.
+    pub fn name(self) -> &'static str {
+        match self {
+            InitialExit::Window => "window",
+            InitialExit::Sample => "sample",
+            InitialExit::Replace => "replace",
+        }
+    }
+}
+
+impl fmt::Display for InitialExit {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A name that is not one of [`InitialExit::NAMES`].
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("unknown initial-reward exit `{0}`: expected one of window, sample, replace")]
+pub struct UnknownInitialExit(pub String);
+
+impl FromStr for InitialExit {
+    type Err = UnknownInitialExit;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        InitialExit::ALL
+            .into_iter()
+            .find(|r| r.name() == s)
+            .ok_or_else(|| UnknownInitialExit(s.to_string()))
+    }
+}
+
 /// The moving average of entropy changes over the last `W` units of belief mass, whose
 /// magnitude is the reward of one (aspect, action) pair.
 ///
-/// It keeps a queue of samples `(dH, w)`, oldest first. At creation it holds one sample
-/// `(initial_reward, W)`, so every new pair starts with the uniformly high reward. Pushing
-/// `(dH, w)` with `w > 0` appends it, then trims weight from the front (dropping whole samples,
-/// or reducing the weight of the oldest remaining one) until the total weight is `W` again.
+/// It keeps a queue of samples `(dH, w)`, oldest first. At creation it holds one sample, the
+/// initial reward, so every new pair starts with the uniformly high reward: `(initial_reward,
+/// W)`, or `(initial_reward, min(1, W))` under [`InitialExit::Sample`] and
+/// [`InitialExit::Replace`]. Pushing `(dH, w)` with `w > 0` first takes `w` off the initial
+/// sample under [`InitialExit::Replace`] (dropping it once its weight is used up), then appends
+/// the sample and trims weight from the front (dropping whole samples, or reducing the weight of
+/// the oldest remaining one) until the total weight is at most `W` again.
 /// The reward is `|sum w dH / sum w|`. With one-hot beliefs (`w = 1`) this is the plain moving
 /// average of the last `W` visits; split beliefs contribute in proportion to their weight.
 ///
@@ -99,15 +168,30 @@ impl FromStr for Reading {
 pub struct Smoother {
     samples: VecDeque<(f64, f64)>,
     reward: f64,
+    /// The front sample is (what is left of) the initial reward.
+    initial: bool,
 }
 
 impl Smoother {
-    /// A smoother holding the single sample `(initial_reward, window)`.
-    fn new(window: f64, initial_reward: f64) -> Smoother {
+    /// A smoother holding the initial reward as `exit` describes.
+    fn new(window: f64, initial_reward: f64, exit: InitialExit) -> Smoother {
         let mut samples = VecDeque::with_capacity(4);
-        samples.push_back((initial_reward, window));
+        let weight = match exit {
+            InitialExit::Window => window,
+            InitialExit::Sample | InitialExit::Replace => window.min(1.0),
+        };
+        samples.push_back((initial_reward, weight));
         let reward = Self::average(&samples);
-        Smoother { samples, reward }
+        Smoother {
+            samples,
+            reward,
+            initial: true,
+        }
+    }
+
+    /// Whether the smoother still holds (part of) its initial reward.
+    pub fn holds_initial(&self) -> bool {
+        self.initial
     }
 
     /// The most samples a smoother of window `window` keeps before merging its oldest two.
@@ -128,10 +212,22 @@ impl Smoother {
         (swx / sw).abs()
     }
 
-    /// Adds the sample `(dh, w)` (ignored unless `w > 0`) and trims the window back to `window`.
-    fn push(&mut self, dh: f64, w: f64, window: f64) {
+    /// Adds the sample `(dh, w)` (ignored unless `w > 0`) and trims the window back to `window`;
+    /// under [`InitialExit::Replace`] the sample first takes its weight off the initial reward.
+    fn push(&mut self, dh: f64, w: f64, window: f64, exit: InitialExit) {
         if w <= 0.0 {
             return;
+        }
+        if self.initial
+            && exit == InitialExit::Replace
+            && let Some(front) = self.samples.front_mut()
+        {
+            if front.1 <= w {
+                self.samples.pop_front();
+                self.initial = false;
+            } else {
+                front.1 -= w;
+            }
         }
         self.samples.push_back((dh, w));
         let total: f64 = self.samples.iter().map(|&(_, w)| w).sum();
@@ -144,6 +240,7 @@ impl Smoother {
             if front.1 <= excess && len > 1 {
                 excess -= front.1;
                 self.samples.pop_front();
+                self.initial = false;
             } else {
                 // front.1 > excess here (or it is the only sample, whose weight exceeds the
                 // window), so the remaining weight stays positive.
@@ -168,6 +265,10 @@ impl Smoother {
             }
         }
         if let Some((i, w)) = best {
+            // A merged initial reward is no longer the initial reward alone.
+            if i == 0 {
+                self.initial = false;
+            }
             let (x0, w0) = self.samples[i];
             let (x1, w1) = self.samples[i + 1];
             self.samples[i] = ((w0 * x0 + w1 * x1) / w, w);
@@ -203,12 +304,12 @@ struct Row {
 }
 
 impl Row {
-    fn new(n_aspects: usize, window: f64, initial_reward: f64) -> Row {
+    fn new(n_aspects: usize, window: f64, initial_reward: f64, exit: InitialExit) -> Row {
         Row {
             counts: vec![0.0; n_aspects],
             total: 0.0,
             entropy: 0.0,
-            smoother: Smoother::new(window, initial_reward),
+            smoother: Smoother::new(window, initial_reward, exit),
         }
     }
 
@@ -240,6 +341,7 @@ pub struct Atg {
     n_aspects: usize,
     window: f64,
     initial_reward: f64,
+    initial_exit: InitialExit,
     reading: Reading,
     /// Row `(s, a)` is `rows[s * n_actions + a]`.
     rows: Vec<Row>,
@@ -261,13 +363,14 @@ fn entropy_from_sums(t: f64, s: f64) -> f64 {
 
 impl Atg {
     /// An empty graph (no aspects yet) over `n_actions` actions, with the window, initial reward
-    /// and reading of `config`.
+    /// (and how it leaves a row) and reading of `config`.
     pub fn new(n_actions: usize, config: &LearnerConfig) -> Atg {
         Atg {
             n_actions,
             n_aspects: 0,
             window: config.window(),
             initial_reward: config.initial_reward(),
+            initial_exit: config.initial_exit(),
             reading: config.reading(),
             rows: Vec::new(),
         }
@@ -283,9 +386,10 @@ impl Atg {
         for row in &mut self.rows {
             row.counts.resize(n, 0.0);
         }
-        let (window, initial) = (self.window, self.initial_reward);
+        let (window, initial, exit) = (self.window, self.initial_reward, self.initial_exit);
         self.rows.extend(
-            (0..(n - self.n_aspects) * self.n_actions).map(|_| Row::new(n, window, initial)),
+            (0..(n - self.n_aspects) * self.n_actions)
+                .map(|_| Row::new(n, window, initial, exit)),
         );
         self.n_aspects = n;
     }
@@ -313,6 +417,11 @@ impl Atg {
     /// The reward every new (aspect, action) pair starts with.
     pub fn initial_reward(&self) -> f64 {
         self.initial_reward
+    }
+
+    /// How the initial reward leaves a row.
+    pub fn initial_exit(&self) -> InitialExit {
+        self.initial_exit
     }
 
     fn row(&self, s: usize, a: usize) -> &Row {
@@ -414,6 +523,7 @@ impl Atg {
             _ => None,
         };
         let (window, reading, n_actions) = (self.window, self.reading, self.n_actions);
+        let exit = self.initial_exit;
         for i in 0..n {
             let p = at(prev_belief, i);
             if p <= 0.0 {
@@ -423,7 +533,7 @@ impl Atg {
                 if reading == Reading::Literal {
                     let row = &mut self.rows[i * n_actions + action];
                     for _ in 0..n {
-                        row.smoother.push(0.0, 1.0, window);
+                        row.smoother.push(0.0, 1.0, window, exit);
                     }
                     report.samples += n;
                 }
@@ -431,20 +541,24 @@ impl Atg {
             }
             let row = &mut self.rows[i * n_actions + action];
             let h_before = row.entropy;
+            // Under `Replace` the update that gives a row its first counts creates its
+            // distribution rather than changing one: its sample is 0 whatever the spread of the
+            // belief (the other options keep the jump from the empty row's entropy 0).
+            let born = exit == InitialExit::Replace && row.total <= 0.0;
             match reading {
                 Reading::BeliefWeighted | Reading::Visited => {
                     for (j, c) in row.counts.iter_mut().enumerate() {
                         *c += p * at(belief, j);
                     }
                     row.refresh();
-                    let dh = row.entropy - h_before;
+                    let dh = if born { 0.0 } else { row.entropy - h_before };
                     report.dh[i] = dh;
                     let rewarded = match reading {
                         Reading::BeliefWeighted => Some(p),
                         _ => (visited == Some(i)).then_some(1.0),
                     };
                     if let Some(w) = rewarded {
-                        row.smoother.push(dh, w, window);
+                        row.smoother.push(dh, w, window, exit);
                         report.samples += 1;
                     }
                 }
@@ -469,7 +583,7 @@ impl Atg {
                         } else {
                             0.0
                         };
-                        row.smoother.push(dh, 1.0, window);
+                        row.smoother.push(dh, 1.0, window, exit);
                         report.samples += 1;
                     }
                     row.refresh();
@@ -629,6 +743,7 @@ pub struct TransitionExport {
 pub(crate) struct RowData {
     counts: Vec<f64>,
     samples: VecDeque<(f64, f64)>,
+    initial: bool,
 }
 
 /// The serialized form of an [`Atg`]; [`Atg::from_data`] checks it.
@@ -638,6 +753,7 @@ pub(crate) struct AtgData {
     n_aspects: usize,
     window: f64,
     initial_reward: f64,
+    initial_exit: InitialExit,
     reading: Reading,
     rows: Vec<RowData>,
 }
@@ -650,6 +766,7 @@ impl Serialize for Atg {
             n_aspects: self.n_aspects,
             window: self.window,
             initial_reward: self.initial_reward,
+            initial_exit: self.initial_exit,
             reading: self.reading,
             rows: self
                 .rows
@@ -657,6 +774,7 @@ impl Serialize for Atg {
                 .map(|r| RowData {
                     counts: r.counts.clone(),
                     samples: r.smoother.samples.clone(),
+                    initial: r.smoother.initial,
                 })
                 .collect(),
         }
@@ -712,6 +830,7 @@ impl Atg {
                     "ATG row {index}: expected reward samples with finite values and positive weights"
                 ));
             }
+
             let reward = Smoother::average(&r.samples);
             let mut row = Row {
                 counts: r.counts,
@@ -720,6 +839,7 @@ impl Atg {
                 smoother: Smoother {
                     samples: r.samples,
                     reward,
+                    initial: r.initial,
                 },
             };
             row.refresh();
@@ -730,6 +850,7 @@ impl Atg {
             n_aspects: d.n_aspects,
             window: d.window,
             initial_reward: d.initial_reward,
+            initial_exit: d.initial_exit,
             reading: d.reading,
             rows,
         })
@@ -867,10 +988,10 @@ mod tests {
 
     #[test]
     fn one_hot_smoother_is_the_moving_average_of_the_last_visits() {
-        let mut s = Smoother::new(3.0, 1.0);
+        let mut s = Smoother::new(3.0, 1.0, InitialExit::Window);
         let xs = [0.5, -0.2, 0.1, 0.3, -0.4];
         for (n, &x) in xs.iter().enumerate() {
-            s.push(x, 1.0, 3.0);
+            s.push(x, 1.0, 3.0, InitialExit::Window);
             let start = (n + 1).saturating_sub(3);
             let recent = &xs[start..=n];
             let initial = 3.0 - recent.len() as f64;
@@ -886,37 +1007,37 @@ mod tests {
 
     #[test]
     fn fractional_window_keeps_part_of_the_oldest_sample() {
-        let mut s = Smoother::new(2.5, 1.0);
+        let mut s = Smoother::new(2.5, 1.0, InitialExit::Window);
         for x in [0.2, 0.4, 0.6] {
-            s.push(x, 1.0, 2.5);
+            s.push(x, 1.0, 2.5, InitialExit::Window);
         }
         let samples: Vec<_> = s.samples().collect();
         assert_eq!(samples, vec![(0.2, 0.5), (0.4, 1.0), (0.6, 1.0)]);
         assert!(close(s.reward(), (0.1 + 0.4 + 0.6) / 2.5));
         // A sample heavier than the window replaces everything.
-        s.push(-0.3, 7.0, 2.5);
+        s.push(-0.3, 7.0, 2.5, InitialExit::Window);
         assert_eq!(s.samples().collect::<Vec<_>>(), vec![(-0.3, 2.5)]);
         assert!(close(s.reward(), 0.3));
         // Non-positive weights are ignored.
-        s.push(5.0, 0.0, 2.5);
+        s.push(5.0, 0.0, 2.5, InitialExit::Window);
         assert_eq!(s.samples().len(), 1);
     }
 
     #[test]
     fn tiny_weights_are_merged_without_changing_the_reward() {
-        let mut s = Smoother::new(10.0, 1.0);
+        let mut s = Smoother::new(10.0, 1.0, InitialExit::Window);
         let x = |i: usize| ((i % 7) as f64 - 3.0) * 0.01;
         let cap = MIN_SMOOTHER_CAPACITY;
         // Fill the queue to its capacity: the initial sample plus cap - 1 tiny ones.
         for i in 0..cap - 1 {
-            s.push(x(i), 1e-6, 10.0);
+            s.push(x(i), 1e-6, 10.0, InitialExit::Window);
         }
         assert_eq!(s.samples().len(), cap);
         // The next push merges; the reward must equal the unmerged window's.
         let mut unmerged = s.samples.clone();
         unmerged.push_back((x(cap - 1), 1e-6));
         unmerged[0].1 -= 1e-6;
-        s.push(x(cap - 1), 1e-6, 10.0);
+        s.push(x(cap - 1), 1e-6, 10.0, InitialExit::Window);
         assert_eq!(s.samples().len(), cap);
         let expected = Smoother::average(&unmerged);
         assert!(
@@ -929,7 +1050,7 @@ mod tests {
         let mut exact = VecDeque::from([(1.0, 10.0 - cap as f64 * 1e-6)]);
         exact.extend((0..cap).map(|i| (x(i), 1e-6)));
         for i in cap..3000 {
-            s.push(x(i), 1e-6, 10.0);
+            s.push(x(i), 1e-6, 10.0, InitialExit::Window);
             exact.push_back((x(i), 1e-6));
             exact[0].1 -= 1e-6;
         }
@@ -942,11 +1063,11 @@ mod tests {
     fn a_window_of_tiny_weights_stays_close_to_the_exact_average() {
         // Weights 1e-3 and window 10: the exact window holds the last 10 000 samples, the
         // smoother at most 256 merged ones, each about 1/256 of the window.
-        let mut s = Smoother::new(10.0, 1.0);
+        let mut s = Smoother::new(10.0, 1.0, InitialExit::Window);
         let x = |i: usize| (i % 7) as f64 / 6.0;
         let n = 25_000;
         for i in 0..n {
-            s.push(x(i), 1e-3, 10.0);
+            s.push(x(i), 1e-3, 10.0, InitialExit::Window);
         }
         assert!(s.samples().len() <= MIN_SMOOTHER_CAPACITY);
         let exact = (n - 10_000..n).map(x).sum::<f64>() / 10_000.0;

@@ -31,7 +31,7 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
-pub use crate::atg::Reading;
+pub use crate::atg::{InitialExit, Reading};
 use crate::atg::{Atg, AtgData};
 use crate::metrics::M2Stats;
 use crate::snapshot::{self, SnapshotError};
@@ -51,8 +51,18 @@ pub struct LearnerParams {
     pub window: f64,
     /// The uniformly high reward every new (aspect, action) pair starts with; > 0. Default 1.
     pub initial_reward: f64,
+    /// How the initial reward leaves a row (see [`InitialExit`]). Default `window`.
+    pub initial_exit: InitialExit,
     /// Which rows receive reward samples (see [`Reading`]). Default `belief-weighted`.
     pub reading: Reading,
+    /// The least weight Algorithm 2 gives an action (see [`crate::strategy::Im`]); >= 0.
+    /// 0 (the default) is the algorithm as printed, in which an action whose belief-weighted
+    /// reward is exactly zero is never chosen again.
+    pub weight_floor: f64,
+    /// Belief entries below this are read as 0 (and the rest renormalized) before Algorithms 1
+    /// and 2 see the belief (see [`LearnerConfig::clean_belief`]); in [0, 0.5). 0 (the default)
+    /// takes the belief as it comes.
+    pub belief_cut: f64,
     /// Habituation threshold: the learner stops while `M1 < threshold`; > 0. Default 0.001.
     pub threshold: f64,
     /// Most actions to take, or no limit. Default none.
@@ -64,7 +74,10 @@ impl Default for LearnerParams {
         LearnerParams {
             window: 10.0,
             initial_reward: 1.0,
+            initial_exit: InitialExit::Window,
             reading: Reading::BeliefWeighted,
+            weight_floor: 0.0,
+            belief_cut: 0.0,
             threshold: 0.001,
             max_actions: None,
         }
@@ -97,10 +110,27 @@ impl LearnerParams {
                 })
             }
         };
+        if !(self.weight_floor.is_finite() && self.weight_floor >= 0.0) {
+            return Err(ParamError {
+                field: "weight_floor",
+                value: self.weight_floor.to_string(),
+                expected: "a finite number >= 0",
+            });
+        }
+        if !(self.belief_cut.is_finite() && (0.0..0.5).contains(&self.belief_cut)) {
+            return Err(ParamError {
+                field: "belief_cut",
+                value: self.belief_cut.to_string(),
+                expected: "a number in [0, 0.5)",
+            });
+        }
         let config = LearnerConfig {
             window: positive("window", self.window)?,
             initial_reward: positive("initial_reward", self.initial_reward)?,
+            initial_exit: self.initial_exit,
             reading: self.reading,
+            weight_floor: self.weight_floor,
+            belief_cut: self.belief_cut,
             threshold: positive("threshold", self.threshold)?,
             max_actions: self.max_actions,
         };
@@ -122,20 +152,64 @@ impl LearnerParams {
 pub struct LearnerConfig {
     window: f64,
     initial_reward: f64,
+    initial_exit: InitialExit,
     reading: Reading,
+    weight_floor: f64,
+    belief_cut: f64,
     threshold: f64,
     max_actions: Option<u64>,
 }
 
 impl LearnerConfig {
+    pub fn belief_cut(&self) -> f64 {
+        self.belief_cut
+    }
+
+    /// The belief as the learner reads it: entries below [`LearnerConfig::belief_cut`] become
+    /// 0 and the rest is renormalized to the original total (summed in index order). With a cut
+    /// of 0, or when the cut would remove every entry, the belief is returned unchanged.
+    ///
+    /// A Hough posterior leaves a small tail (about 0.5-1% in the built-in room) on aspects that
+    /// differ from the view by one feature; counted as evidence, it makes every row of the
+    /// graph slightly stochastic with outcomes the world does not have. The cut reads that tail
+    /// as perception's noise floor; genuinely ambiguous beliefs (well above the cut) are kept.
+    pub fn clean_belief(&self, belief: &[f64]) -> Vec<f64> {
+        let cut = self.belief_cut;
+        if cut <= 0.0 {
+            return belief.to_vec();
+        }
+        let total: f64 = belief.iter().sum();
+        let kept: f64 = belief.iter().filter(|&&p| p >= cut).sum();
+        if !(kept > 0.0) {
+            return belief.to_vec();
+        }
+        let scale = total / kept;
+        belief
+            .iter()
+            .map(|&p| if p >= cut { p * scale } else { 0.0 })
+            .collect()
+    }
+
     pub fn window(&self) -> f64 {
         self.window
     }
     pub fn initial_reward(&self) -> f64 {
         self.initial_reward
     }
+    pub fn initial_exit(&self) -> InitialExit {
+        self.initial_exit
+    }
     pub fn reading(&self) -> Reading {
         self.reading
+    }
+    pub fn weight_floor(&self) -> f64 {
+        self.weight_floor
+    }
+    /// The options the exploration strategy is built with.
+    pub fn strategy_options(&self) -> strategy::StrategyOptions {
+        strategy::StrategyOptions {
+            weight_floor: self.weight_floor,
+        }
     }
     pub fn threshold(&self) -> f64 {
         self.threshold
@@ -147,13 +221,9 @@ impl LearnerConfig {
 
 impl Default for LearnerConfig {
     fn default() -> Self {
-        LearnerConfig {
-            window: 10.0,
-            initial_reward: 1.0,
-            reading: Reading::BeliefWeighted,
-            threshold: 0.001,
-            max_actions: None,
-        }
+        LearnerParams::default()
+            .validate()
+            .expect("the default parameters are valid")
     }
 }
 
@@ -162,7 +232,10 @@ impl From<LearnerConfig> for LearnerParams {
         LearnerParams {
             window: c.window,
             initial_reward: c.initial_reward,
+            initial_exit: c.initial_exit,
             reading: c.reading,
+            weight_floor: c.weight_floor,
+            belief_cut: c.belief_cut,
             threshold: c.threshold,
             max_actions: c.max_actions,
         }
@@ -252,13 +325,15 @@ impl LearnerData {
     /// The learner this data describes, or what is inconsistent in it.
     fn into_learner(self) -> Result<Learner, String> {
         let config = self.config.validate().map_err(|e| e.to_string())?;
-        let strategy = strategy::by_name(&self.strategy).map_err(|e| e.to_string())?;
+        let strategy = strategy::by_name(&self.strategy, &config.strategy_options())
+            .map_err(|e| e.to_string())?;
         let atg = Atg::from_data(self.atg)?;
         if atg.n_actions() == 0 {
             return Err("learner has no actions".into());
         }
         if atg.window() != config.window
             || atg.initial_reward() != config.initial_reward
+            || atg.initial_exit() != config.initial_exit
             || atg.reading() != config.reading
         {
             return Err("learner's graph parameters differ from its configuration".into());
@@ -305,8 +380,9 @@ impl Clone for Learner {
     fn clone(&self) -> Self {
         // The built-in strategies are stateless and the name was checked when the learner was
         // made, so re-creating the strategy by name cannot fail.
-        let strategy =
-            strategy::by_name(&self.state.strategy).unwrap_or_else(|_| Box::new(strategy::Random));
+        let options = self.state.config.strategy_options();
+        let strategy = strategy::by_name(&self.state.strategy, &options)
+            .unwrap_or_else(|_| Box::new(strategy::Random));
         Learner {
             state: self.state.clone(),
             strategy,
@@ -328,7 +404,7 @@ impl Learner {
         if n_actions == 0 {
             return Err(LearnerError::NoActions);
         }
-        let strategy = strategy::by_name(strategy_name)?;
+        let strategy = strategy::by_name(strategy_name, &config.strategy_options())?;
         Ok(Learner {
             state: LearnerState {
                 config,
@@ -382,6 +458,8 @@ impl Learner {
             return Err(ObserveError::InvalidBelief { k, index, value });
         }
         let st = &mut self.state;
+        let cleaned = st.config.clean_belief(belief);
+        let belief = cleaned.as_slice();
         st.atg.ensure_aspects(belief.len());
         let mut updated = false;
         if fault {

@@ -27,15 +27,28 @@ pub trait Strategy: Send {
 /// The names [`by_name`] accepts.
 pub const STRATEGY_NAMES: &[&str] = &["im", "random", "greedy"];
 
+/// Parameters of the strategies (validated with the learner's, see
+/// [`crate::learner::LearnerParams`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StrategyOptions {
+    /// The least weight [`Im`] gives an action (>= 0; 0 is Algorithm 2 as printed).
+    pub weight_floor: f64,
+}
+
 /// A strategy name that is not one of [`STRATEGY_NAMES`].
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 #[error("unknown strategy `{0}`: expected one of im, random, greedy")]
 pub struct UnknownStrategy(pub String);
 
-/// The strategy called `name`.
-pub fn by_name(name: &str) -> Result<Box<dyn Strategy>, UnknownStrategy> {
+/// The strategy called `name`, with `options`.
+pub fn by_name(
+    name: &str,
+    options: &StrategyOptions,
+) -> Result<Box<dyn Strategy>, UnknownStrategy> {
     match name {
-        "im" => Ok(Box::new(Im)),
+        "im" => Ok(Box::new(Im {
+            weight_floor: options.weight_floor,
+        })),
         "random" => Ok(Box::new(Random)),
         "greedy" => Ok(Box::new(Greedy)),
         _ => Err(UnknownStrategy(name.to_string())),
@@ -89,9 +102,30 @@ pub fn weighted_rewards(atg: &Atg, belief: &[f64]) -> Vec<f64> {
 }
 
 /// Intrinsic motivation (Algorithm 2): samples an action with probability proportional to its
-/// belief-weighted reward; uniform when every weight is zero. One draw per choice.
+/// belief-weighted reward, raised to at least `weight_floor`; uniform when every weight is zero.
+/// One draw per choice.
+///
+/// As printed (`weight_floor` 0), an action whose rows in the current belief have reward
+/// exactly zero (fully learned deterministic rows, with certain beliefs) is never chosen, so the
+/// learner can circle among the few actions that still carry reward while a row of another
+/// aspect, reachable only through a zero-weight action, holds M1 above the threshold for ever
+/// (the zero-weight trap). A floor keeps every action possible: with every weight at its floor
+/// the choice is uniform, and actions whose reward exceeds the floor keep their proportions.
 #[derive(Clone, Copy, Debug, Default)]
-pub struct Im;
+pub struct Im {
+    pub weight_floor: f64,
+}
+
+impl Im {
+    /// Algorithm 2's weights raised to the floor.
+    pub fn weights(&self, atg: &Atg, belief: &[f64]) -> Vec<f64> {
+        let mut w = weighted_rewards(atg, belief);
+        if self.weight_floor > 0.0 {
+            w.iter_mut().for_each(|x| *x = x.max(self.weight_floor));
+        }
+        w
+    }
+}
 
 impl Strategy for Im {
     fn name(&self) -> &'static str {
@@ -99,7 +133,7 @@ impl Strategy for Im {
     }
 
     fn choose(&mut self, atg: &Atg, belief: &[f64], rng: &mut dyn Rng) -> usize {
-        sample_index(&weighted_rewards(atg, belief), unit_f64(rng))
+        sample_index(&self.weights(atg, belief), unit_f64(rng))
     }
 }
 
@@ -188,7 +222,7 @@ mod tests {
         let w = weighted_rewards(&atg, &[1.0]);
         assert!((w[3] - 0.7).abs() < 1e-12);
         assert_eq!(w[5], 0.0);
-        let counts = frequencies(&mut Im, &atg, &[1.0], 20_000);
+        let counts = frequencies(&mut Im::default(), &atg, &[1.0], 20_000);
         assert_eq!(counts[5], 0, "a zero weight is never sampled");
         let total: f64 = w.iter().sum();
         let p: Vec<f64> = w[..5].iter().map(|x| x / total).collect();
@@ -202,7 +236,7 @@ mod tests {
         let atg = graph(&[10, 10, 10, 10]);
         assert!(weighted_rewards(&atg, &[1.0]).iter().all(|&w| w == 0.0));
         // 3 degrees of freedom: the 0.999 quantile is 16.266.
-        for strategy in [&mut Im as &mut dyn Strategy, &mut Random] {
+        for strategy in [&mut Im::default() as &mut dyn Strategy, &mut Random] {
             let counts = frequencies(strategy, &atg, &[1.0], 8_000);
             let x2 = chi_square(&counts, &[0.25; 4]);
             assert!(
@@ -267,9 +301,12 @@ mod tests {
     #[test]
     fn strategies_by_name() {
         for &name in STRATEGY_NAMES {
-            assert_eq!(by_name(name).expect("known").name(), name);
+            let options = StrategyOptions::default();
+            assert_eq!(by_name(name, &options).expect("known").name(), name);
         }
-        let err = by_name("curious").err().expect("unknown");
+        let err = by_name("curious", &StrategyOptions::default())
+            .err()
+            .expect("unknown");
         assert_eq!(err, UnknownStrategy("curious".into()));
         assert!(err.to_string().contains("im, random, greedy"));
     }

@@ -233,7 +233,7 @@ impl Mode {
 /// Parameters shared by every command that runs the learning loop.
 #[derive(Clone, Debug, Args)]
 pub struct LoopArgs {
-    /// World: `room`, `turntable`, or a world file (TOML).
+    /// World: `room` (the paper's), `room-noisy`, `turntable`, or a world file (TOML).
     #[arg(long, default_value = "room")]
     pub world: String,
     /// Habituation threshold on the largest residual reward (M1).
@@ -251,10 +251,26 @@ pub struct LoopArgs {
     /// Which rows of Algorithm 1 receive reward samples: belief-weighted, visited or literal.
     #[arg(long, default_value = "belief-weighted")]
     pub reading: String,
+    /// How the initial reward leaves a row: window (one sample with the whole window's weight),
+    /// sample (one sample of weight 1) or replace (the first real sample replaces it).
+    #[arg(long, default_value_t = imsl_common::learner::LearnerParams::default().initial_exit.to_string())]
+    pub initial_exit: String,
+    /// The least weight Algorithm 2 gives an action (0: as printed, an action of zero reward is
+    /// never chosen again).
+    #[arg(long, default_value_t = imsl_common::learner::LearnerParams::default().weight_floor)]
+    pub weight_floor: f64,
+    /// Belief entries below this are read as 0 by the learner (perception's noise floor; 0
+    /// takes beliefs as they come).
+    #[arg(long, default_value_t = imsl_common::learner::LearnerParams::default().belief_cut)]
+    pub belief_cut: f64,
     /// Sightings of a novel constellation before it becomes an aspect (1 creates aspects at
     /// once; more keeps actuation noise from creating spurious ones).
     #[arg(long, default_value_t = imsl_common::perception::aspects::AspectParams::default().confirm_views)]
     pub confirm_views: u32,
+    /// How a pending sighting's belief is published: known (normalized over the known aspects)
+    /// or discounted (their posterior against the novelty hypothesis, summing below 1).
+    #[arg(long, default_value_t = imsl_common::perception::aspects::AspectParams::default().pending_belief.to_string())]
+    pub pending_belief: String,
 }
 
 impl Default for LoopArgs {
@@ -395,7 +411,7 @@ pub struct AlphaArgs {
 
 #[derive(Clone, Debug, Args)]
 pub struct RenderArgs {
-    /// World: `room`, `turntable`, or a world file (TOML).
+    /// World: `room` (the paper's), `room-noisy`, `turntable`, or a world file (TOML).
     #[arg(long, default_value = "room")]
     pub world: String,
     /// Action index of the pose (default: the world's initial pose).

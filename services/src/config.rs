@@ -52,16 +52,15 @@ pub struct Run {
 
 /// Reads a world argument: a built-in name or a file; returns its TOML text.
 pub fn world_text(arg: &str) -> Result<String> {
-    match arg {
-        "room" => return Ok(imsl_sim::world::ROOM_TOML.to_string()),
-        "turntable" => return Ok(imsl_sim::world::TURNTABLE_TOML.to_string()),
-        _ => {}
+    if let Some(text) = imsl_sim::world::built_in(arg) {
+        return Ok(text.to_string());
     }
     let path = Path::new(arg);
     std::fs::read_to_string(path).with_context(|| {
         format!(
-            "reading world file {} (or use a built-in world: room, turntable)",
-            path.display()
+            "reading world file {} (or use a built-in world: {})",
+            path.display(),
+            imsl_sim::world::BUILT_IN_NAMES
         )
     })
 }
@@ -81,10 +80,17 @@ impl RunSpec {
             .reading
             .parse()
             .map_err(|e| anyhow::anyhow!("--reading: {e}"))?;
+        let initial_exit = args
+            .initial_exit
+            .parse()
+            .map_err(|e| anyhow::anyhow!("--initial-exit: {e}"))?;
         let learner = LearnerParams {
             window: args.window,
             initial_reward: args.initial_reward,
+            initial_exit,
             reading,
+            weight_floor: args.weight_floor,
+            belief_cut: args.belief_cut,
             threshold: args.threshold,
             max_actions: Some(args.max_actions),
         };
@@ -99,6 +105,10 @@ impl RunSpec {
             features: FeatureParams::default(),
             aspects: AspectParams {
                 confirm_views: args.confirm_views,
+                pending_belief: args
+                    .pending_belief
+                    .parse()
+                    .map_err(|e| anyhow::anyhow!("--pending-belief: {e}"))?,
                 ..AspectParams::default()
             },
             camera: camera.to_string(),
@@ -111,7 +121,7 @@ impl RunSpec {
     pub fn validate(self) -> Result<Run> {
         let world = World::from_toml_named(&self.world_toml, &self.world)?;
         let learner = self.learner.validate().context("learner parameters")?;
-        strategy::by_name(&self.strategy).context("--strategy")?;
+        strategy::by_name(&self.strategy, &learner.strategy_options()).context("--strategy")?;
         let mut features = self.features.clone();
         features.border_px = world.border_px();
         let features = features.validate().context("feature parameters")?;

@@ -11,7 +11,7 @@ use anyhow::{Context, Result, bail};
 use imsl_common::driver::CameraDriver;
 use imsl_hw::camera::kinect;
 use imsl_sim::drivers::SimCamera;
-use imsl_sim::world::{ROOM_TOML, TURNTABLE_TOML, World};
+use imsl_sim::world::World;
 use std::path::Path;
 
 /// Frames per second of the dump's timestamps (the Kinect's rate).
@@ -19,14 +19,16 @@ const FPS: f64 = 30.0;
 
 /// `world` (`room`, `turntable` or a world file) with the camera of a Kinect v1.
 pub fn kinect_world(world: &str) -> Result<World> {
-    let (text, origin) = match world {
-        "room" => (ROOM_TOML.to_string(), "built-in room".to_string()),
-        "turntable" => (TURNTABLE_TOML.to_string(), "built-in turntable".to_string()),
-        path => (
-            std::fs::read_to_string(path).with_context(|| {
-                format!("reading world {path} (expected room, turntable or a world file)")
+    let (text, origin) = match imsl_sim::world::built_in(world) {
+        Some(text) => (text.to_string(), format!("built-in {world}")),
+        None => (
+            std::fs::read_to_string(world).with_context(|| {
+                format!(
+                    "reading world {world} (expected {} or a world file)",
+                    imsl_sim::world::BUILT_IN_NAMES
+                )
             })?,
-            path.to_string(),
+            world.to_string(),
         ),
     };
     // Validate the world as it is first, so its own errors name its own lines.

@@ -48,6 +48,10 @@ pub fn write_outputs_from(
         tv_max: last.map(|r| r.tv_max).filter(|v| v.is_finite()),
         reading: run.learner.reading().to_string(),
         window: run.learner.window(),
+        initial_exit: run.learner.initial_exit().to_string(),
+        weight_floor: run.learner.weight_floor(),
+        belief_cut: run.learner.belief_cut(),
+        pending_belief: run.spec.aspects.pending_belief.to_string(),
         restarts,
     };
     write_json(&out.join("summary.json"), &summary)?;

@@ -104,7 +104,11 @@ struct RunToml {
     reading: Option<String>,
     window: Option<f64>,
     initial_reward: Option<f64>,
+    initial_exit: Option<String>,
+    weight_floor: Option<f64>,
+    belief_cut: Option<f64>,
     confirm_views: Option<u32>,
+    pending_belief: Option<String>,
     out: Option<PathBuf>,
     clock: Option<ClockToml>,
     fps: Option<f64>,
@@ -676,7 +680,7 @@ impl Validator<'_> {
         };
         let (world, world_toml) = self.world(run.world.as_deref().unwrap_or("room"))?;
         let strategy = run.strategy.unwrap_or(defaults.strategy);
-        imsl_common::strategy::by_name(&strategy)
+        imsl_common::strategy::by_name(&strategy, &Default::default())
             .map_err(|_| self.invalid("run.strategy", &strategy, "im, random or greedy"))?;
         let reading_text = run.reading.unwrap_or(defaults.common.reading);
         let reading: Reading = reading_text.parse().map_err(|_| {
@@ -686,6 +690,18 @@ impl Validator<'_> {
                 "belief-weighted, visited or literal",
             )
         })?;
+        let exit_text = run.initial_exit.unwrap_or(defaults.common.initial_exit);
+        let initial_exit = exit_text.parse().map_err(|_| {
+            self.invalid("run.initial_exit", &exit_text, "window, sample or replace")
+        })?;
+        let weight_floor = run.weight_floor.unwrap_or(defaults.common.weight_floor);
+        if !(weight_floor.is_finite() && weight_floor >= 0.0) {
+            return Err(self.invalid("run.weight_floor", weight_floor, "a finite number >= 0"));
+        }
+        let belief_cut = run.belief_cut.unwrap_or(defaults.common.belief_cut);
+        if !(belief_cut.is_finite() && (0.0..0.5).contains(&belief_cut)) {
+            return Err(self.invalid("run.belief_cut", belief_cut, "a number in [0, 0.5)"));
+        }
         let max_actions = run.max_actions.unwrap_or(defaults.common.max_actions);
         if max_actions == 0 {
             return Err(self.invalid("run.max_actions", 0, "at least 1"));
@@ -696,7 +712,10 @@ impl Validator<'_> {
                 "run.initial_reward",
                 run.initial_reward.unwrap_or(defaults.common.initial_reward),
             )?,
+            initial_exit,
             reading,
+            weight_floor,
+            belief_cut,
             threshold: self.positive(
                 "run.threshold",
                 run.threshold.unwrap_or(defaults.common.threshold),
@@ -707,8 +726,15 @@ impl Validator<'_> {
         if !(1..=1000).contains(&confirm_views) {
             return Err(self.invalid("run.confirm_views", confirm_views, "1 to 1000"));
         }
+        let pending_text = run
+            .pending_belief
+            .unwrap_or(defaults.common.pending_belief);
+        let pending_belief = pending_text
+            .parse()
+            .map_err(|_| self.invalid("run.pending_belief", &pending_text, "known or discounted"))?;
         let aspects = AspectParams {
             confirm_views,
+            pending_belief,
             ..AspectParams::default()
         };
         let out = self.resolve(&run.out.unwrap_or(defaults.out));
@@ -798,17 +824,18 @@ impl Validator<'_> {
     }
 
     fn world(&self, arg: &str) -> R<(String, String)> {
-        let (named, text) = match arg {
-            "room" => (arg.to_string(), imsl_sim::world::ROOM_TOML.to_string()),
-            "turntable" => (arg.to_string(), imsl_sim::world::TURNTABLE_TOML.to_string()),
-            file => {
+        let (named, text) = match imsl_sim::world::built_in(arg) {
+            Some(text) => (arg.to_string(), text.to_string()),
+            None => {
+                let file = arg;
                 let path = self.resolve(Path::new(file));
                 let text = std::fs::read_to_string(&path).map_err(|e| {
                     self.invalid(
                         "run.world",
                         file,
                         &format!(
-                            "room, turntable or a readable world file ({}: {e})",
+                            "{} or a readable world file ({}: {e})",
+                            imsl_sim::world::BUILT_IN_NAMES,
                             path.display()
                         ),
                     )

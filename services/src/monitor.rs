@@ -57,6 +57,8 @@ pub struct Monitor {
     truth: Option<Truth>,
     map: AspectMap,
     shadow: Atg,
+    /// The learner's parameters: the shadow reads beliefs as the learner does.
+    config: LearnerConfig,
     prev_belief: Option<Vec<f64>>,
     /// The action whose outcome the next good belief shows (the learner's pending action).
     pending: Option<u32>,
@@ -74,6 +76,7 @@ impl Monitor {
             truth,
             map: AspectMap::new(n_true),
             shadow: Atg::new(n_actions, config),
+            config: *config,
             prev_belief: None,
             pending: None,
             faulted: false,
@@ -96,12 +99,13 @@ impl Monitor {
             return;
         }
         self.shadow.ensure_aspects(probs.len());
+        let cleaned = self.config.clean_belief(probs);
         if let (Some(prev), Some(action)) = (&self.prev_belief, self.pending)
             && action != NO_ACTION
         {
-            self.shadow.update(prev, action as usize, probs);
+            self.shadow.update(prev, action as usize, &cleaned);
         }
-        self.prev_belief = Some(probs.to_vec());
+        self.prev_belief = Some(cleaned);
         self.pending = Some(command.action);
         let fault = std::mem::take(&mut self.faulted);
         let argmax = argmax(probs);

@@ -26,9 +26,15 @@ pub struct Summary {
     /// Final model error against ground truth, where the world has it.
     pub tv_mean: Option<f64>,
     pub tv_max: Option<f64>,
-    /// The reward reading of Algorithm 1 and the smoothing window used.
+    /// The reward reading of Algorithm 1, the smoothing window, how the initial reward leaves
+    /// a row, and Algorithm 2's weight floor.
     pub reading: String,
     pub window: f64,
+    pub initial_exit: String,
+    pub weight_floor: f64,
+    pub belief_cut: f64,
+    /// How aspect inference published pending sightings.
+    pub pending_belief: String,
     /// Restarts of crashed or killed services during the run.
     pub restarts: u64,
 }

@@ -194,9 +194,26 @@ mod tests {
         assert!(a.set_pose(f64::INFINITY).is_err());
     }
 
+    /// The paper's room has minimal noise: no move sticks, and the residual error is 0.005 rad.
+    #[test]
+    fn the_paper_rooms_head_never_sticks() {
+        let world = World::from_arg("room").unwrap();
+        let mut a = SimActuator::new(&world, 9);
+        let n = 20_000;
+        let mut errs = Vec::new();
+        for k in 0..n {
+            a.set_pose(-0.5).unwrap();
+            let got = a.execute(k, 5, -0.3).unwrap();
+            assert_ne!(got, -0.5, "a stuck move");
+            errs.push(got + 0.3);
+        }
+        let sd = (errs.iter().map(|e| e * e).sum::<f64>() / n as f64).sqrt();
+        assert!((sd - 0.005).abs() < 0.0002, "pan noise {sd}");
+    }
+
     #[test]
     fn actuator_noise_sticks_and_clamps() {
-        let world = World::from_arg("room").unwrap();
+        let world = World::from_arg("room-noisy").unwrap();
         let mut a = SimActuator::new(&world, 9);
         let n = 20_000;
         let (mut stuck, mut errs) = (0usize, Vec::new());

@@ -3,7 +3,10 @@
 //!
 //! An aspect is the set of features in view, from noise-free geometry:
 //! - room: a ball is in view when its centre is in front of the camera and projects at least
-//!   `border_px` inside every image edge (the layout is designed so balls never occlude);
+//!   `border_px` inside every image edge, and at least [`MIN_VISIBLE`] of its silhouette is not
+//!   hidden by nearer balls ([`visible_fraction`]: rays through the silhouette, intersected with
+//!   every ball as the renderer intersects them, so the truth and the rendered frame agree on
+//!   what hides what);
 //! - turntable: a marker is in view when its face is visible (the angle between the face's
 //!   outward normal and the direction from the face centre to the camera is below
 //!   `cube.max_view_angle`) and its centre projects at least `border_px` inside the edges.
@@ -32,6 +35,10 @@ use std::f64::consts::{SQRT_2, TAU};
 
 /// Step of the pose scan that finds aspect boundaries (radians).
 pub const SCAN_STEP: f64 = 1e-4;
+/// A ball counts as in view when at least this fraction of its silhouette is unoccluded.
+pub const MIN_VISIBLE: f64 = 0.5;
+/// Rays cast through a ball's silhouette to measure its unoccluded fraction.
+pub const OCCLUSION_RAYS: usize = 256;
 /// Number of full turns added on each side when integrating wrapped turntable noise
 /// (`noise_std <= 1` rad, so the mass beyond is below 1e-30).
 const WRAPS: i32 = 3;
@@ -241,6 +248,21 @@ impl Truth {
             .copied()
     }
 
+    /// The aspect of the segment holding pose `theta` (clamped to the pan limits, or wrapped
+    /// for a turntable): [`Truth::aspect_of`] by a binary search over the scanned segments, which
+    /// agrees with it everywhere but within 1e-12 rad of a boundary. For analysis loops that
+    /// call it millions of times (the dynamics bench); `None` if `theta` is not finite.
+    pub fn segment_aspect(&self, theta: f64) -> Option<usize> {
+        if !theta.is_finite() {
+            return None;
+        }
+        let theta = self.world.actuator().limit(theta);
+        let i = self.segments.partition_point(|g| g.hi <= theta);
+        self.segments
+            .get(i.min(self.segments.len() - 1))
+            .map(|g| g.aspect)
+    }
+
     /// The true Pr(s' | s, a) over the true aspects; empty if `s` or `a` is out of range.
     pub fn transition(&self, s: usize, a: usize) -> &[f64] {
         self.matrix
@@ -271,7 +293,10 @@ pub fn features_in_view(world: &World, theta: f64) -> Vec<usize> {
     };
     match world.scene() {
         Scene::Room { balls } => (0..balls.len())
-            .filter(|&i| in_view(balls[i].position))
+            .filter(|&i| {
+                in_view(balls[i].position)
+                    && visible_fraction(balls, i, &pose.origin()) >= MIN_VISIBLE
+            })
             .collect(),
         Scene::Turntable { cube, .. } => {
             let rotation = world.object_rotation(theta);
@@ -289,6 +314,76 @@ pub fn features_in_view(world: &World, theta: f64) -> Vec<usize> {
                 .collect()
         }
     }
+}
+
+/// The fraction of ball `i`'s silhouette, seen from `origin`, that no other ball hides: of
+/// [`OCCLUSION_RAYS`] rays from `origin` spread evenly over the solid angle the ball subtends
+/// (a sunflower pattern, equal areas), the share whose nearest hit is ball `i`. Rays are
+/// intersected with the spheres exactly as the renderer casts its pixel rays. 1 when no other
+/// ball's silhouette overlaps ball `i`'s (checked first, so unoccluded balls cost no rays); 0 if
+/// `origin` is inside the ball.
+pub fn visible_fraction(balls: &[crate::world::Ball], i: usize, origin: &Vec3) -> f64 {
+    let b = &balls[i];
+    let to = b.position - origin;
+    let d = to.norm();
+    if d <= b.radius {
+        return 0.0;
+    }
+    let axis = to * (1.0 / d);
+    let half = (b.radius / d).asin();
+    // Balls whose silhouettes overlap this one's (angle between centres below the sum of the
+    // half-angles).
+    let rivals: Vec<&crate::world::Ball> = balls
+        .iter()
+        .enumerate()
+        .filter(|&(j, o)| {
+            let v = o.position - origin;
+            let dj = v.norm();
+            j != i
+                && (dj <= o.radius
+                    || axis.dot(&(v * (1.0 / dj))).clamp(-1.0, 1.0).acos()
+                        < half + (o.radius / dj).asin())
+        })
+        .map(|(_, o)| o)
+        .collect();
+    if rivals.is_empty() {
+        return 1.0;
+    }
+    // An orthonormal frame around the axis.
+    let helper = if axis.z.abs() < 0.9 {
+        Vec3::z()
+    } else {
+        Vec3::x()
+    };
+    let e1 = unit_or_zero(&axis.cross(&helper));
+    let e2 = axis.cross(&e1);
+    let hit = |c: &Vec3, r: f64, w: &Vec3| -> Option<f64> {
+        let oc = origin - c;
+        let bq = w.dot(&oc);
+        let disc = bq * bq - (oc.dot(&oc) - r * r);
+        (disc >= 0.0).then(|| -bq - disc.sqrt()).filter(|&t| t > 0.0)
+    };
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    let cos_half = half.cos();
+    let mut visible = 0usize;
+    for k in 0..OCCLUSION_RAYS {
+        // Equal solid angles: cos(theta) uniform over [cos(half), 1].
+        let u = (k as f64 + 0.5) / OCCLUSION_RAYS as f64;
+        let cos_t = 1.0 - u * (1.0 - cos_half);
+        let sin_t = (1.0 - cos_t * cos_t).max(0.0).sqrt();
+        let (sp, cp) = (k as f64 * golden).sin_cos();
+        let w = axis * cos_t + (e1 * cp + e2 * sp) * sin_t;
+        let Some(t) = hit(&b.position, b.radius, &w) else {
+            continue;
+        };
+        if rivals
+            .iter()
+            .all(|o| hit(&o.position, o.radius, &w).is_none_or(|to| to >= t))
+        {
+            visible += 1;
+        }
+    }
+    visible as f64 / OCCLUSION_RAYS as f64
 }
 
 /// A readable name for a feature set.
@@ -371,8 +466,309 @@ mod tests {
     }
 
     #[test]
-    fn the_room_has_exactly_six_aspects_of_at_least_two_balls() {
+    fn the_paper_room_has_six_aspects_over_the_bins_and_one_stochastic_bin() {
         let world = World::from_arg("room").unwrap();
+        let truth = Truth::new(&world);
+        assert_eq!(truth.aspects().len(), 6, "{:?}", truth.aspects());
+        assert_eq!(truth.segments().len(), 6, "each aspect is one pan interval");
+        for a in truth.aspects() {
+            assert!(a.features.len() >= 2, "{a:?}");
+        }
+        // Every aspect is the likely outcome of some action, and every segment holds a bin.
+        for s in 0..6 {
+            let best = (0..truth.n_actions())
+                .map(|a| truth.move_distribution(a)[s])
+                .fold(0.0, f64::max);
+            assert!(best > 0.8, "aspect {s} reached with at most {best}");
+        }
+        // Minimal noise: every bin lies at least 5 sigma inside its segment, except bin -0.7,
+        // one sigma before ball 2 leaves the view.
+        let sigma = world.actuator().noise_std;
+        for (a, &theta) in world.actions().iter().enumerate() {
+            let margin = truth
+                .segments()
+                .iter()
+                .flat_map(|g| [g.lo, g.hi])
+                .filter(|b| *b > -0.85 && *b < 0.25)
+                .map(|b| (b - theta).abs())
+                .fold(f64::INFINITY, f64::min);
+            let row = truth.move_distribution(a);
+            if a == 1 {
+                assert!((margin - sigma).abs() < 0.1 * sigma, "bin {theta}: {margin}");
+                let (p0, p1) = (row[0], row[1]);
+                assert!((p0 - 0.84).abs() < 0.01 && (p1 - 0.16).abs() < 0.01, "{row:?}");
+            } else {
+                assert!(margin > 5.0 * sigma, "bin {theta} is {margin} from a boundary");
+                assert!(row.iter().any(|&p| p > 1.0 - 1e-7), "{row:?}");
+            }
+        }
+        // One boundary is an occlusion: ball 1 leaves the aspect while its centre stays in the
+        // image, hidden behind the near ball 0.
+        let Scene::Room { balls } = world.scene() else {
+            panic!("not a room")
+        };
+        let occlusions: Vec<f64> = truth
+            .segments()
+            .windows(2)
+            .filter(|w| {
+                let (before, after) = (
+                    &truth.aspects()[w[0].aspect].features,
+                    &truth.aspects()[w[1].aspect].features,
+                );
+                before.contains(&1) && !after.contains(&1)
+            })
+            .map(|w| w[0].hi)
+            .collect();
+        assert_eq!(occlusions.len(), 1, "{occlusions:?}");
+        let at = occlusions[0] + 0.01;
+        let pose = world.camera_pose(at);
+        let uv = pose.project(&world.camera(), &balls[1].position).unwrap();
+        assert!(world.camera().inside(uv.x, uv.y, 24.0), "{uv:?}");
+        assert!(visible_fraction(balls, 1, &pose.origin()) < MIN_VISIBLE);
+        // Ball 1 stays hidden from there to where it leaves the image.
+        for n in 0..=40 {
+            let theta = occlusions[0] + 1e-6 + (0.25 - occlusions[0]) * f64::from(n) / 40.0;
+            assert!(!features_in_view(&world, theta).contains(&1), "pan {theta}");
+        }
+    }
+
+    #[test]
+    fn segment_lookup_agrees_with_the_direct_aspect() {
+        for name in ["room", "room-noisy", "turntable"] {
+            let world = World::from_arg(name).unwrap();
+            let truth = Truth::new(&world);
+            for n in 0..=2000 {
+                let theta = -1.0 + 7.5 * f64::from(n) / 2000.0;
+                let direct = truth.aspect_of(world.actuator().limit(theta));
+                assert_eq!(truth.segment_aspect(theta), direct, "{name} at {theta}");
+            }
+            assert_eq!(truth.segment_aspect(f64::NAN), None);
+        }
+    }
+
+    #[test]
+    fn room_segments_are_the_ones_worlds_room_toml_lists() {
+        // The table in the comment of worlds/room.toml (rounded to 1e-3 rad).
+        let listed: [(f64, f64, &[usize]); 6] = [
+            (-0.850, -0.695, &[0, 1, 2]),
+            (-0.695, -0.553, &[0, 1]),
+            (-0.553, -0.472, &[0, 1, 3]),
+            (-0.472, -0.353, &[0, 3]),
+            (-0.353, -0.247, &[0, 3, 4]),
+            (-0.247, 0.250, &[3, 4]),
+        ];
+        let truth = Truth::new(&World::from_arg("room").unwrap());
+        assert_eq!(truth.segments().len(), listed.len());
+        for (g, (lo, hi, balls)) in truth.segments().iter().zip(listed) {
+            assert!(
+                (g.lo - lo).abs() <= 1e-3 && (g.hi - hi).abs() <= 1e-3,
+                "{g:?}"
+            );
+            assert_eq!(truth.aspects()[g.aspect].features, balls, "{g:?}");
+        }
+    }
+
+    /// At every bin of the paper's room (and 3 sigma either side), each visible ball is a clean
+    /// blob: 6..30 px in radius, its silhouette at least 4 px from every other visible one or at
+    /// at least half uncovered by it, and a hidden ball at most 15% visible.
+    #[test]
+    fn room_balls_at_the_bins_are_clean_blobs() {
+        let world = World::from_arg("room").unwrap();
+        let Scene::Room { balls } = world.scene() else {
+            panic!("not a room")
+        };
+        let m = world.camera();
+        let sigma = world.actuator().noise_std;
+        for &bin in world.actions() {
+            for theta in [bin - 3.0 * sigma, bin, bin + 3.0 * sigma] {
+                let pose = world.camera_pose(theta);
+                let seen = features_in_view(&world, theta);
+                let disc = |i: usize| {
+                    let c = pose.to_camera(&balls[i].position);
+                    let uv = m.project(&c).unwrap();
+                    (uv.x, uv.y, m.fx * balls[i].radius / c.z)
+                };
+                for &i in &seen {
+                    let r = disc(i).2;
+                    assert!((6.0..=30.0).contains(&r), "ball {i} radius {r} at {theta}");
+                    for &j in seen.iter().filter(|&&j| j > i) {
+                        let (a, b) = (disc(i), disc(j));
+                        let gap = (a.0 - b.0).hypot(a.1 - b.1) - a.2 - b.2;
+                        // Apart, or the farther one mostly uncovered.
+                        let covered = [i, j]
+                            .map(|k| visible_fraction(balls, k, &pose.origin()))
+                            .into_iter()
+                            .fold(1.0, f64::min);
+                        assert!(
+                            gap > 4.0 || covered >= MIN_VISIBLE,
+                            "balls {i}, {j} {gap} px apart, {covered} visible, at {theta}"
+                        );
+                    }
+                }
+                for i in (0..balls.len()).filter(|i| !seen.contains(i)) {
+                    let c = pose.to_camera(&balls[i].position);
+                    let inside = m
+                        .project(&c)
+                        .is_some_and(|uv| m.inside(uv.x, uv.y, f64::from(world.border_px())));
+                    if inside {
+                        let f = visible_fraction(balls, i, &pose.origin());
+                        assert!(f <= 0.15, "ball {i} {f} visible at {theta}");
+                    }
+                }
+            }
+        }
+        // Colours repeat, and the two three-ball aspects on the right show the same colours at
+        // nearly equal distances.
+        let d = |i: usize, j: usize| (balls[i].position - balls[j].position).norm();
+        assert_eq!(balls[2].color, balls[3].color);
+        assert_eq!(balls[0].color, balls[4].color);
+        assert!((d(0, 2) - d(0, 3)).abs() < 0.2);
+    }
+
+    /// Two balls seen from the origin: a near one sliding sideways across a far one. The
+    /// visible fraction follows the overlap of their angular discs.
+    #[test]
+    fn visible_fraction_is_the_uncovered_share_of_the_silhouette() {
+        use crate::world::Ball;
+        let ball = |x: f64, y: f64, r: f64| Ball {
+            position: Vec3::new(x, y, 0.0),
+            radius: r,
+            color: [1.0, 0.0, 0.0],
+        };
+        let origin = Vec3::zeros();
+        // Far ball: angular radius asin(0.1 / 5) = 0.020; near ball asin(0.1 / 2) = 0.050.
+        let (a_far, a_near) = ((0.1f64 / 5.0).asin(), (0.1f64 / 2.0).asin());
+        // The area of overlap of two discs of radii r1, r2 with centres d apart.
+        let lens = |r1: f64, r2: f64, d: f64| -> f64 {
+            if d >= r1 + r2 {
+                return 0.0;
+            }
+            if d <= (r1 - r2).abs() {
+                return std::f64::consts::PI * r1.min(r2).powi(2);
+            }
+            let a1 = ((d * d + r1 * r1 - r2 * r2) / (2.0 * d * r1)).acos();
+            let a2 = ((d * d + r2 * r2 - r1 * r1) / (2.0 * d * r2)).acos();
+            r1 * r1 * (a1 - a1.sin() * a1.cos()) + r2 * r2 * (a2 - a2.sin() * a2.cos())
+        };
+        for n in 0..=30 {
+            // Angle between the two centres, from 0 (behind) to past the sum of the radii.
+            let sep = 0.08 * f64::from(n) / 30.0;
+            let balls = [ball(5.0, 0.0, 0.1), ball(2.0 * sep.cos(), 2.0 * sep.sin(), 0.1)];
+            let f = visible_fraction(&balls, 0, &origin);
+            let want = 1.0 - lens(a_far, a_near, sep) / (std::f64::consts::PI * a_far * a_far);
+            assert!((f - want).abs() < 0.02, "separation {sep}: {f} vs {want}");
+            // The near ball is never hidden by the far one.
+            assert_eq!(visible_fraction(&balls, 1, &origin), 1.0);
+        }
+        // Inside a ball nothing is visible of it.
+        assert_eq!(visible_fraction(&[ball(0.0, 0.0, 0.5)], 0, &origin), 0.0);
+    }
+
+    /// The renderer and the ground truth agree on occlusion: through the pans where the near
+    /// ball 0 of the paper's room covers the far ball 1, the share of ball 1's pixels that the
+    /// rendered frame shows is its visible fraction.
+    #[test]
+    fn rendered_pixels_of_an_occluded_ball_match_its_visible_fraction() {
+        let quiet = |text: &str| {
+            World::from_toml_str(
+                &text
+                    .replacen("rgb_std = 0.01", "rgb_std = 0.0", 1)
+                    .replacen("depth_std = 0.001", "depth_std = 0.0", 1),
+            )
+            .unwrap()
+        };
+        let world = quiet(crate::world::ROOM_TOML);
+        // The same room without ball 0.
+        let entry = "[[balls]]\nposition = [0.605, -0.415, 1.134]\nradius = 0.05\n\
+                     color = [1.0, 0.1, 0.1]\n";
+        assert!(crate::world::ROOM_TOML.contains(entry));
+        let bare = quiet(&crate::world::ROOM_TOML.replacen(entry, "", 1));
+        let Scene::Room { balls } = world.scene() else {
+            panic!("not a room")
+        };
+        let far = balls[1];
+        // Pixels near ball 1's image whose depth is that of its front surface.
+        let pixels = |w: &World, theta: f64| -> usize {
+            let (h, payload) = crate::render::render_frame(w, theta, 0, 0);
+            let frame = imsl_common::msg::FrameRef::new(&h, &payload);
+            let c = w.camera_pose(theta).to_camera(&far.position);
+            let uv = w.camera().project(&c).unwrap();
+            let reach = w.camera().fx * far.radius / c.z + 2.0;
+            let (lo, hi) = ((c.z - far.radius) * 1000.0, c.z * 1000.0 + 1.0);
+            let mut n = 0;
+            for j in 0..h.height {
+                for i in 0..h.width {
+                    let near = (f64::from(i) - uv.x).hypot(f64::from(j) - uv.y) <= reach;
+                    let z = f64::from(frame.depth_raw(i, j));
+                    n += usize::from(near && z >= lo && z <= hi);
+                }
+            }
+            n
+        };
+        let mut partial = 0;
+        for n in 0..=20 {
+            let theta = -0.6 + 0.01 * f64::from(n);
+            let f = visible_fraction(balls, 1, &world.camera_pose(theta).origin());
+            let whole = pixels(&bare, theta);
+            assert!(whole > 80, "ball 1 covers {whole} pixels at {theta}");
+            let shown = pixels(&world, theta) as f64 / whole as f64;
+            assert!((shown - f).abs() < 0.08, "pan {theta}: rendered {shown}, truth {f}");
+            partial += usize::from(f > 0.1 && f < 0.9);
+        }
+        assert!(partial >= 3, "the sweep crosses the partial occlusion");
+    }
+
+    /// Perception sees what the truth says at every bin of the paper's room: the blobs of the
+    /// rendered frame (three sensor-noise seeds) are the balls of the true aspect, no more.
+    #[test]
+    fn perceived_blobs_at_the_bins_are_the_true_aspect() {
+        use imsl_common::msg::{FeatureSet, FrameRef};
+        use imsl_common::perception::features::{FeatureExtractor, FeatureParams};
+        let world = World::from_arg("room").unwrap();
+        let Scene::Room { balls } = world.scene() else {
+            panic!("not a room")
+        };
+        let params = FeatureParams {
+            border_px: world.border_px(),
+            ..FeatureParams::default()
+        };
+        let mut extractor = FeatureExtractor::new(params.validate().unwrap());
+        for &theta in world.actions() {
+            let pose = world.camera_pose(theta);
+            let want = features_in_view(&world, theta);
+            for seed in 0..3 {
+                let (h, payload) = crate::render::render_frame(&world, theta, seed, 1);
+                let mut out = FeatureSet::default();
+                extractor
+                    .extract(&FrameRef::new(&h, &payload), &mut out)
+                    .unwrap();
+                // Each blob is the ball whose projected centre is nearest, within its radius.
+                let mut got: Vec<usize> = out
+                    .features()
+                    .iter()
+                    .map(|f| {
+                        let (i, d, r) = (0..balls.len())
+                            .filter_map(|i| {
+                                let c = pose.to_camera(&balls[i].position);
+                                let uv = world.camera().project(&c)?;
+                                let d = (uv.x - f64::from(f.x)).hypot(uv.y - f64::from(f.y));
+                                Some((i, d, world.camera().fx * balls[i].radius / c.z))
+                            })
+                            .min_by(|a, b| a.1.total_cmp(&b.1))
+                            .unwrap();
+                        assert!(d < r, "blob {f:?} is {d} px from ball {i} at {theta}");
+                        i
+                    })
+                    .collect();
+                got.sort_unstable();
+                assert_eq!(got, want, "pan {theta}, seed {seed}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_noisy_room_has_exactly_six_aspects_of_at_least_two_balls() {
+        let world = World::from_arg("room-noisy").unwrap();
         let truth = Truth::new(&world);
         assert_eq!(truth.aspects().len(), 6, "{:?}", truth.aspects());
         assert_eq!(truth.segments().len(), 6, "each aspect is one pan interval");
@@ -396,8 +792,8 @@ mod tests {
     }
 
     #[test]
-    fn room_segments_are_the_ones_worlds_room_toml_lists() {
-        // The table in the comment of worlds/room.toml (rounded to 1e-3 rad).
+    fn noisy_room_segments_are_the_ones_worlds_room_noisy_toml_lists() {
+        // The table in the comment of worlds/room-noisy.toml (rounded to 1e-3 rad).
         let listed: [(f64, f64, &[usize]); 6] = [
             (-0.900, -0.619, &[0, 1]),
             (-0.619, -0.429, &[0, 1, 2]),
@@ -406,7 +802,7 @@ mod tests {
             (-0.035, 0.120, &[2, 3]),
             (0.120, 0.300, &[2, 3, 4]),
         ];
-        let truth = Truth::new(&World::from_arg("room").unwrap());
+        let truth = Truth::new(&World::from_arg("room-noisy").unwrap());
         assert_eq!(truth.segments().len(), listed.len());
         for (g, (lo, hi, balls)) in truth.segments().iter().zip(listed) {
             assert!(
@@ -418,8 +814,8 @@ mod tests {
     }
 
     #[test]
-    fn room_balls_are_well_sized_apart_and_unoccluded() {
-        let world = World::from_arg("room").unwrap();
+    fn noisy_room_balls_are_well_sized_apart_and_unoccluded() {
+        let world = World::from_arg("room-noisy").unwrap();
         let Scene::Room { balls } = world.scene() else {
             panic!("not a room")
         };
@@ -581,7 +977,7 @@ mod tests {
 
     #[test]
     fn noise_free_actuators_give_deterministic_rows() {
-        let text = crate::world::ROOM_TOML
+        let text = crate::world::ROOM_NOISY_TOML
             .replacen("noise_std = 0.03", "noise_std = 0.0", 1)
             .replacen("p_stuck = 0.05", "p_stuck = 0.0", 1);
         let world = World::from_toml_str(&text).unwrap();

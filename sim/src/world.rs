@@ -1,5 +1,5 @@
 //! World files: the TOML schema of a simulated world, its validation into [`World`], and the
-//! built-in `room` and `turntable` worlds (embedded from `worlds/*.toml`).
+//! built-in `room`, `room-noisy` and `turntable` worlds (embedded from `worlds/*.toml`).
 //!
 //! A file is parsed with serde (`deny_unknown_fields` everywhere), then checked once; every
 //! error names the key path (`balls[2].radius`), the value found and what was expected. Code
@@ -12,10 +12,28 @@ use std::f64::consts::{FRAC_PI_2, PI, TAU};
 use std::fmt::{self, Display};
 use std::path::{Path, PathBuf};
 
-/// The built-in room world (the paper's simulated experiment, Fig. 2).
+/// The built-in room world (the paper's simulated experiment, Fig. 2: field of view and
+/// occlusion, minimal noise).
 pub const ROOM_TOML: &str = include_str!("../../worlds/room.toml");
+/// The built-in noisy room (stuck moves and pan noise; the robustness world).
+pub const ROOM_NOISY_TOML: &str = include_str!("../../worlds/room-noisy.toml");
 /// The built-in turntable world (the paper's real experiment, Fig. 4).
 pub const TURNTABLE_TOML: &str = include_str!("../../worlds/turntable.toml");
+
+/// The built-in worlds: name and TOML text.
+pub const BUILT_IN: [(&str, &str); 3] = [
+    ("room", ROOM_TOML),
+    ("room-noisy", ROOM_NOISY_TOML),
+    ("turntable", TURNTABLE_TOML),
+];
+
+/// The names of the built-in worlds, for messages (`room, room-noisy, turntable`).
+pub const BUILT_IN_NAMES: &str = "room, room-noisy, turntable";
+
+/// The TOML text of the built-in world called `name`, if there is one.
+pub fn built_in(name: &str) -> Option<&'static str> {
+    BUILT_IN.iter().find(|(n, _)| *n == name).map(|(_, t)| *t)
+}
 
 /// Metres per depth unit of every simulated frame (millimetres).
 pub const DEPTH_SCALE: f64 = 0.001;
@@ -86,8 +104,14 @@ pub struct SensorNoise {
 #[derive(Clone, Debug, PartialEq)]
 pub struct CameraSpec {
     pub model: CameraModel,
-    /// Optical centre in the world frame.
+    /// The point of the (vertical) pan axis the head turns about, in the world frame; with a
+    /// zero `offset` also the optical centre.
     pub position: Vec3,
+    /// The optical centre relative to `position` in the head frame at pose 0 (x along `yaw`,
+    /// y to its left, z up). It turns with the pan, so a camera off the pan axis moves as it
+    /// pans (as on a real pan-tilt or tilt-pan-tilt head) and nearer balls pass in front of
+    /// farther ones.
+    pub offset: Vec3,
     /// Heading at pose 0 (radians, counter-clockwise from the world x axis).
     pub yaw: f64,
     /// Downward tilt (radians).
@@ -337,14 +361,13 @@ pub struct World {
 }
 
 impl World {
-    /// A built-in world (`room`, `turntable`) or a world file at path `arg`.
+    /// A built-in world ([`BUILT_IN`]) or a world file at path `arg`.
     pub fn from_arg(arg: &str) -> Result<World, WorldError> {
-        match arg {
-            "room" => World::parse(ROOM_TOML, "built-in room"),
-            "turntable" => World::parse(TURNTABLE_TOML, "built-in turntable"),
-            path => World::load_with_hint(
-                Path::new(path),
-                " (expected `room`, `turntable` or the path of a world file)",
+        match built_in(arg) {
+            Some(text) => World::parse(text, &format!("built-in {arg}")),
+            None => World::load_with_hint(
+                Path::new(arg),
+                &format!(" (expected one of {BUILT_IN_NAMES} or the path of a world file)"),
             ),
         }
     }
@@ -457,14 +480,20 @@ impl World {
         &self.noise
     }
 
-    /// The camera pose at actuator pose `theta`: panned by `theta` in a room, fixed for a
-    /// turntable.
+    /// The camera pose at actuator pose `theta`: panned by `theta` about the vertical axis
+    /// through `camera.position` in a room, fixed for a turntable. The optical centre is
+    /// `position + Rz(yaw) offset`, exactly `position` for a camera on the axis.
     pub fn camera_pose(&self, theta: f64) -> CameraPose {
         let yaw = match self.scene {
             Scene::Room { .. } => self.camera.yaw + theta,
             Scene::Turntable { .. } => self.camera.yaw,
         };
-        CameraPose::yaw_tilt(self.camera.position, yaw, self.camera.tilt)
+        let origin = if self.camera.offset == Vec3::zeros() {
+            self.camera.position
+        } else {
+            self.camera.position + rotate_z(&self.camera.offset, yaw)
+        };
+        CameraPose::yaw_tilt(origin, yaw, self.camera.tilt)
     }
 
     /// The turntable angle at actuator pose `theta` (0 in a room).
@@ -584,6 +613,8 @@ struct CameraFile {
     cx: Option<f64>,
     cy: Option<f64>,
     position: [f64; 3],
+    #[serde(default)]
+    offset: [f64; 3],
     #[serde(default)]
     yaw: f64,
     #[serde(default)]
@@ -943,6 +974,21 @@ impl Validator<'_> {
         )?;
         let position = self.point("camera.position", c.position)?;
         self.inside_room("camera.position", position, room)?;
+        let offset = self.point("camera.offset", c.offset)?;
+        // Every optical centre the head can reach lies in this square around the axis.
+        let reach = offset.xy().norm();
+        let corners = [
+            Vec3::new(-reach, -reach, offset.z),
+            Vec3::new(reach, reach, offset.z),
+        ];
+        if reach > 2.0 || corners.iter().any(|c| !room.contains(position + c)) {
+            return Err(self.bad(
+                "camera.offset",
+                Arr(&c.offset),
+                "an optical centre at most 2 m from the pan axis and inside the room box at \
+                 every pan",
+            ));
+        }
         let yaw = self.range("camera.yaw", c.yaw, -TAU, TAU, "an angle (radians)")?;
         let tilt = self.range("camera.tilt", c.tilt, -1.5, 1.5, "a tilt (radians)")?;
         let min_range = self.range("camera.min_range", c.min_range, 0.0, 10.0, "metres")?;
@@ -978,6 +1024,7 @@ impl Validator<'_> {
                 cy,
             },
             position,
+            offset,
             yaw,
             tilt,
             min_range,
@@ -1109,11 +1156,14 @@ impl Validator<'_> {
                 self.inside_room(&key("position"), position, room)?;
                 return Err(self.bad(key("radius"), radius, "a ball that fits inside the room"));
             }
-            if (position - camera.position).norm() <= radius + camera.min_range {
+            // The optical centre stays within |offset| of camera.position.
+            let reach = camera.offset.norm();
+            if (position - camera.position).norm() <= radius + camera.min_range + reach {
                 return Err(self.bad(
                     key("position"),
                     Arr(&b.position),
-                    "a ball farther from the camera than its radius plus camera.min_range",
+                    "a ball farther from the camera than its radius plus camera.min_range \
+                     at every pan",
                 ));
             }
             if let Some(j) = balls
@@ -1379,8 +1429,15 @@ mod tests {
         }
     }
 
-    /// The built-in room with `from` replaced by `to` (which must occur).
+    /// The built-in noisy room (whose file has every key of a room) with `from` replaced by
+    /// `to` (which must occur).
     fn room_with(from: &str, to: &str) -> String {
+        assert!(ROOM_NOISY_TOML.contains(from), "room-noisy.toml lacks {from:?}");
+        ROOM_NOISY_TOML.replacen(from, to, 1)
+    }
+
+    /// The built-in paper's room with `from` replaced by `to` (which must occur).
+    fn paper_room_with(from: &str, to: &str) -> String {
         assert!(ROOM_TOML.contains(from), "room.toml lacks {from:?}");
         ROOM_TOML.replacen(from, to, 1)
     }
@@ -1398,6 +1455,26 @@ mod tests {
         assert_eq!(room.depth_scale(), 0.001);
         assert_eq!(room.border_px(), 24);
         assert!(room.has_ground_truth());
+        // The paper's room: minimal noise, the camera off the pan axis.
+        assert_eq!(room.actuator().p_stuck, 0.0);
+        assert_eq!(room.actuator().noise_std, 0.005);
+        assert_eq!(room.camera_spec().offset, Vec3::new(0.2, 0.0, 0.0));
+        // The noisy room: the former built-in room, camera on the axis.
+        let noisy = World::from_arg("room-noisy").unwrap();
+        assert_eq!(noisy.name(), "room-noisy");
+        assert_eq!(noisy.actions(), room.actions());
+        assert_eq!(
+            (noisy.actuator().p_stuck, noisy.actuator().noise_std),
+            (0.05, 0.03)
+        );
+        assert_eq!(noisy.camera_spec().offset, Vec3::zeros());
+        assert_eq!(noisy.camera_pose(0.4).origin(), noisy.camera_spec().position);
+        for (name, text) in BUILT_IN {
+            assert_eq!(built_in(name), Some(text));
+            assert!(BUILT_IN_NAMES.contains(name));
+            assert_eq!(World::from_arg(name).unwrap().name(), name);
+        }
+        assert_eq!(built_in("cave"), None);
         let tt = World::from_arg("turntable").unwrap();
         assert_eq!(tt.kind(), WorldKind::Turntable);
         assert_eq!(tt.actions().len(), 8);
@@ -1426,7 +1503,7 @@ mod tests {
         let e = World::from_arg(missing.to_str().unwrap())
             .unwrap_err()
             .to_string();
-        assert!(e.contains("missing.toml") && e.contains("`room`"), "{e}");
+        assert!(e.contains("missing.toml") && e.contains("room, room-noisy"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
@@ -1538,9 +1615,38 @@ mod tests {
         assert_eq!(e.key(), "noise.distractors.p_visible", "{e}");
     }
 
+    /// The camera turns about the pan axis through `camera.position`: its optical centre
+    /// stays `|offset|` from it, ahead of it in the direction it looks.
+    #[test]
+    fn an_offset_camera_moves_on_a_circle_about_the_pan_axis() {
+        let room = World::from_arg("room").unwrap();
+        let axis = room.camera_spec().position;
+        for theta in [-0.85, -0.3, 0.0, 0.25] {
+            let pose = room.camera_pose(theta);
+            let r = pose.origin() - axis;
+            assert!((r.norm() - 0.2).abs() < 1e-12);
+            assert!((r.normalize() - pose.forward().xy().normalize().push(0.0)).norm() < 1e-12);
+        }
+        let e = err_of(&paper_room_with("offset = [0.2, 0.0, 0.0]", "offset = [0.2, 0.0]"));
+        assert_eq!(e.key(), "camera.offset", "{e}");
+        let e = err_of(&paper_room_with(
+            "offset = [0.2, 0.0, 0.0]",
+            "offset = [9.0, 0.0, 0.0]",
+        ));
+        assert_eq!(e.key(), "camera.offset", "{e}");
+        assert!(e.to_string().contains("inside the room box"), "{e}");
+        // A ball the moving camera would come too near.
+        let e = err_of(&paper_room_with(
+            "position = [0.605, -0.415, 1.134]",
+            "position = [0.45, -0.2, 1.2]",
+        ));
+        assert_eq!(e.key(), "balls[0].position", "{e}");
+        assert!(e.to_string().contains("at every pan"), "{e}");
+    }
+
     #[test]
     fn actuator_limits_clamp_and_wrap() {
-        let room = World::from_arg("room").unwrap();
+        let room = World::from_arg("room-noisy").unwrap();
         let a = room.actuator();
         assert_eq!(a.limit(5.0), 0.3);
         assert_eq!(a.limit(-5.0), -0.9);
@@ -1577,12 +1683,12 @@ mod tests {
             /// Replacing any number of the built-in files by an arbitrary value never panics:
             /// it loads or fails with an error that names a key.
             #[test]
-            fn edited_worlds_load_or_name_a_key(which in 0usize..200, value in prop_oneof![
+            fn edited_worlds_load_or_name_a_key(which in 0usize..600, value in prop_oneof![
                 Just("-1".to_string()), Just("1e9".to_string()), Just("nan".to_string()),
                 Just("\"x\"".to_string()), Just("[]".to_string()), Just("0".to_string()),
                 (-10.0f64..10.0).prop_map(|x| format!("{x:?}")),
-            ], turntable in any::<bool>()) {
-                let base = if turntable { TURNTABLE_TOML } else { ROOM_TOML };
+            ]) {
+                let base = [TURNTABLE_TOML, ROOM_TOML, ROOM_NOISY_TOML][which % 3];
                 let spots: Vec<(usize, usize)> = base
                     .match_indices(|c: char| c.is_ascii_digit())
                     .map(|(i, _)| i)
@@ -1592,7 +1698,7 @@ mod tests {
                         (i, end)
                     })
                     .collect();
-                let (start, end) = spots[which % spots.len()];
+                let (start, end) = spots[(which / 3) % spots.len()];
                 let text = format!("{}{}{}", &base[..start], value, &base[end..]);
                 match World::from_toml_str(&text) {
                     Ok(w) => prop_assert!(!w.actions().is_empty()),
@@ -1608,7 +1714,7 @@ mod tests {
             fn limits_keep_poses_in_range(theta in -100.0f64..100.0) {
                 let room = World::from_arg("room").unwrap();
                 let p = room.actuator().limit(theta);
-                prop_assert!((-0.9..=0.3).contains(&p));
+                prop_assert!((-0.85..=0.25).contains(&p));
                 let tt = World::from_arg("turntable").unwrap();
                 let p = tt.actuator().limit(theta);
                 prop_assert!((0.0..TAU).contains(&p));

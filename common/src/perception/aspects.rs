@@ -76,7 +76,12 @@
 //! [`MAX_CANDIDATES`], the oldest forgotten). A candidate becomes an aspect at its `c`-th
 //! sighting; until then the sighting is published as the belief over the known aspects (so a
 //! known aspect plus a stray or minus a missed feature is that aspect) and refines nothing. The
-//! first aspect of an empty bank is created at once. Why: no rule on a single view can tell a
+//! first aspect of an empty bank is created at once. With `pending_belief = discounted` the
+//! sighting is instead published as the known aspects' posterior against the novelty hypothesis
+//! (summing to `1 - P(novel | z)`), so the learner counts a view the bank cannot explain as
+//! little evidence: in the paper's room the two sightings before each aspect's confirmation
+//! otherwise enter the rows of a neighbouring aspect as certain transitions that never
+//! happened. Why confirmation at all: no rule on a single view can tell a
 //! flickering background blob on the turntable (face 1 plus a distractor) from a ball entering
 //! the room's view (aspect {1, 2} plus ball 3), which have the same structure; only persistence
 //! does. Real aspects are seen again and again, one-off combinations of noise are not: on the
@@ -121,7 +126,7 @@ use crate::msg::Feature;
 pub use hough::Support;
 use hough::{Observation, Scored, Scratch};
 pub use model::{Aspect, ModelFeature, PairStats};
-pub use params::{AspectConfig, AspectError, AspectParams};
+pub use params::{AspectConfig, AspectError, AspectParams, PendingBelief};
 
 /// The result of scoring one observation against the bank, without changing it.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -148,7 +153,8 @@ impl Scores {
 /// The outcome of [`AspectBank::infer`].
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Inference {
-    /// The published belief over the aspects known after this observation; sums to 1.
+    /// The published belief over the aspects known after this observation; sums to 1, or to
+    /// `1 - novelty` for a pending sighting under [`PendingBelief::Discounted`].
     pub probs: Vec<f64>,
     /// Index of the aspect created from this observation, if any.
     pub created: Option<usize>,
@@ -376,7 +382,12 @@ impl AspectBank {
             created = Some(self.aspects.len() - 1);
         }
         let logs: Vec<f64> = scored.iter().map(|s| s.support.log_likelihood).collect();
-        let probs = normalize(&logs);
+        let pending = novel && created.is_none() && !bank_full;
+        let probs = if pending && self.config.params.pending_belief == PendingBelief::Discounted {
+            scores.posteriors.clone()
+        } else {
+            normalize(&logs)
+        };
         if !novel {
             let winner = (0..probs.len()).find(|&i| probs[i] > self.config.params.refine_threshold);
             if let Some(i) = winner {

@@ -69,6 +69,57 @@ pub struct AspectParams {
     /// aspect at the first sighting (the paper's rule). In 1..=1000. The first aspect of an
     /// empty bank is always created at once.
     pub confirm_views: u32,
+    /// How a pending sighting's belief is published (see [`PendingBelief`]).
+    pub pending_belief: PendingBelief,
+}
+
+/// How the belief of a pending sighting (a novel constellation not yet confirmed, see
+/// `confirm_views`) is published.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PendingBelief {
+    /// Normalized over the known aspects (sums to 1): the view counts in full as the known
+    /// aspects it resembles (a face plus a stray blob is that face, and so is the room's view
+    /// of a ball entering, until that aspect is confirmed).
+    #[default]
+    Known,
+    /// The known aspects' posterior against the novelty hypothesis, `L_i / (sum_j L_j +
+    /// L_novel)` (sums to `1 - P(novel | z)`, about 0.1 for a view with one feature more or less
+    /// than a known aspect): a view the bank cannot explain is little evidence for any aspect.
+    Discounted,
+}
+
+impl PendingBelief {
+    /// The names [`PendingBelief`] parses and displays.
+    pub const NAMES: [&'static str; 2] = ["known", "discounted"];
+
+    /// The kebab-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            PendingBelief::Known => "known",
+            PendingBelief::Discounted => "discounted",
+        }
+    }
+}
+
+impl std::fmt::Display for PendingBelief {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for PendingBelief {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "known" => Ok(PendingBelief::Known),
+            "discounted" => Ok(PendingBelief::Discounted),
+            _ => Err(format!(
+                "unknown pending belief `{s}`: expected known or discounted"
+            )),
+        }
+    }
 }
 
 impl Default for AspectParams {
@@ -88,6 +139,7 @@ impl Default for AspectParams {
             max_features: 32,
             max_aspects: MAX_ASPECTS,
             confirm_views: 3,
+            pending_belief: PendingBelief::Known,
         }
     }
 }
