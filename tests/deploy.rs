@@ -5,7 +5,7 @@
 mod support;
 
 use imsl_services::cli::Service;
-use imsl_services::transport::{cleanup_run, leftover_files};
+use imsl_transport::{cleanup_run, leftover_files};
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Stdio};
@@ -61,7 +61,7 @@ impl LiveRun {
         let files = leftover_files(&self.run).expect("list leftovers");
         assert!(files.is_empty(), "run {} left {files:?}", self.run);
         assert!(
-            !imsl_services::status::registry_dir()
+            !imsl_services::run::status::registry_dir()
                 .join(&self.run)
                 .exists(),
             "the registry entry of {} remained",
@@ -335,9 +335,9 @@ fn a_stopped_service_misses_its_deadline_and_is_handled_by_its_policy() {
     let out = tmp.path().join("out");
     assert_eq!(summary(&out)["restarts"], 1, "{}", summary(&out));
     let dir = out.join(".imsl");
-    assert_eq!(imsl_services::status::run_restarts(&dir).unwrap(), 1);
+    assert_eq!(imsl_services::run::status::run_restarts(&dir).unwrap(), 1);
     let camera =
-        imsl_services::status::read_starts(&dir, imsl_services::cli::Service::Camera).unwrap();
+        imsl_services::run::status::read_starts(&dir, imsl_services::cli::Service::Camera).unwrap();
     assert_eq!((camera.starts, camera.restarts), (2, 1));
 }
 
@@ -427,7 +427,7 @@ fn services_started_on_their_own_join_one_run_and_write_the_outputs() {
         assert!(status.success(), "{name} ended with {status}");
     }
     let dir = tmp.path().join("out/.imsl");
-    let learner = imsl_services::service::learner_checkpoint(&dir)
+    let learner = imsl_services::node::entry::learner_checkpoint(&dir)
         .expect("read the learner checkpoint")
         .expect("the learner checkpointed");
     assert_eq!(learner.learner.actions_taken(), 30);
@@ -624,7 +624,7 @@ fn a_stopped_learner_writes_everything_it_learned_and_a_restarted_one_continues(
     let dir = tmp.path().join("out/.imsl");
     let out = tmp.path().join("out");
     let actions = || {
-        imsl_services::service::learner_checkpoint(&dir)
+        imsl_services::node::entry::learner_checkpoint(&dir)
             .ok()
             .flatten()
             .map_or(0, |s| s.learner.actions_taken())
@@ -684,9 +684,9 @@ fn a_stopped_learner_writes_everything_it_learned_and_a_restarted_one_continues(
         "trace.csv after the restarts"
     );
     assert_eq!(summary(&out)["restarts"], 1, "{}", summary(&out));
-    let starts = |s| imsl_services::status::read_starts(&dir, s).expect("a start record");
+    let starts = |s| imsl_services::run::status::read_starts(&dir, s).expect("a start record");
     use imsl_services::cli::Service;
-    use imsl_services::status::StartRecord;
+    use imsl_services::run::status::StartRecord;
     let record = |starts, restarts| StartRecord {
         starts,
         restarts,
@@ -730,6 +730,68 @@ fn deploy_systemd_writes_a_unit_per_service_and_a_target() {
         launch.display()
     );
     assert!(camera.lines().any(|l| l == exec), "{camera}");
+}
+
+/// The units of a launch file and an executable whose paths hold a space, a `%` and a `$`
+/// pass `systemd-analyze verify` (which checks that `ExecStart=` names an executable file, so
+/// a path split at its space or with a specifier left in fails): nothing but the keys of
+/// systemd 254 that an older one ignores is reported.
+#[test]
+fn systemd_analyze_verifies_the_units_of_awkward_paths() {
+    let tmp = TempDir::new("sysd-verify");
+    let dir = tmp.path().join("robot files 100%");
+    std::fs::create_dir_all(&dir).unwrap();
+    let exe = dir.join("imsl $HOME");
+    std::fs::copy(env!("CARGO_BIN_EXE_imsl"), &exe).unwrap();
+    let launch = dir.join("my run%n.toml");
+    let room = Path::new(env!("CARGO_MANIFEST_DIR")).join("../launch/room.toml");
+    std::fs::copy(&room, &launch).unwrap();
+    let out = tmp.path().join("units");
+    let (ok, _, err) = stdout_of(&[
+        "deploy",
+        "systemd",
+        launch.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--exe",
+        exe.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let learner = read(&out.join("imsl-room-learner.service"));
+    let exec = format!(
+        "ExecStart=\"{}\" node learner --run room --launch \"{}\"",
+        exe.display().to_string().replace('%', "%%"),
+        std::fs::canonicalize(&launch)
+            .unwrap()
+            .display()
+            .to_string()
+            .replace('%', "%%")
+    );
+    assert!(learner.lines().any(|l| l == exec), "{learner}");
+    let mut units: Vec<PathBuf> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    units.sort();
+    let verify = std::process::Command::new("systemd-analyze")
+        .arg("verify")
+        .args(&units)
+        .env("SYSTEMD_LOG_COLOR", "0")
+        .output()
+        .expect("systemd-analyze (Debian package systemd; scripts/test installs it)");
+    let report = String::from_utf8_lossy(&verify.stderr).into_owned()
+        + &String::from_utf8_lossy(&verify.stdout);
+    let unexpected: Vec<&str> = report
+        .lines()
+        .filter(|l| {
+            !(l.contains("Unknown key")
+                && (l.contains("'RestartSteps'") || l.contains("'RestartMaxDelaySec'")))
+        })
+        .collect();
+    assert!(
+        verify.status.success() && unexpected.is_empty(),
+        "systemd-analyze verify: {report}"
+    );
 }
 
 #[test]

@@ -41,12 +41,11 @@
 
 use super::exact::{ExactCache, ScaleKernels};
 use super::filters::{
-    decimate_cols, decimate_rows, decimation_half, gaussian_half, horizontal, laplacian9, log_pair,
-    vertical,
+    decimate, decimation_half, gaussian_half, horizontal, laplacian9, log_pair, vertical,
 };
 use super::gray::GrayF32;
-use super::prune::{blob_overlap, prune};
-use super::{Blob, LogSpec, Peak, finish, in_excluded_border, sort_peaks};
+use super::prune::{Survivors, blob_overlap};
+use super::{Blob, LogSpec, Peak, finish, in_excluded_border};
 use rayon::prelude::*;
 use std::collections::{BTreeMap, HashSet};
 
@@ -75,6 +74,10 @@ const PLATEAU_LIMIT: usize = 256;
 const BLOCK_MAX_LEVEL: usize = 1;
 /// The block and its border fit the fixed window of [`BlobDetector::verify`].
 const _: () = assert!((1 << BLOCK_MAX_LEVEL) + 2 <= 6);
+/// Images of up to this many pixels keep their pyramid and scratch planes for the next one.
+const KEEP_BUFFERS_MAX: usize = 4 << 20;
+/// Per-thread row buffers and bookkeeping, in bytes per image column (generous).
+const ROW_BYTES_SLACK: u64 = 4096;
 /// Longest hill climb from a candidate (each step strictly increases the response).
 const MAX_CLIMB: usize = 64;
 
@@ -171,6 +174,33 @@ impl Plan {
     }
 }
 
+impl Plan {
+    /// Values of the two scratch planes of the blurred levels.
+    fn tmp_sizes(&self) -> (usize, usize) {
+        let blur = self
+            .scales
+            .iter()
+            .filter(|s| matches!(s.method, Method::Blur { .. }))
+            .map(|s| self.sizes[s.level].0 * self.sizes[s.level].1)
+            .max()
+            .unwrap_or(0);
+        (blur, blur)
+    }
+
+    /// Bytes the detector's planes take for this image size: pyramid levels, one response
+    /// plane per sigma on its level, and the scratch planes.
+    fn plane_bytes(&self) -> u64 {
+        let levels: usize = self.sizes[1..].iter().map(|&(w, h)| w * h).sum();
+        let planes: usize = self
+            .scales
+            .iter()
+            .map(|s| self.sizes[s.level].0 * self.sizes[s.level].1)
+            .sum();
+        let (t0, t1) = self.tmp_sizes();
+        4 * (levels + planes + t0 + t1) as u64
+    }
+}
+
 /// A proposal: a sigma index and a full-resolution pixel to start climbing from.
 #[derive(Clone, Copy, Debug)]
 struct Candidate {
@@ -223,6 +253,17 @@ impl BlobDetector {
         &self.spec
     }
 
+    /// An upper estimate of the memory (bytes) that detecting blobs in a `width x height`
+    /// image takes, besides the image itself: the planes, plus per-thread rows and the exact
+    /// stage's caches.
+    pub fn memory_bytes(spec: &LogSpec, width: u32, height: u32) -> u64 {
+        let plan = Plan::new(spec, width.max(1) as usize, height.max(1) as usize);
+        let pixels = u64::from(width) * u64::from(height);
+        // The exact stage's caches and lists, measured at up to 3 bytes per pixel on dense
+        // scenes (a tiled Hubble deep field), counted as 4.
+        plan.plane_bytes() + 4 * pixels + ROW_BYTES_SLACK * u64::from(width)
+    }
+
     /// The blobs of `img`, in the documented order.
     pub fn detect(&mut self, img: &GrayF32) -> Vec<Blob> {
         let peaks = self.peaks(img);
@@ -244,6 +285,12 @@ impl BlobDetector {
             return Vec::new();
         };
         self.approximate(&plan, img);
+        if w * h > KEEP_BUFFERS_MAX {
+            // A large image: the pyramid and scratch planes are not needed past this point,
+            // and keeping them for the next image would cost more memory than time.
+            self.levels = Vec::new();
+            self.tmp = Default::default();
+        }
         let candidates = self.candidates(&plan);
         // Nearby candidates (of any sigma) share exact values: one cache per 64-pixel cell.
         let cells_x = w.div_ceil(GROUP_CELL);
@@ -268,7 +315,7 @@ impl BlobDetector {
                     let level = plan.scales[i].level;
                     let group = group
                         .into_iter()
-                        .filter(|c| !survivors.covers(c, level))
+                        .filter(|c| !covers(&survivors, c, level))
                         .collect();
                     (key, state, group)
                 })
@@ -280,10 +327,17 @@ impl BlobDetector {
                     for c in group.iter() {
                         self.verify(state, &survivors, c, &mut out);
                     }
+                    // The sums are the bulk of a cache: only the cells in progress keep them.
+                    state.cache.forget_sums();
                     out
                 })
                 .collect();
-            for (key, state, _) in work {
+            // Only the cells of this sigma keep their exact values, and only those of the
+            // sigmas still to come: memory stays bounded by the candidates of about three
+            // sigmas. (Forgotten values are recomputed, bit for bit, if needed again.)
+            cells.clear();
+            for (key, mut state, _) in work {
+                state.cache.forget_above(i);
                 cells.insert(key, state);
             }
             peaks.extend(found.into_iter().flatten());
@@ -295,19 +349,17 @@ impl BlobDetector {
 
     /// Builds the pyramid and every sigma's approximate response plane.
     fn approximate(&mut self, plan: &Plan, img: &GrayF32) {
-        let (w0, h0) = plan.sizes[0];
-        for t in &mut self.tmp {
-            t.resize(w0 * h0, 0.0);
-        }
+        let (t0, t1) = plan.tmp_sizes();
+        self.tmp[0].resize(t0, 0.0);
+        self.tmp[1].resize(t1, 0.0);
         self.levels.resize(plan.sizes.len(), Vec::new());
         for l in 1..plan.sizes.len() {
             let (pw, ph) = plan.sizes[l - 1];
             let (lw, lh) = plan.sizes[l];
             let (done, rest) = self.levels.split_at_mut(l);
             let src: &[f32] = if l == 1 { img.data() } else { &done[l - 1] };
-            decimate_rows(src, pw, ph, &plan.decim[l - 1], &mut self.tmp[0]);
             rest[0].resize(lw * lh, 0.0);
-            decimate_cols(&self.tmp[0], pw, lh, &plan.decim[l - 1], &mut rest[0]);
+            decimate(src, pw, ph, &plan.decim[l - 1], &mut rest[0]);
         }
         for (i, sp) in plan.scales.iter().enumerate() {
             let (lw, lh) = plan.sizes[sp.level];
@@ -326,7 +378,7 @@ impl BlobDetector {
                     laplacian9(t1, lw, lh, *factor, out);
                 }
                 Method::Exact { k0, k2, factor } => {
-                    log_pair(src, (lw, lh), (k0, k2), *factor, (t0, t1), out);
+                    log_pair(src, (lw, lh), (k0, k2), *factor, out);
                 }
             }
         }
@@ -586,77 +638,27 @@ impl<'a> Cell<'a> {
     }
 }
 
-/// The blobs of the sigmas processed so far that survive pruning among themselves. They
-/// survive the final pruning too (only blobs of larger or equal sigma can drop a blob), and any
-/// smaller blob they overlap by more than `overlap` is dropped.
-struct Survivors<'s> {
-    sigmas: &'s [f64],
-    overlap: f64,
-    /// `(x, y, sigma index)`.
-    blobs: Vec<(f64, f64, usize)>,
-}
-
-impl<'s> Survivors<'s> {
-    fn new(spec: &'s LogSpec) -> Self {
-        Survivors {
-            sigmas: spec.sigmas(),
-            overlap: spec.overlap(),
-            blobs: Vec::new(),
-        }
-    }
-
-    /// Recomputes the survivors among `peaks` (all the peaks of the sigmas processed so far).
-    fn update(&mut self, peaks: &[Peak]) {
-        let mut sorted = peaks.to_vec();
-        sort_peaks(&mut sorted);
-        let keep = prune(&sorted, self.sigmas, self.overlap);
-        self.blobs = sorted
-            .iter()
-            .zip(keep)
-            .filter(|(_, k)| *k)
-            .map(|(p, _)| (f64::from(p.x), f64::from(p.y), p.scale as usize))
-            .collect();
-    }
-
-    /// The survivor, if any, that drops a blob of sigma `i` at `(x, y)`.
-    fn killer(&self, x: f64, y: f64, i: usize) -> Option<usize> {
-        let si = self.sigmas[i];
-        self.blobs.iter().position(|&(bx, by, j)| {
-            let sj = self.sigmas[j];
-            let reach = std::f64::consts::SQRT_2 * (si + sj);
-            sj > si
-                && (bx - x).powi(2) + (by - y).powi(2) < reach * reach
-                && blob_overlap((by, bx, sj), (y, x, si)) > self.overlap
-        })
-    }
-
-    /// Whether a blob of sigma `i` at `(x, y)` would be dropped.
-    fn kills(&self, x: f64, y: f64, i: usize) -> bool {
-        self.killer(x, y, i).is_some()
-    }
-
-    /// Whether one survivor drops every peak that candidate `c` (on `level`) looks for: its
-    /// block widened by a pixel, or the `2^level + 1` pixels around its start. (A climb could
-    /// still leave that area; the maximum it would reach is then another candidate's.)
-    fn covers(&self, c: &Candidate, level: usize) -> bool {
-        let m = if c.block.is_some() {
-            1
-        } else {
-            (1usize << level) + 1
-        };
-        let (x0, x1, y0, y1) = c.block.unwrap_or((c.x, c.x + 1, c.y, c.y + 1));
-        let (x0, x1) = (x0.saturating_sub(m) as f64, (x1 - 1 + m) as f64);
-        let (y0, y1) = (y0.saturating_sub(m) as f64, (y1 - 1 + m) as f64);
-        let Some(k) = self.killer(x0, y0, c.scale) else {
-            return false;
-        };
-        // The region a survivor drops is a disc around it: the corners decide.
-        let corner_killed = |x: f64, y: f64| {
-            let (bx, by, j) = self.blobs[k];
-            blob_overlap((by, bx, self.sigmas[j]), (y, x, self.sigmas[c.scale])) > self.overlap
-        };
-        corner_killed(x1, y0) && corner_killed(x0, y1) && corner_killed(x1, y1)
-    }
+/// Whether one survivor of `s` drops every peak that candidate `c` (on `level`) looks for: its
+/// block widened by a pixel, or the `2^level + 1` pixels around its start. (A climb could
+/// still leave that area; the maximum it would reach is then another candidate's.)
+fn covers(s: &Survivors, c: &Candidate, level: usize) -> bool {
+    let m = if c.block.is_some() {
+        1
+    } else {
+        (1usize << level) + 1
+    };
+    let (x0, x1, y0, y1) = c.block.unwrap_or((c.x, c.x + 1, c.y, c.y + 1));
+    let (x0, x1) = (x0.saturating_sub(m) as f64, (x1 - 1 + m) as f64);
+    let (y0, y1) = (y0.saturating_sub(m) as f64, (y1 - 1 + m) as f64);
+    let Some(k) = s.killer(x0, y0, c.scale) else {
+        return false;
+    };
+    // The region a survivor drops is a disc around it: the corners decide.
+    let corner_killed = |x: f64, y: f64| {
+        let (bx, by, j) = s.blobs[k];
+        blob_overlap((by, bx, s.sigmas[j]), (y, x, s.sigmas[c.scale])) > s.overlap
+    };
+    corner_killed(x1, y0) && corner_killed(x0, y1) && corner_killed(x1, y1)
 }
 
 /// The pixels of the 3x3 neighbourhood of `(x, y)` inside a `w x h` image, with their exact
