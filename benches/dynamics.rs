@@ -80,8 +80,9 @@ impl Setup {
         }
         let text = match imsl_sim::world::built_in(&self.world) {
             Some(text) => text.to_string(),
-            None => std::fs::read_to_string(&self.world)
-                .map_err(|e| format!("{}: {e}", self.world))?,
+            None => {
+                std::fs::read_to_string(&self.world).map_err(|e| format!("{}: {e}", self.world))?
+            }
         };
         let text: String = text
             .lines()

@@ -108,7 +108,11 @@ pub enum InitialExit {
 
 impl InitialExit {
     /// Every option, in the order of [`InitialExit::NAMES`].
-    pub const ALL: [InitialExit; 3] = [InitialExit::Window, InitialExit::Sample, InitialExit::Replace];
+    pub const ALL: [InitialExit; 3] = [
+        InitialExit::Window,
+        InitialExit::Sample,
+        InitialExit::Replace,
+    ];
     /// The names [`InitialExit`] parses and displays.
     pub const NAMES: [&'static str; 3] = ["window", "sample", "replace"];
 
@@ -388,8 +392,7 @@ impl Atg {
         }
         let (window, initial, exit) = (self.window, self.initial_reward, self.initial_exit);
         self.rows.extend(
-            (0..(n - self.n_aspects) * self.n_actions)
-                .map(|_| Row::new(n, window, initial, exit)),
+            (0..(n - self.n_aspects) * self.n_actions).map(|_| Row::new(n, window, initial, exit)),
         );
         self.n_aspects = n;
     }
@@ -863,10 +866,18 @@ mod tests {
     use crate::learner::LearnerParams;
     use proptest::prelude::*;
 
+    /// The rule the hand-computed examples were worked out for: the initial reward with the
+    /// whole window's weight, beliefs as they come.
     fn config(window: f64, reading: Reading) -> LearnerConfig {
+        config_exit(window, reading, InitialExit::Window)
+    }
+
+    fn config_exit(window: f64, reading: Reading, initial_exit: InitialExit) -> LearnerConfig {
         LearnerParams {
             window,
             reading,
+            initial_exit,
+            belief_cut: 0.0,
             ..LearnerParams::default()
         }
         .validate()
@@ -1176,6 +1187,86 @@ mod tests {
             .expect("decode data");
         bad.rows.pop();
         assert!(Atg::from_data(bad).expect_err("row count").contains("rows"));
+    }
+
+    /// `sample`: the initial reward is one visit's worth, averaged with the real samples until
+    /// the window holds `W` of them; `replace`: the first unit of real mass replaces it.
+    #[test]
+    fn initial_reward_exits() {
+        let self_loop = |exit: InitialExit| {
+            let mut atg = Atg::new(1, &config_exit(3.0, Reading::BeliefWeighted, exit));
+            atg.ensure_aspects(1);
+            let mut r = vec![atg.reward(0, 0)];
+            for _ in 0..4 {
+                atg.update(&[1.0], 0, &[1.0]);
+                r.push(atg.reward(0, 0));
+            }
+            (r, atg.smoother(0, 0).holds_initial())
+        };
+        let (w, held) = self_loop(InitialExit::Window);
+        assert!(
+            close(w[1], 2.0 / 3.0) && close(w[2], 1.0 / 3.0) && w[3] == 0.0,
+            "{w:?}"
+        );
+        assert!(!held);
+        let (s, held) = self_loop(InitialExit::Sample);
+        assert!(
+            close(s[1], 0.5) && close(s[2], 1.0 / 3.0) && s[3] == 0.0,
+            "{s:?}"
+        );
+        assert!(!held);
+        let (r, held) = self_loop(InitialExit::Replace);
+        assert_eq!(r, vec![1.0, 0.0, 0.0, 0.0, 0.0]);
+        assert!(!held);
+
+        // Under `replace` a split belief takes its share off the initial reward, and the
+        // update that creates a row's distribution samples 0, not that distribution's entropy.
+        let mut atg = Atg::new(
+            1,
+            &config_exit(10.0, Reading::BeliefWeighted, InitialExit::Replace),
+        );
+        atg.ensure_aspects(2);
+        atg.update(&[0.7, 0.3], 0, &[0.5, 0.5]);
+        assert!(
+            atg.entropy(1, 0) > 0.6,
+            "row (1, 0) has a split distribution"
+        );
+        assert!(close(atg.reward(1, 0), 0.7), "{}", atg.reward(1, 0));
+        assert!(atg.smoother(1, 0).holds_initial());
+        assert!(close(atg.reward(0, 0), 0.3), "{}", atg.reward(0, 0));
+        atg.update(&[0.0, 1.0], 0, &[0.5, 0.5]);
+        assert!(!atg.smoother(1, 0).holds_initial());
+        assert!(atg.smoother(1, 0).samples().all(|(_, w)| w > 0.0));
+        // The same step under `window` keeps the initial reward's 10 units nearly whole.
+        let mut atg = Atg::new(
+            1,
+            &config_exit(10.0, Reading::BeliefWeighted, InitialExit::Window),
+        );
+        atg.ensure_aspects(2);
+        atg.update(&[0.7, 0.3], 0, &[0.5, 0.5]);
+        assert!(atg.reward(1, 0) > 0.9, "{}", atg.reward(1, 0));
+    }
+
+    #[test]
+    fn initial_exits_parse_display_and_survive_a_round_trip() {
+        for (exit, name) in InitialExit::ALL.into_iter().zip(InitialExit::NAMES) {
+            assert_eq!(exit.to_string(), name);
+            assert_eq!(name.parse::<InitialExit>(), Ok(exit));
+        }
+        let err = "sudden".parse::<InitialExit>().expect_err("unknown");
+        assert!(err.to_string().contains("window, sample, replace"), "{err}");
+        let mut atg = Atg::new(
+            2,
+            &config_exit(5.0, Reading::BeliefWeighted, InitialExit::Replace),
+        );
+        atg.update(&[0.6, 0.4], 0, &[0.1, 0.2, 0.7]);
+        let bytes = postcard::to_allocvec(&atg).expect("encode");
+        let back: Atg = postcard::from_bytes(&bytes).expect("decode");
+        assert_eq!(back, atg);
+        assert_eq!(back.initial_exit(), InitialExit::Replace);
+        // Row (0, 0) received 0.6 of its unit: what is left of the initial reward is kept.
+        assert!(back.smoother(0, 0).holds_initial());
+        assert!(close(back.reward(0, 0), 0.4), "{}", back.reward(0, 0));
     }
 
     /// A random step: a previous belief, an action, and a belief, over up to 6 aspects.

@@ -31,8 +31,8 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
-pub use crate::atg::{InitialExit, Reading};
 use crate::atg::{Atg, AtgData};
+pub use crate::atg::{InitialExit, Reading};
 use crate::metrics::M2Stats;
 use crate::snapshot::{self, SnapshotError};
 use crate::strategy::{self, Strategy, UnknownStrategy};
@@ -47,21 +47,25 @@ use std::path::Path;
 #[serde(default, deny_unknown_fields)]
 pub struct LearnerParams {
     /// Moving-average window of the rewards, in units of belief mass (with certain beliefs, the
-    /// number of visits of a pair); > 0. Default 10.
+    /// number of visits of a pair); > 0. Default 20 (docs/experiments.md: the window whose
+    /// figures match the paper's Table I best on the paper's room).
     pub window: f64,
     /// The uniformly high reward every new (aspect, action) pair starts with; > 0. Default 1.
     pub initial_reward: f64,
-    /// How the initial reward leaves a row (see [`InitialExit`]). Default `window`.
+    /// How the initial reward leaves a row (see [`InitialExit`]). Default `replace` (the one
+    /// reading under which a row can settle within the paper's 7 visits per row).
     pub initial_exit: InitialExit,
     /// Which rows receive reward samples (see [`Reading`]). Default `belief-weighted`.
     pub reading: Reading,
     /// The least weight Algorithm 2 gives an action (see [`crate::strategy::Im`]); >= 0.
-    /// 0 (the default) is the algorithm as printed, in which an action whose belief-weighted
-    /// reward is exactly zero is never chosen again.
+    /// 0 is the algorithm as printed, in which an action whose belief-weighted reward is
+    /// exactly zero is never chosen again (the zero-weight trap: on the paper's room 3-7 of 20
+    /// ground-truth IM runs never habituate). Default 0.001.
     pub weight_floor: f64,
     /// Belief entries below this are read as 0 (and the rest renormalized) before Algorithms 1
-    /// and 2 see the belief (see [`LearnerConfig::clean_belief`]); in [0, 0.5). 0 (the default)
-    /// takes the belief as it comes.
+    /// and 2 see the belief (see [`LearnerConfig::clean_belief`]); in [0, 0.5). 0 takes the
+    /// belief as it comes. Default 0.05 (above the Hough posterior's ~1% tail, far below a
+    /// genuinely split belief).
     pub belief_cut: f64,
     /// Habituation threshold: the learner stops while `M1 < threshold`; > 0. Default 0.001.
     pub threshold: f64,
@@ -72,12 +76,12 @@ pub struct LearnerParams {
 impl Default for LearnerParams {
     fn default() -> Self {
         LearnerParams {
-            window: 10.0,
+            window: 20.0,
             initial_reward: 1.0,
-            initial_exit: InitialExit::Window,
+            initial_exit: InitialExit::Replace,
             reading: Reading::BeliefWeighted,
-            weight_floor: 0.0,
-            belief_cut: 0.0,
+            weight_floor: 0.001,
+            belief_cut: 0.05,
             threshold: 0.001,
             max_actions: None,
         }
@@ -173,21 +177,23 @@ impl LearnerConfig {
     /// differ from the view by one feature; counted as evidence, it makes every row of the
     /// graph slightly stochastic with outcomes the world does not have. The cut reads that tail
     /// as perception's noise floor; genuinely ambiguous beliefs (well above the cut) are kept.
-    pub fn clean_belief(&self, belief: &[f64]) -> Vec<f64> {
+    pub fn clean_belief<'b>(&self, belief: &'b [f64]) -> std::borrow::Cow<'b, [f64]> {
         let cut = self.belief_cut;
         if cut <= 0.0 {
-            return belief.to_vec();
+            return belief.into();
         }
         let total: f64 = belief.iter().sum();
+        // Beliefs are checked finite and >= 0, so the kept mass is >= 0.
         let kept: f64 = belief.iter().filter(|&&p| p >= cut).sum();
-        if !(kept > 0.0) {
-            return belief.to_vec();
+        if kept <= 0.0 {
+            return belief.into();
         }
         let scale = total / kept;
         belief
             .iter()
             .map(|&p| if p >= cut { p * scale } else { 0.0 })
-            .collect()
+            .collect::<Vec<f64>>()
+            .into()
     }
 
     pub fn window(&self) -> f64 {
@@ -459,7 +465,7 @@ impl Learner {
         }
         let st = &mut self.state;
         let cleaned = st.config.clean_belief(belief);
-        let belief = cleaned.as_slice();
+        let belief = &*cleaned;
         st.atg.ensure_aspects(belief.len());
         let mut updated = false;
         if fault {
@@ -768,13 +774,17 @@ mod tests {
     #[test]
     fn params_validation_names_the_field() {
         type Spoil = fn(&mut LearnerParams);
-        let cases: [(&str, Spoil); 6] = [
+        let cases: [(&str, Spoil); 10] = [
             ("window", |p| p.window = 0.0),
             ("window", |p| p.window = f64::NAN),
             ("initial_reward", |p| p.initial_reward = -1.0),
             ("threshold", |p| p.threshold = 0.0),
             ("threshold", |p| p.threshold = f64::INFINITY),
             ("max_actions", |p| p.max_actions = Some(0)),
+            ("weight_floor", |p| p.weight_floor = -0.1),
+            ("weight_floor", |p| p.weight_floor = f64::NAN),
+            ("belief_cut", |p| p.belief_cut = 0.5),
+            ("belief_cut", |p| p.belief_cut = -0.01),
         ];
         for (field, spoil) in cases {
             let mut p = LearnerParams::default();
@@ -801,8 +811,38 @@ mod tests {
         assert_eq!(c, LearnerConfig::default());
         assert_eq!(
             (c.window(), c.threshold(), c.max_actions()),
-            (10.0, 0.001, None)
+            (20.0, 0.001, None)
         );
+        assert_eq!(c.initial_exit(), InitialExit::Replace);
+        assert_eq!((c.weight_floor(), c.belief_cut()), (0.001, 0.05));
+        assert_eq!(c.strategy_options().weight_floor, 0.001);
+    }
+
+    /// The cut drops the Hough posterior's small tail and renormalizes to the original total;
+    /// a cut of 0, or one that would drop everything, changes nothing.
+    #[test]
+    fn belief_cut_reads_small_entries_as_zero() {
+        let cut = config(|p| p.belief_cut = 0.05);
+        let b = [0.006, 0.988, 0.006];
+        let out = cut.clean_belief(&b);
+        assert_eq!(out[0], 0.0);
+        assert_eq!(out[2], 0.0);
+        assert!((out[1] - 1.0).abs() < 1e-12, "{out:?}");
+        let split = [0.5, 0.46, 0.04];
+        let out = cut.clean_belief(&split);
+        assert!(
+            (out.iter().sum::<f64>() - 1.0).abs() < 1e-12 && out[2] == 0.0,
+            "{out:?}"
+        );
+        assert!((out[0] / out[1] - 0.5 / 0.46).abs() < 1e-12, "{out:?}");
+        // A pending sighting's belief summing below 1 keeps its total.
+        let low = [0.09, 0.002];
+        let out = cut.clean_belief(&low);
+        assert!((out[0] - 0.092).abs() < 1e-12 && out[1] == 0.0, "{out:?}");
+        let tiny = [0.01, 0.02];
+        assert_eq!(&*cut.clean_belief(&tiny), &tiny);
+        let none = config(|p| p.belief_cut = 0.0);
+        assert_eq!(&*none.clean_belief(&b), &b);
     }
 
     #[test]
@@ -811,7 +851,7 @@ mod tests {
             serde_json::from_str(r#"{"reading": "literal", "max_actions": 50}"#).expect("json");
         assert_eq!(p.reading, Reading::Literal);
         assert_eq!(p.max_actions, Some(50));
-        assert_eq!(p.window, 10.0);
+        assert_eq!(p.window, 20.0);
         assert!(serde_json::from_str::<LearnerParams>(r#"{"windw": 3}"#).is_err());
         // A configuration read back is validated again.
         assert!(serde_json::from_str::<LearnerConfig>(r#"{"threshold": -1}"#).is_err());

@@ -179,10 +179,23 @@ mod tests {
     use crate::learner::LearnerParams;
     use crate::rng::{Stream, stream_rng};
 
+    /// Window 10 with the initial reward holding the whole window (`R = (10 - n) / 10` after
+    /// `n` one-hot visits of a self-transition), beliefs as they come.
+    fn window_exit() -> crate::learner::LearnerConfig {
+        LearnerParams {
+            window: 10.0,
+            initial_exit: crate::atg::InitialExit::Window,
+            belief_cut: 0.0,
+            ..LearnerParams::default()
+        }
+        .validate()
+        .expect("valid parameters")
+    }
+
     /// One aspect, `visits[a]` one-hot self-transitions under action `a`, window 10: the
     /// entropy never changes, so `R(0, a) = (10 - visits[a]) / 10` for `visits[a] <= 10`.
     fn graph(visits: &[usize]) -> Atg {
-        let config = LearnerParams::default().validate().expect("defaults");
+        let config = window_exit();
         let mut atg = Atg::new(visits.len(), &config);
         atg.ensure_aspects(1);
         for (a, &n) in visits.iter().enumerate() {
@@ -258,7 +271,7 @@ mod tests {
 
     #[test]
     fn weights_are_belief_weighted_rewards() {
-        let config = LearnerParams::default().validate().expect("defaults");
+        let config = window_exit();
         let mut atg = Atg::new(2, &config);
         atg.ensure_aspects(2);
         // Visit (0, 0) five times: R(0, 0) = 0.5; everything else stays 1.
@@ -296,6 +309,36 @@ mod tests {
             assert!((0.0..1.0).contains(&u));
             assert_eq!(u, (b.next_u64() >> 11) as f64 / 9_007_199_254_740_992.0);
         }
+    }
+
+    /// The zero-weight trap and its remedy: as printed, a learned action is never chosen
+    /// again; with a floor it is chosen at the floor's share, and actions above the floor keep
+    /// their proportions.
+    #[test]
+    fn a_weight_floor_keeps_every_action_possible() {
+        let atg = graph(&[3, 10, 10, 10]);
+        let printed = Im::default();
+        assert_eq!(
+            printed.weights(&atg, &[1.0]),
+            weighted_rewards(&atg, &[1.0])
+        );
+        let counts = frequencies(&mut Im::default(), &atg, &[1.0], 4_000);
+        assert_eq!(
+            &counts[1..],
+            &[0, 0, 0],
+            "the learned actions are trapped at 0"
+        );
+        let mut floored = Im { weight_floor: 0.1 };
+        let w = floored.weights(&atg, &[1.0]);
+        assert!(
+            (w[0] - 0.7).abs() < 1e-12 && w[1..].iter().all(|&x| x == 0.1),
+            "{w:?}"
+        );
+        let counts = frequencies(&mut floored, &atg, &[1.0], 20_000);
+        let x2 = chi_square(&counts, &[0.7, 0.1, 0.1, 0.1]);
+        assert!(x2 < 16.266, "chi-square {x2} for {counts:?}");
+        let built = by_name("im", &StrategyOptions { weight_floor: 0.1 }).expect("im");
+        assert_eq!(built.name(), "im");
     }
 
     #[test]

@@ -361,7 +361,9 @@ pub fn visible_fraction(balls: &[crate::world::Ball], i: usize, origin: &Vec3) -
         let oc = origin - c;
         let bq = w.dot(&oc);
         let disc = bq * bq - (oc.dot(&oc) - r * r);
-        (disc >= 0.0).then(|| -bq - disc.sqrt()).filter(|&t| t > 0.0)
+        (disc >= 0.0)
+            .then(|| -bq - disc.sqrt())
+            .filter(|&t| t > 0.0)
     };
     let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
     let cos_half = half.cos();
@@ -494,11 +496,20 @@ mod tests {
                 .fold(f64::INFINITY, f64::min);
             let row = truth.move_distribution(a);
             if a == 1 {
-                assert!((margin - sigma).abs() < 0.1 * sigma, "bin {theta}: {margin}");
+                assert!(
+                    (margin - sigma).abs() < 0.1 * sigma,
+                    "bin {theta}: {margin}"
+                );
                 let (p0, p1) = (row[0], row[1]);
-                assert!((p0 - 0.84).abs() < 0.01 && (p1 - 0.16).abs() < 0.01, "{row:?}");
+                assert!(
+                    (p0 - 0.84).abs() < 0.01 && (p1 - 0.16).abs() < 0.01,
+                    "{row:?}"
+                );
             } else {
-                assert!(margin > 5.0 * sigma, "bin {theta} is {margin} from a boundary");
+                assert!(
+                    margin > 5.0 * sigma,
+                    "bin {theta} is {margin} from a boundary"
+                );
                 assert!(row.iter().any(|&p| p > 1.0 - 1e-7), "{row:?}");
             }
         }
@@ -653,7 +664,10 @@ mod tests {
         for n in 0..=30 {
             // Angle between the two centres, from 0 (behind) to past the sum of the radii.
             let sep = 0.08 * f64::from(n) / 30.0;
-            let balls = [ball(5.0, 0.0, 0.1), ball(2.0 * sep.cos(), 2.0 * sep.sin(), 0.1)];
+            let balls = [
+                ball(5.0, 0.0, 0.1),
+                ball(2.0 * sep.cos(), 2.0 * sep.sin(), 0.1),
+            ];
             let f = visible_fraction(&balls, 0, &origin);
             let want = 1.0 - lens(a_far, a_near, sep) / (std::f64::consts::PI * a_far * a_far);
             assert!((f - want).abs() < 0.02, "separation {sep}: {f} vs {want}");
@@ -712,7 +726,10 @@ mod tests {
             let whole = pixels(&bare, theta);
             assert!(whole > 80, "ball 1 covers {whole} pixels at {theta}");
             let shown = pixels(&world, theta) as f64 / whole as f64;
-            assert!((shown - f).abs() < 0.08, "pan {theta}: rendered {shown}, truth {f}");
+            assert!(
+                (shown - f).abs() < 0.08,
+                "pan {theta}: rendered {shown}, truth {f}"
+            );
             partial += usize::from(f > 0.1 && f < 0.9);
         }
         assert!(partial >= 3, "the sweep crosses the partial occlusion");
@@ -886,7 +903,11 @@ mod tests {
         // 40 000 simulated commands per (s, a) pair through SimActuator and aspect_of; with
         // this many samples one binomial standard deviation is at most 0.0025, and we allow
         // 0.012 (about 5 sigma) per entry.
-        monte_carlo_check("room", 40_000, 0.012);
+        monte_carlo_check("room-noisy", 40_000, 0.012);
+        // The paper's room tests occlusion for every pose (rays through the silhouettes), so it
+        // takes fewer samples: its one stochastic row (0.84 / 0.16) has a standard deviation of
+        // 0.0058 at 4 000, and we allow 0.03 (about 5 sigma).
+        monte_carlo_check("room", 4_000, 0.03);
     }
 
     #[test]

@@ -358,6 +358,7 @@ pub struct World {
     room: RoomBox,
     scene: Scene,
     noise: SceneNoise,
+    confirm_views: Option<u32>,
 }
 
 impl World {
@@ -442,6 +443,13 @@ impl World {
     /// Perception's edge margin in pixels, also the ground truth's "in view" margin.
     pub fn border_px(&self) -> u32 {
         self.camera.border_px
+    }
+
+    /// `[perception] confirm_views`: the sightings of a novel constellation before it becomes
+    /// an aspect that this world is meant to be run with, if its file says (a run's
+    /// `--confirm-views` overrides it).
+    pub fn confirm_views(&self) -> Option<u32> {
+        self.confirm_views
     }
 
     /// Whether [`crate::truth::Truth`] describes this world. Both kinds have a noise-free
@@ -597,6 +605,15 @@ struct WorldFile {
     turntable: Option<PlatformFile>,
     #[serde(default)]
     noise: Option<NoiseFile>,
+    #[serde(default)]
+    perception: Option<PerceptionFile>,
+}
+
+/// `[perception]`: how this world is meant to be perceived (a run's options override it).
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PerceptionFile {
+    confirm_views: Option<i64>,
 }
 
 #[derive(Deserialize)]
@@ -908,6 +925,13 @@ impl Validator<'_> {
                 format!("at most {MAX_SPHERES} balls and distractors together"),
             ));
         }
+        let confirm_views = match f.perception.as_ref().and_then(|p| p.confirm_views) {
+            Some(n) if (1..=1000).contains(&n) => Some(n as u32),
+            Some(n) => {
+                return Err(self.bad("perception.confirm_views", n, "sightings from 1 to 1000"));
+            }
+            None => None,
+        };
         Ok(World {
             name: f.name,
             camera,
@@ -916,6 +940,7 @@ impl Validator<'_> {
             room,
             scene,
             noise,
+            confirm_views,
         })
     }
 
@@ -1432,7 +1457,10 @@ mod tests {
     /// The built-in noisy room (whose file has every key of a room) with `from` replaced by
     /// `to` (which must occur).
     fn room_with(from: &str, to: &str) -> String {
-        assert!(ROOM_NOISY_TOML.contains(from), "room-noisy.toml lacks {from:?}");
+        assert!(
+            ROOM_NOISY_TOML.contains(from),
+            "room-noisy.toml lacks {from:?}"
+        );
         ROOM_NOISY_TOML.replacen(from, to, 1)
     }
 
@@ -1468,7 +1496,17 @@ mod tests {
             (0.05, 0.03)
         );
         assert_eq!(noisy.camera_spec().offset, Vec3::zeros());
-        assert_eq!(noisy.camera_pose(0.4).origin(), noisy.camera_spec().position);
+        // Aspects at first sighting in the paper's room; the others leave it to the run.
+        assert_eq!(room.confirm_views(), Some(1));
+        assert_eq!(noisy.confirm_views(), None);
+        let e = err_of(&paper_room_with("confirm_views = 1", "confirm_views = 0"));
+        assert_eq!(e.key(), "perception.confirm_views", "{e}");
+        let e = err_of(&paper_room_with("confirm_views = 1", "confirm = 1"));
+        assert!(e.to_string().contains("confirm"), "{e}");
+        assert_eq!(
+            noisy.camera_pose(0.4).origin(),
+            noisy.camera_spec().position
+        );
         for (name, text) in BUILT_IN {
             assert_eq!(built_in(name), Some(text));
             assert!(BUILT_IN_NAMES.contains(name));
@@ -1503,7 +1541,10 @@ mod tests {
         let e = World::from_arg(missing.to_str().unwrap())
             .unwrap_err()
             .to_string();
-        assert!(e.contains("missing.toml") && e.contains("room, room-noisy"), "{e}");
+        assert!(
+            e.contains("missing.toml") && e.contains("room, room-noisy"),
+            "{e}"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
@@ -1627,7 +1668,10 @@ mod tests {
             assert!((r.norm() - 0.2).abs() < 1e-12);
             assert!((r.normalize() - pose.forward().xy().normalize().push(0.0)).norm() < 1e-12);
         }
-        let e = err_of(&paper_room_with("offset = [0.2, 0.0, 0.0]", "offset = [0.2, 0.0]"));
+        let e = err_of(&paper_room_with(
+            "offset = [0.2, 0.0, 0.0]",
+            "offset = [0.2, 0.0]",
+        ));
         assert_eq!(e.key(), "camera.offset", "{e}");
         let e = err_of(&paper_room_with(
             "offset = [0.2, 0.0, 0.0]",

@@ -247,7 +247,7 @@ pub struct LoopArgs {
     #[arg(long, default_value_t = 100_000)]
     pub max_actions: u64,
     /// Moving-average window of the reward, in units of belief mass.
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = imsl_common::learner::LearnerParams::default().window)]
     pub window: f64,
     /// Initial (uniformly high) reward of every new (aspect, action) pair.
     #[arg(long, default_value_t = 1.0)]
@@ -268,9 +268,10 @@ pub struct LoopArgs {
     #[arg(long, default_value_t = imsl_common::learner::LearnerParams::default().belief_cut)]
     pub belief_cut: f64,
     /// Sightings of a novel constellation before it becomes an aspect (1 creates aspects at
-    /// once; more keeps actuation noise from creating spurious ones).
-    #[arg(long, default_value_t = imsl_common::perception::aspects::AspectParams::default().confirm_views)]
-    pub confirm_views: u32,
+    /// once, the paper's rule; more keeps one-off noisy views from becoming aspects). Default:
+    /// the world's `[perception] confirm_views` (room 1), else 3.
+    #[arg(long)]
+    pub confirm_views: Option<u32>,
     /// How a pending sighting's belief is published: known (normalized over the known aspects)
     /// or discounted (their posterior against the novelty hypothesis, summing below 1).
     #[arg(long, default_value_t = imsl_common::perception::aspects::AspectParams::default().pending_belief.to_string())]
@@ -560,9 +561,9 @@ mod loop_args_tests {
         assert_eq!(d.world, "room");
         assert_eq!(d.threshold, 0.001);
         assert_eq!(d.max_actions, 100_000);
-        assert_eq!(d.window, 10.0);
+        assert_eq!(d.window, 20.0);
         assert_eq!(d.initial_reward, 1.0);
         assert_eq!(d.reading, "belief-weighted");
-        assert_eq!(d.confirm_views, 3);
+        assert_eq!(d.confirm_views, None);
     }
 }

@@ -63,13 +63,32 @@ pub fn rows_for_thresholds(
         .collect()
 }
 
+/// The paper's Table I (simulated room): median actions to each threshold, per strategy.
+pub const PAPER_TABLE1: [(f64, &str, u64); 6] = [
+    (0.007, "im", 476),
+    (0.007, "random", 6924),
+    (0.003, "im", 1037),
+    (0.003, "random", 17261),
+    (0.001, "im", 1509),
+    (0.001, "random", 32800),
+];
+
+/// The paper's median actions for `threshold` and `strategy`, if its Table I has them.
+pub fn paper_actions(threshold: f64, strategy: &str) -> Option<u64> {
+    PAPER_TABLE1
+        .iter()
+        .find(|&&(t, s, _)| t == threshold && s == strategy)
+        .map(|&(_, _, n)| n)
+}
+
 /// The printed table: per threshold and strategy, the median and range of actions, aspects,
-/// and the ratio of each strategy's median actions to the first strategy's.
+/// the ratio of each strategy's median actions to the first strategy's, and the paper's
+/// median beside ours (with ours / the paper's) where its Table I has that cell.
 pub fn format_table(rows: &[Table1Row], thresholds: &[f64], strategies: &[String]) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "{:>9}  {:<8} {:>6} {:>9} {:>17} {:>8} {:>11} {:>8} {:>8}",
+        "{:>9}  {:<8} {:>6} {:>9} {:>17} {:>8} {:>11} {:>8} {:>8} {:>7} {:>8}",
         "threshold",
         "strategy",
         "runs",
@@ -78,7 +97,9 @@ pub fn format_table(rows: &[Table1Row], thresholds: &[f64], strategies: &[String
         "aspects",
         "habituated",
         "tv_mean",
-        "ratio"
+        "ratio",
+        "paper",
+        "/paper"
     );
     for &t in thresholds {
         let mut base = f64::NAN;
@@ -101,9 +122,13 @@ pub fn format_table(rows: &[Table1Row], thresholds: &[f64], strategies: &[String
                 base = med;
             }
             let hab = cell.iter().filter(|r| r.habituated).count();
+            let (paper, vs_paper) = match paper_actions(t, s) {
+                Some(n) => (n.to_string(), format!("{:.2}", med / n as f64)),
+                None => ("-".to_string(), "-".to_string()),
+            };
             let _ = writeln!(
                 out,
-                "{:>9} {:<8} {:>6} {:>9.0} {:>17} {:>8.1} {:>11} {:>8.4} {:>8.3}",
+                "{:>9} {:<8} {:>6} {:>9.0} {:>17} {:>8.1} {:>11} {:>8.4} {:>8.3} {:>7} {:>8}",
                 t,
                 s,
                 cell.len(),
@@ -112,7 +137,9 @@ pub fn format_table(rows: &[Table1Row], thresholds: &[f64], strategies: &[String
                 median(&mut aspects),
                 format!("{hab}/{}", cell.len()),
                 median(&mut tv),
-                med / base
+                med / base,
+                paper,
+                vs_paper
             );
         }
     }
@@ -517,6 +544,35 @@ mod tests {
             lines[2].contains("1500") && lines[2].contains("7.500"),
             "{text}"
         );
+        // 0.01 is not one of the paper's thresholds: no paper figure.
+        assert!(lines[1].trim_end().ends_with("-        -"), "{text}");
+    }
+
+    #[test]
+    fn the_table_prints_the_papers_figures_beside_ours() {
+        let rows: Vec<Table1Row> = [("im", 952), ("random", 6924)]
+            .into_iter()
+            .map(|(strategy, actions)| Table1Row {
+                threshold: 0.007,
+                strategy: strategy.into(),
+                seed: 0,
+                actions,
+                aspects: 6,
+                habituated: true,
+                tv_mean: 0.01,
+                tv_max: 0.02,
+            })
+            .collect();
+        let text = format_table(&rows, &[0.007], &["im".into(), "random".into()]);
+        let lines: Vec<&str> = text.lines().collect();
+        assert!(
+            lines[0].contains("paper") && lines[0].contains("/paper"),
+            "{text}"
+        );
+        assert!(lines[1].trim_end().ends_with("476     2.00"), "{text}");
+        assert!(lines[2].trim_end().ends_with("6924     1.00"), "{text}");
+        assert_eq!(paper_actions(0.001, "random"), Some(32800));
+        assert_eq!(paper_actions(0.001, "greedy"), None);
     }
 
     fn small_args(out: &std::path::Path, same_actions: bool, cap: u64) -> Table1Args {

@@ -105,7 +105,7 @@ impl Monitor {
         {
             self.shadow.update(prev, action as usize, &cleaned);
         }
-        self.prev_belief = Some(cleaned);
+        self.prev_belief = Some(cleaned.into_owned());
         self.pending = Some(command.action);
         let fault = std::mem::take(&mut self.faulted);
         let argmax = argmax(probs);

@@ -94,17 +94,26 @@ impl RunSpec {
             threshold: args.threshold,
             max_actions: Some(args.max_actions),
         };
+        let world_toml = world_text(&args.world)?;
+        // The world's own confirm_views, when no option gives one (a world that does not load
+        // is reported by `validate`).
+        let world_confirm_views = World::from_toml_named(&world_toml, &args.world)
+            .ok()
+            .and_then(|w| w.confirm_views());
         Ok(RunSpec {
             run,
             world: args.world.clone(),
-            world_toml: world_text(&args.world)?,
+            world_toml,
             strategy: strategy.to_string(),
             seed,
             mode,
             learner,
             features: FeatureParams::default(),
             aspects: AspectParams {
-                confirm_views: args.confirm_views,
+                confirm_views: args
+                    .confirm_views
+                    .or(world_confirm_views)
+                    .unwrap_or(AspectParams::default().confirm_views),
                 pending_belief: args
                     .pending_belief
                     .parse()

@@ -678,7 +678,8 @@ impl Validator<'_> {
             }
             None => None,
         };
-        let (world, world_toml) = self.world(run.world.as_deref().unwrap_or("room"))?;
+        let (world, world_toml, world_confirm_views) =
+            self.world(run.world.as_deref().unwrap_or("room"))?;
         let strategy = run.strategy.unwrap_or(defaults.strategy);
         imsl_common::strategy::by_name(&strategy, &Default::default())
             .map_err(|_| self.invalid("run.strategy", &strategy, "im, random or greedy"))?;
@@ -722,16 +723,18 @@ impl Validator<'_> {
             )?,
             max_actions: Some(max_actions),
         };
-        let confirm_views = run.confirm_views.unwrap_or(defaults.common.confirm_views);
+        let confirm_views = run
+            .confirm_views
+            .or(defaults.common.confirm_views)
+            .or(world_confirm_views)
+            .unwrap_or(AspectParams::default().confirm_views);
         if !(1..=1000).contains(&confirm_views) {
             return Err(self.invalid("run.confirm_views", confirm_views, "1 to 1000"));
         }
-        let pending_text = run
-            .pending_belief
-            .unwrap_or(defaults.common.pending_belief);
-        let pending_belief = pending_text
-            .parse()
-            .map_err(|_| self.invalid("run.pending_belief", &pending_text, "known or discounted"))?;
+        let pending_text = run.pending_belief.unwrap_or(defaults.common.pending_belief);
+        let pending_belief = pending_text.parse().map_err(|_| {
+            self.invalid("run.pending_belief", &pending_text, "known or discounted")
+        })?;
         let aspects = AspectParams {
             confirm_views,
             pending_belief,
@@ -825,7 +828,8 @@ impl Validator<'_> {
         })
     }
 
-    fn world(&self, arg: &str) -> R<(String, String)> {
+    /// The world's name, its TOML text and its `[perception] confirm_views`.
+    fn world(&self, arg: &str) -> R<(String, String, Option<u32>)> {
         let (named, text) = match imsl_sim::world::built_in(arg) {
             Some(text) => (arg.to_string(), text.to_string()),
             None => {
@@ -845,9 +849,9 @@ impl Validator<'_> {
                 (path.display().to_string(), text)
             }
         };
-        World::from_toml_named(&text, &named)
+        let world = World::from_toml_named(&text, &named)
             .map_err(|e| self.invalid("run.world", arg, &format!("a valid world ({e})")))?;
-        Ok((named, text))
+        Ok((named, text, world.confirm_views()))
     }
 
     fn driver(&self, key: &str, service: Service, driver: &str) -> R<String> {
