@@ -651,9 +651,12 @@ mod tests {
         let out = std::env::temp_dir().join(format!("imsl-alpha-test-{}", std::process::id()));
         let args = AlphaArgs {
             common: LoopArgs {
+                // The former room, whose six aspects IM reaches within the cap (in the paper's
+                // room two aspects are the outcome of one bin each).
+                world: "room-noisy".into(),
                 // M1 falls below 1 once every (aspect, action) pair has been tried.
                 threshold: 1.0,
-                max_actions: 90,
+                max_actions: 120,
                 window: 2.0,
                 ..LoopArgs::default()
             },

@@ -158,6 +158,9 @@ pub struct Table1Run {
     pub seed: u64,
     pub trace: Vec<TraceRow>,
     pub rows: Vec<Table1Row>,
+    /// M1 after the run's last update. A trace row holds M1 before its cycle's update, so the
+    /// value that stopped a habituated run is in no row; Fig. 3a ends each run on it.
+    pub final_m1: f64,
 }
 
 /// Runs `jobs` (strategy, seed, action cap) in parallel, each at `threshold`.
@@ -190,6 +193,7 @@ fn run_jobs(
             run.spec.seed,
         );
         Ok(Table1Run {
+            final_m1: result.learner.atg().m1(),
             strategy: run.spec.strategy.clone(),
             seed: run.spec.seed,
             trace,
@@ -301,7 +305,25 @@ fn traces_of<'a>(runs: &'a [Table1Run], strategy: &str) -> Vec<&'a [TraceRow]> {
 pub fn fig3_m1_panel(runs: &[Table1Run], strategies: &[String], threshold: f64) -> Panel {
     let mut series = Vec::new();
     for (i, s) in strategies.iter().enumerate() {
-        let traces = traces_of(runs, s);
+        // Each run's trace with a last row holding its final M1.
+        let ended: Vec<Vec<TraceRow>> = runs
+            .iter()
+            .filter(|r| &r.strategy == s)
+            .map(|r| {
+                let mut t = r.trace.clone();
+                if let Some(last) = t.last().cloned()
+                    && last.m1 != r.final_m1
+                {
+                    t.push(TraceRow {
+                        k: last.k + 1,
+                        m1: r.final_m1,
+                        ..last
+                    });
+                }
+                t
+            })
+            .collect();
+        let traces: Vec<&[TraceRow]> = ended.iter().map(Vec::as_slice).collect();
         let b = band(&traces, |r| r.m1);
         let colour = PALETTE[i % PALETTE.len()];
         let n = traces.len();
@@ -578,6 +600,9 @@ mod tests {
     fn small_args(out: &std::path::Path, same_actions: bool, cap: u64) -> Table1Args {
         Table1Args {
             common: crate::cli::LoopArgs {
+                // The former room: IM tries every pair within 100 actions there (in the paper's
+                // room two aspects are the outcome of one bin each, and it takes 186).
+                world: "room-noisy".into(),
                 max_actions: cap,
                 // With a short window M1 falls below 1 soon after every pair was tried.
                 window: 2.0,
@@ -677,6 +702,7 @@ mod tests {
             seed,
             rows: rows_for_thresholds(&trace, m1.len() as u64, 3, false, &[0.1], strategy, seed),
             trace,
+            final_m1: *m1.last().expect("a value"),
         }
     }
 
@@ -702,6 +728,14 @@ mod tests {
         assert_eq!(m1.series[2].points[3], (4.0, 0.3));
         assert_eq!(m1.series[3].points, vec![(1.0, 1.0), (2.0, 0.9)]);
         assert_eq!(m1.hline.as_ref().map(|h| h.0), Some(0.1));
+        // A run's curve ends on the M1 that stopped it, which no trace row holds.
+        let mut stopped = run("im", 0, &[1.0, 0.5]);
+        stopped.final_m1 = 0.001;
+        let ended = fig3_m1_panel(&[stopped], &["im".to_string()], 0.1);
+        assert_eq!(
+            ended.series[0].points,
+            vec![(1.0, 1.0), (2.0, 0.5), (3.0, 0.001)]
+        );
         let m2 = fig3_m2_panel(&runs, &strategies);
         assert_eq!(m2.series.len(), 6);
         // The test rows have m2_max = m1: the median over seeds of the max line is M1's.

@@ -170,7 +170,12 @@ pub fn fig5_panels(runs: &[Table2Run], threshold: f64, world: &str) -> Vec<Panel
         .map(|r| Series {
             label: format!("{} ({} aspects)", r.strategy, r.aspects),
             colour: colour(&r.strategy),
-            points: line(r, |row| row.m1),
+            // A trace row holds M1 before its cycle's update: the curve ends on the final M1.
+            points: {
+                let mut points = line(r, |row| row.m1);
+                points.push(((r.trace.len() + 1) as f64, r.m1));
+                points
+            },
         })
         .collect();
     let mut m2 = Vec::new();
@@ -319,7 +324,8 @@ mod tests {
         assert_eq!(panels.len(), 2);
         assert_eq!(panels[0].series.len(), 2);
         assert_eq!(panels[1].series.len(), 6);
-        assert_eq!(panels[0].series[0].points.len(), 12);
+        // The 12 trace rows and the final M1.
+        assert_eq!(panels[0].series[0].points.len(), 13);
 
         let text = table2(&args).expect("table2");
         assert_eq!(text, table, "the runs are deterministic");

@@ -9,10 +9,11 @@ use imsl_common::msg::{Fault, FrameHeader};
 use imsl_sim::drivers::{SimActuator, SimCamera};
 use std::collections::BTreeSet;
 
-/// The room without sensor or actuation noise: every driver call is a pure function of the
-/// pose, so a faulted run that retries can be compared with an unfaulted one exactly.
+/// The noisy room without sensor or actuation noise: every driver call is a pure function of
+/// the pose, so a faulted run that retries can be compared with an unfaulted one exactly.
 fn quiet_room(actions: u64, seed: u64) -> Run {
     let args = LoopArgs {
+        world: "room-noisy".into(),
         max_actions: actions,
         ..LoopArgs::default()
     };
@@ -33,7 +34,10 @@ fn quiet_room(actions: u64, seed: u64) -> Run {
         ("noise_std = 0.03", "noise_std = 0.0"),
         ("p_stuck = 0.05", "p_stuck = 0.0"),
     ] {
-        assert!(toml.contains(from), "the room world no longer has '{from}'");
+        assert!(
+            toml.contains(from),
+            "the room-noisy world no longer has '{from}'"
+        );
         toml = toml.replace(from, to);
     }
     spec.world_toml = toml;

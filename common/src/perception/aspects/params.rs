@@ -81,11 +81,14 @@ pub enum PendingBelief {
     /// Normalized over the known aspects (sums to 1): the view counts in full as the known
     /// aspects it resembles (a face plus a stray blob is that face, and so is the room's view
     /// of a ball entering, until that aspect is confirmed).
-    #[default]
     Known,
     /// The known aspects' posterior against the novelty hypothesis, `L_i / (sum_j L_j +
     /// L_novel)` (sums to `1 - P(novel | z)`, about 0.1 for a view with one feature more or less
     /// than a known aspect): a view the bank cannot explain is little evidence for any aspect.
+    /// The default: with `known` and `confirm_views 3`, IM on the turntable counted each pending
+    /// face as a certain self-transition of the one known aspect and stopped after 8 actions
+    /// with M1 0 (docs/experiments.md).
+    #[default]
     Discounted,
 }
 
@@ -139,7 +142,7 @@ impl Default for AspectParams {
             max_features: 32,
             max_aspects: MAX_ASPECTS,
             confirm_views: 3,
-            pending_belief: PendingBelief::Known,
+            pending_belief: PendingBelief::Discounted,
         }
     }
 }

@@ -986,7 +986,10 @@ proptest! {
 /// `confirm_views` times becomes an aspect at that sighting; checkpoints keep the candidates.
 #[test]
 fn novel_constellations_become_aspects_once_confirmed() {
-    let params = AspectParams::default();
+    let params = AspectParams {
+        pending_belief: PendingBelief::Known,
+        ..AspectParams::default()
+    };
     assert_eq!(params.confirm_views, 3);
     let mut b = AspectBank::new(params.validate().expect("valid"));
     let mut r = rng(41);
@@ -1024,4 +1027,43 @@ fn novel_constellations_become_aspects_once_confirmed() {
         None
     );
     assert!(b.infer(&view(&balls, &[0, 1, 2], &mut r, NOISY)).probs[0] > 0.99);
+}
+
+/// Under `pending_belief = discounted` (the default) a pending sighting is little evidence for
+/// the known aspect it resembles: its belief is that aspect's posterior against the novelty
+/// hypothesis, summing to `1 - novelty` (below `beta`), and a confirmed or known view is
+/// certain again.
+#[test]
+fn pending_sightings_are_discounted_by_their_novelty() {
+    let params = AspectParams::default();
+    assert_eq!(params.pending_belief, PendingBelief::Discounted);
+    let beta = params.beta;
+    let mut b = AspectBank::new(params.validate().expect("valid"));
+    let mut r = rng(41);
+    let balls = scene(&mut r, 7, 7, 0.0);
+    assert_eq!(
+        b.infer(&view(&balls, &[0, 1, 2], &mut r, NOISY)).created,
+        Some(0)
+    );
+    for views in 1..=3u32 {
+        let inf = b.infer(&view(&balls, &[3, 4, 5], &mut r, NOISY));
+        if views < 3 {
+            assert_eq!(inf.created, None);
+            assert_eq!(inf.probs, inf.posteriors);
+            let total: f64 = inf.probs.iter().sum();
+            assert!((total + inf.novelty - 1.0).abs() < 1e-9, "{inf:?}");
+            assert!(total < beta, "{inf:?}");
+        } else {
+            assert_eq!(inf.created, Some(1));
+            assert!((inf.probs.iter().sum::<f64>() - 1.0).abs() < 1e-9);
+        }
+    }
+    let known = b.infer(&view(&balls, &[0, 1, 2], &mut r, NOISY));
+    assert!((known.probs.iter().sum::<f64>() - 1.0).abs() < 1e-9 && known.probs[0] > 0.99);
+    assert_eq!(
+        "discounted".parse::<PendingBelief>(),
+        Ok(PendingBelief::Discounted)
+    );
+    assert_eq!(PendingBelief::Known.to_string(), "known");
+    assert!("maybe".parse::<PendingBelief>().is_err());
 }
