@@ -31,8 +31,8 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
-use crate::atg::{Atg, AtgData};
 pub use crate::atg::{InitialExit, Reading};
+use crate::atg::{Atg, AtgConfig, AtgData};
 use crate::metrics::M2Stats;
 use crate::snapshot::{self, SnapshotError};
 use crate::strategy::{self, Strategy, UnknownStrategy};
@@ -222,6 +222,17 @@ impl LearnerConfig {
     }
     pub fn max_actions(&self) -> Option<u64> {
         self.max_actions
+    }
+}
+
+impl From<&LearnerConfig> for AtgConfig {
+    fn from(c: &LearnerConfig) -> AtgConfig {
+        AtgConfig {
+            window: c.window,
+            initial_reward: c.initial_reward,
+            initial_exit: c.initial_exit,
+            reading: c.reading,
+        }
     }
 }
 

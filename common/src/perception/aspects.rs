@@ -115,6 +115,7 @@
 
 mod hough;
 mod model;
+mod observation;
 mod params;
 #[cfg(test)]
 mod tests;
@@ -124,8 +125,9 @@ use serde_json::Value;
 
 use crate::msg::Feature;
 pub use hough::Support;
-use hough::{Observation, Scored, Scratch};
+use hough::{Scored, Scratch};
 pub use model::{Aspect, ModelFeature, PairStats};
+use observation::Observation;
 pub use params::{AspectConfig, AspectError, AspectParams, PendingBelief};
 
 /// The result of scoring one observation against the bank, without changing it.

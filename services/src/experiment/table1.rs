@@ -599,14 +599,14 @@ mod tests {
 
     fn small_args(out: &std::path::Path, same_actions: bool, cap: u64) -> Table1Args {
         Table1Args {
-            common: crate::cli::LoopArgs {
+            common: crate::run::config::LoopArgs {
                 // The former room: IM tries every pair within 100 actions there (in the paper's
                 // room two aspects are the outcome of one bin each, and it takes 186).
                 world: "room-noisy".into(),
                 max_actions: cap,
                 // With a short window M1 falls below 1 soon after every pair was tried.
                 window: 2.0,
-                ..crate::cli::LoopArgs::default()
+                ..crate::run::config::LoopArgs::default()
             },
             seeds: 1,
             thresholds: vec![1.0],
