@@ -229,7 +229,7 @@ pub struct DevsimArgs {
 /// learning loop); its defaults are `LoopArgs::default()`'s.
 #[derive(Clone, Debug, Args)]
 struct LoopArgsCli {
-    /// World: `room`, `turntable`, or a world file (TOML).
+    /// World: `room` (the paper's), `room-noisy`, `turntable`, or a world file (TOML).
     #[arg(long, default_value_t = LoopArgs::default().world)]
     world: String,
     /// Habituation threshold on the largest residual reward (M1).
@@ -247,10 +247,27 @@ struct LoopArgsCli {
     /// Which rows of Algorithm 1 receive reward samples: belief-weighted, visited or literal.
     #[arg(long, default_value_t = LoopArgs::default().reading)]
     reading: String,
+    /// How the initial reward leaves a row: window (one sample with the whole window's weight),
+    /// sample (one sample of weight 1) or replace (the first real sample replaces it).
+    #[arg(long, default_value_t = LoopArgs::default().initial_exit)]
+    initial_exit: String,
+    /// The least weight Algorithm 2 gives an action (0: as printed, an action of zero reward is
+    /// never chosen again).
+    #[arg(long, default_value_t = LoopArgs::default().weight_floor)]
+    weight_floor: f64,
+    /// Belief entries below this are read as 0 by the learner (perception's noise floor; 0
+    /// takes beliefs as they come).
+    #[arg(long, default_value_t = LoopArgs::default().belief_cut)]
+    belief_cut: f64,
     /// Sightings of a novel constellation before it becomes an aspect (1 creates aspects at
-    /// once; more keeps actuation noise from creating spurious ones).
-    #[arg(long, default_value_t = LoopArgs::default().confirm_views)]
-    confirm_views: u32,
+    /// once, the paper's rule; more keeps one-off noisy views from becoming aspects). Default:
+    /// the world's `[perception] confirm_views` (room 1), else 3.
+    #[arg(long)]
+    confirm_views: Option<u32>,
+    /// How a pending sighting's belief is published: discounted (the known aspects' posterior
+    /// against the novelty hypothesis, summing below 1) or known (normalized over them).
+    #[arg(long, default_value_t = LoopArgs::default().pending_belief)]
+    pending_belief: String,
 }
 
 impl From<LoopArgsCli> for LoopArgs {
@@ -262,7 +279,11 @@ impl From<LoopArgsCli> for LoopArgs {
             window: c.window,
             initial_reward: c.initial_reward,
             reading: c.reading,
+            initial_exit: c.initial_exit,
+            weight_floor: c.weight_floor,
+            belief_cut: c.belief_cut,
             confirm_views: c.confirm_views,
+            pending_belief: c.pending_belief,
         }
     }
 }
@@ -276,7 +297,11 @@ impl From<LoopArgs> for LoopArgsCli {
             window: a.window,
             initial_reward: a.initial_reward,
             reading: a.reading,
+            initial_exit: a.initial_exit,
+            weight_floor: a.weight_floor,
+            belief_cut: a.belief_cut,
             confirm_views: a.confirm_views,
+            pending_belief: a.pending_belief,
         }
     }
 }
@@ -431,7 +456,7 @@ pub struct AlphaArgs {
 
 #[derive(Clone, Debug, Args)]
 pub struct RenderArgs {
-    /// World: `room`, `turntable`, or a world file (TOML).
+    /// World: `room` (the paper's), `room-noisy`, `turntable`, or a world file (TOML).
     #[arg(long, default_value = "room")]
     pub world: String,
     /// Action index of the pose (default: the world's initial pose).
@@ -649,9 +674,9 @@ mod loop_args_tests {
         assert_eq!(d.world, "room");
         assert_eq!(d.threshold, 0.001);
         assert_eq!(d.max_actions, 100_000);
-        assert_eq!(d.window, 10.0);
+        assert_eq!(d.window, 20.0);
         assert_eq!(d.initial_reward, 1.0);
         assert_eq!(d.reading, "belief-weighted");
-        assert_eq!(d.confirm_views, 3);
+        assert_eq!(d.confirm_views, None);
     }
 }

@@ -63,13 +63,32 @@ pub fn rows_for_thresholds(
         .collect()
 }
 
+/// The paper's Table I (simulated room): median actions to each threshold, per strategy.
+pub const PAPER_TABLE1: [(f64, &str, u64); 6] = [
+    (0.007, "im", 476),
+    (0.007, "random", 6924),
+    (0.003, "im", 1037),
+    (0.003, "random", 17261),
+    (0.001, "im", 1509),
+    (0.001, "random", 32800),
+];
+
+/// The paper's median actions for `threshold` and `strategy`, if its Table I has them.
+pub fn paper_actions(threshold: f64, strategy: &str) -> Option<u64> {
+    PAPER_TABLE1
+        .iter()
+        .find(|&&(t, s, _)| t == threshold && s == strategy)
+        .map(|&(_, _, n)| n)
+}
+
 /// The printed table: per threshold and strategy, the median and range of actions, aspects,
-/// and the ratio of each strategy's median actions to the first strategy's.
+/// the ratio of each strategy's median actions to the first strategy's, and the paper's
+/// median beside ours (with ours / the paper's) where its Table I has that cell.
 pub fn format_table(rows: &[Table1Row], thresholds: &[f64], strategies: &[String]) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "{:>9}  {:<8} {:>6} {:>9} {:>17} {:>8} {:>11} {:>8} {:>8}",
+        "{:>9}  {:<8} {:>6} {:>9} {:>17} {:>8} {:>11} {:>8} {:>8} {:>7} {:>8}",
         "threshold",
         "strategy",
         "runs",
@@ -78,7 +97,9 @@ pub fn format_table(rows: &[Table1Row], thresholds: &[f64], strategies: &[String
         "aspects",
         "habituated",
         "tv_mean",
-        "ratio"
+        "ratio",
+        "paper",
+        "/paper"
     );
     for &t in thresholds {
         let mut base = f64::NAN;
@@ -101,9 +122,13 @@ pub fn format_table(rows: &[Table1Row], thresholds: &[f64], strategies: &[String
                 base = med;
             }
             let hab = cell.iter().filter(|r| r.habituated).count();
+            let (paper, vs_paper) = match paper_actions(t, s) {
+                Some(n) => (n.to_string(), format!("{:.2}", med / n as f64)),
+                None => ("-".to_string(), "-".to_string()),
+            };
             let _ = writeln!(
                 out,
-                "{:>9} {:<8} {:>6} {:>9.0} {:>17} {:>8.1} {:>11} {:>8.4} {:>8.3}",
+                "{:>9} {:<8} {:>6} {:>9.0} {:>17} {:>8.1} {:>11} {:>8.4} {:>8.3} {:>7} {:>8}",
                 t,
                 s,
                 cell.len(),
@@ -112,7 +137,9 @@ pub fn format_table(rows: &[Table1Row], thresholds: &[f64], strategies: &[String
                 median(&mut aspects),
                 format!("{hab}/{}", cell.len()),
                 median(&mut tv),
-                med / base
+                med / base,
+                paper,
+                vs_paper
             );
         }
     }
@@ -131,6 +158,9 @@ pub struct Table1Run {
     pub seed: u64,
     pub trace: Vec<TraceRow>,
     pub rows: Vec<Table1Row>,
+    /// M1 after the run's last update. A trace row holds M1 before its cycle's update, so the
+    /// value that stopped a habituated run is in no row; Fig. 3a ends each run on it.
+    pub final_m1: f64,
 }
 
 /// Runs `jobs` (strategy, seed, action cap) in parallel, each at `threshold`.
@@ -163,6 +193,7 @@ fn run_jobs(
             run.spec.seed,
         );
         Ok(Table1Run {
+            final_m1: result.learner.atg().m1(),
             strategy: run.spec.strategy.clone(),
             seed: run.spec.seed,
             trace,
@@ -274,7 +305,25 @@ fn traces_of<'a>(runs: &'a [Table1Run], strategy: &str) -> Vec<&'a [TraceRow]> {
 pub fn fig3_m1_panel(runs: &[Table1Run], strategies: &[String], threshold: f64) -> Panel {
     let mut series = Vec::new();
     for (i, s) in strategies.iter().enumerate() {
-        let traces = traces_of(runs, s);
+        // Each run's trace with a last row holding its final M1.
+        let ended: Vec<Vec<TraceRow>> = runs
+            .iter()
+            .filter(|r| &r.strategy == s)
+            .map(|r| {
+                let mut t = r.trace.clone();
+                if let Some(last) = t.last().cloned()
+                    && last.m1 != r.final_m1
+                {
+                    t.push(TraceRow {
+                        k: last.k + 1,
+                        m1: r.final_m1,
+                        ..last
+                    });
+                }
+                t
+            })
+            .collect();
+        let traces: Vec<&[TraceRow]> = ended.iter().map(Vec::as_slice).collect();
         let b = band(&traces, |r| r.m1);
         let colour = PALETTE[i % PALETTE.len()];
         let n = traces.len();
@@ -517,11 +566,43 @@ mod tests {
             lines[2].contains("1500") && lines[2].contains("7.500"),
             "{text}"
         );
+        // 0.01 is not one of the paper's thresholds: no paper figure.
+        assert!(lines[1].trim_end().ends_with("-        -"), "{text}");
+    }
+
+    #[test]
+    fn the_table_prints_the_papers_figures_beside_ours() {
+        let rows: Vec<Table1Row> = [("im", 952), ("random", 6924)]
+            .into_iter()
+            .map(|(strategy, actions)| Table1Row {
+                threshold: 0.007,
+                strategy: strategy.into(),
+                seed: 0,
+                actions,
+                aspects: 6,
+                habituated: true,
+                tv_mean: 0.01,
+                tv_max: 0.02,
+            })
+            .collect();
+        let text = format_table(&rows, &[0.007], &["im".into(), "random".into()]);
+        let lines: Vec<&str> = text.lines().collect();
+        assert!(
+            lines[0].contains("paper") && lines[0].contains("/paper"),
+            "{text}"
+        );
+        assert!(lines[1].trim_end().ends_with("476     2.00"), "{text}");
+        assert!(lines[2].trim_end().ends_with("6924     1.00"), "{text}");
+        assert_eq!(paper_actions(0.001, "random"), Some(32800));
+        assert_eq!(paper_actions(0.001, "greedy"), None);
     }
 
     fn small_args(out: &std::path::Path, same_actions: bool, cap: u64) -> Table1Config {
         Table1Config {
             common: crate::run::config::LoopArgs {
+                // The former room: IM tries every pair within 100 actions there (in the paper's
+                // room two aspects are the outcome of one bin each, and it takes 186).
+                world: "room-noisy".into(),
                 max_actions: cap,
                 // With a short window M1 falls below 1 soon after every pair was tried.
                 window: 2.0,
@@ -621,6 +702,7 @@ mod tests {
             seed,
             rows: rows_for_thresholds(&trace, m1.len() as u64, 3, false, &[0.1], strategy, seed),
             trace,
+            final_m1: *m1.last().expect("a value"),
         }
     }
 
@@ -646,6 +728,14 @@ mod tests {
         assert_eq!(m1.series[2].points[3], (4.0, 0.3));
         assert_eq!(m1.series[3].points, vec![(1.0, 1.0), (2.0, 0.9)]);
         assert_eq!(m1.hline.as_ref().map(|h| h.0), Some(0.1));
+        // A run's curve ends on the M1 that stopped it, which no trace row holds.
+        let mut stopped = run("im", 0, &[1.0, 0.5]);
+        stopped.final_m1 = 0.001;
+        let ended = fig3_m1_panel(&[stopped], &["im".to_string()], 0.1);
+        assert_eq!(
+            ended.series[0].points,
+            vec![(1.0, 1.0), (2.0, 0.5), (3.0, 0.001)]
+        );
         let m2 = fig3_m2_panel(&runs, &strategies);
         assert_eq!(m2.series.len(), 6);
         // The test rows have m2_max = m1: the median over seeds of the max line is M1's.

@@ -29,7 +29,7 @@ pub const RUN_FILE: &str = "run.json";
 /// `cli` gives them their command-line form).
 #[derive(Clone, Debug, PartialEq)]
 pub struct LoopArgs {
-    /// World: `room`, `turntable`, or a world file (TOML).
+    /// World: `room` (the paper's), `room-noisy`, `turntable`, or a world file (TOML).
     pub world: String,
     /// Habituation threshold on the largest residual reward (M1).
     pub threshold: f64,
@@ -41,22 +41,36 @@ pub struct LoopArgs {
     pub initial_reward: f64,
     /// Which rows of Algorithm 1 receive reward samples: belief-weighted, visited or literal.
     pub reading: String,
-    /// Sightings of a novel constellation before it becomes an aspect.
-    pub confirm_views: u32,
+    /// How the initial reward leaves a row: window, sample or replace.
+    pub initial_exit: String,
+    /// The least weight Algorithm 2 gives an action.
+    pub weight_floor: f64,
+    /// Belief entries below this are read as 0 by the learner.
+    pub belief_cut: f64,
+    /// Sightings of a novel constellation before it becomes an aspect; `None`: the world's
+    /// `[perception] confirm_views`, else the aspect bank's default.
+    pub confirm_views: Option<u32>,
+    /// How a pending sighting's belief is published: discounted or known.
+    pub pending_belief: String,
 }
 
 impl Default for LoopArgs {
     /// The defaults of the command line and of launch files (tests and experiments override
     /// the fields they vary).
     fn default() -> Self {
+        let learner = LearnerParams::default();
         LoopArgs {
             world: "room".into(),
             threshold: 0.001,
             max_actions: 100_000,
-            window: 10.0,
-            initial_reward: 1.0,
+            window: learner.window,
+            initial_reward: learner.initial_reward,
             reading: "belief-weighted".into(),
-            confirm_views: AspectParams::default().confirm_views,
+            initial_exit: learner.initial_exit.to_string(),
+            weight_floor: learner.weight_floor,
+            belief_cut: learner.belief_cut,
+            confirm_views: None,
+            pending_belief: AspectParams::default().pending_belief.to_string(),
         }
     }
 }
@@ -100,16 +114,15 @@ pub struct Run {
 
 /// Reads a world argument: a built-in name or a file; returns its TOML text.
 pub fn world_text(arg: &str) -> Result<String> {
-    match arg {
-        "room" => return Ok(imsl_sim::world::ROOM_TOML.to_string()),
-        "turntable" => return Ok(imsl_sim::world::TURNTABLE_TOML.to_string()),
-        _ => {}
+    if let Some(text) = imsl_sim::world::built_in(arg) {
+        return Ok(text.to_string());
     }
     let path = Path::new(arg);
     std::fs::read_to_string(path).with_context(|| {
         format!(
-            "reading world file {} (or use a built-in world: room, turntable)",
-            path.display()
+            "reading world file {} (or use a built-in world: {})",
+            path.display(),
+            imsl_sim::world::BUILT_IN_NAMES
         )
     })
 }
@@ -140,24 +153,44 @@ impl RunSpec {
             .reading
             .parse()
             .map_err(|e| anyhow::anyhow!("--reading: {e}"))?;
+        let initial_exit = args
+            .initial_exit
+            .parse()
+            .map_err(|e| anyhow::anyhow!("--initial-exit: {e}"))?;
         let learner = LearnerParams {
             window: args.window,
             initial_reward: args.initial_reward,
+            initial_exit,
             reading,
+            weight_floor: args.weight_floor,
+            belief_cut: args.belief_cut,
             threshold: args.threshold,
             max_actions: Some(args.max_actions),
         };
+        let world_toml = world_text(&args.world)?;
+        // The world's own confirm_views, when no option gives one (a world that does not load
+        // is reported by `validate`).
+        let world_confirm_views = World::from_toml_named(&world_toml, &args.world)
+            .ok()
+            .and_then(|w| w.confirm_views());
         Ok(RunSpec {
             run,
             world: args.world.clone(),
-            world_toml: world_text(&args.world)?,
+            world_toml,
             strategy: strategy.to_string(),
             seed,
             mode,
             learner,
             features: FeatureParams::default(),
             aspects: AspectParams {
-                confirm_views: args.confirm_views,
+                confirm_views: args
+                    .confirm_views
+                    .or(world_confirm_views)
+                    .unwrap_or(AspectParams::default().confirm_views),
+                pending_belief: args
+                    .pending_belief
+                    .parse()
+                    .map_err(|e| anyhow::anyhow!("--pending-belief: {e}"))?,
                 ..AspectParams::default()
             },
             camera: camera.to_string(),
@@ -170,7 +203,7 @@ impl RunSpec {
     pub fn validate(self) -> Result<Run> {
         let world = World::from_toml_named(&self.world_toml, &self.world)?;
         let learner = self.learner.validate().context("learner parameters")?;
-        strategy::by_name(&self.strategy).context("--strategy")?;
+        strategy::by_name(&self.strategy, &learner.strategy_options()).context("--strategy")?;
         let mut features = self.features.clone();
         features.border_px = world.border_px();
         let features = features.validate().context("feature parameters")?;

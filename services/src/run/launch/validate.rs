@@ -138,9 +138,10 @@ impl Validator<'_> {
             }
             None => None,
         };
-        let (world, world_toml) = self.world(run.world.as_deref().unwrap_or("room"))?;
+        let (world, world_toml, world_confirm_views) =
+            self.world(run.world.as_deref().unwrap_or("room"))?;
         let strategy = run.strategy.unwrap_or_else(|| DEFAULT_STRATEGY.to_string());
-        imsl_common::strategy::by_name(&strategy)
+        imsl_common::strategy::by_name(&strategy, &Default::default())
             .map_err(|_| self.invalid("run.strategy", &strategy, "im, random or greedy"))?;
         let reading_text = run.reading.unwrap_or(defaults.reading);
         let reading: Reading = reading_text.parse().map_err(|_| {
@@ -150,6 +151,18 @@ impl Validator<'_> {
                 "belief-weighted, visited or literal",
             )
         })?;
+        let exit_text = run.initial_exit.unwrap_or(defaults.initial_exit);
+        let initial_exit = exit_text.parse().map_err(|_| {
+            self.invalid("run.initial_exit", &exit_text, "window, sample or replace")
+        })?;
+        let weight_floor = run.weight_floor.unwrap_or(defaults.weight_floor);
+        if !(weight_floor.is_finite() && weight_floor >= 0.0) {
+            return Err(self.invalid("run.weight_floor", weight_floor, "a finite number >= 0"));
+        }
+        let belief_cut = run.belief_cut.unwrap_or(defaults.belief_cut);
+        if !(belief_cut.is_finite() && (0.0..0.5).contains(&belief_cut)) {
+            return Err(self.invalid("run.belief_cut", belief_cut, "a number in [0, 0.5)"));
+        }
         let max_actions = run.max_actions.unwrap_or(defaults.max_actions);
         if max_actions == 0 {
             return Err(self.invalid("run.max_actions", 0, "at least 1"));
@@ -160,17 +173,29 @@ impl Validator<'_> {
                 "run.initial_reward",
                 run.initial_reward.unwrap_or(defaults.initial_reward),
             )?,
+            initial_exit,
             reading,
+            weight_floor,
+            belief_cut,
             threshold: self
                 .positive("run.threshold", run.threshold.unwrap_or(defaults.threshold))?,
             max_actions: Some(max_actions),
         };
-        let confirm_views = run.confirm_views.unwrap_or(defaults.confirm_views);
+        let confirm_views = run
+            .confirm_views
+            .or(defaults.confirm_views)
+            .or(world_confirm_views)
+            .unwrap_or(AspectParams::default().confirm_views);
         if !(1..=1000).contains(&confirm_views) {
             return Err(self.invalid("run.confirm_views", confirm_views, "1 to 1000"));
         }
+        let pending_text = run.pending_belief.unwrap_or(defaults.pending_belief);
+        let pending_belief = pending_text.parse().map_err(|_| {
+            self.invalid("run.pending_belief", &pending_text, "known or discounted")
+        })?;
         let aspects = AspectParams {
             confirm_views,
+            pending_belief,
             ..AspectParams::default()
         };
         let out = self.resolve(&run.out.unwrap_or_else(|| PathBuf::from(DEFAULT_OUT)));
@@ -259,18 +284,20 @@ impl Validator<'_> {
         })
     }
 
-    fn world(&self, arg: &str) -> R<(String, String)> {
-        let (named, text) = match arg {
-            "room" => (arg.to_string(), imsl_sim::world::ROOM_TOML.to_string()),
-            "turntable" => (arg.to_string(), imsl_sim::world::TURNTABLE_TOML.to_string()),
-            file => {
+    /// The world's name, its TOML text and its `[perception] confirm_views`.
+    fn world(&self, arg: &str) -> R<(String, String, Option<u32>)> {
+        let (named, text) = match imsl_sim::world::built_in(arg) {
+            Some(text) => (arg.to_string(), text.to_string()),
+            None => {
+                let file = arg;
                 let path = self.resolve(Path::new(file));
                 let text = std::fs::read_to_string(&path).map_err(|e| {
                     self.invalid(
                         "run.world",
                         file,
                         &format!(
-                            "room, turntable or a readable world file ({}: {e})",
+                            "{} or a readable world file ({}: {e})",
+                            imsl_sim::world::BUILT_IN_NAMES,
                             path.display()
                         ),
                     )
@@ -278,9 +305,9 @@ impl Validator<'_> {
                 (path.display().to_string(), text)
             }
         };
-        World::from_toml_named(&text, &named)
+        let world = World::from_toml_named(&text, &named)
             .map_err(|e| self.invalid("run.world", arg, &format!("a valid world ({e})")))?;
-        Ok((named, text))
+        Ok((named, text, world.confirm_views()))
     }
 
     fn driver(&self, key: &str, service: Service, driver: &str) -> R<String> {
