@@ -11,6 +11,11 @@ const SHM_DIR: &str = "/dev/shm";
 /// How long to wait for another process that is cleaning the same dead node.
 const CLEANUP_WAIT: Duration = Duration::from_millis(500);
 
+/// How long a run with no live node must have been left alone (no file of it changed) before
+/// [`sweep_dead_runs`] removes it: a process that is creating the run's first node is not
+/// mistaken for the remains of a dead one.
+pub const SWEEP_GRACE: Duration = Duration::from_secs(2);
+
 /// What [`cleanup_run`] did.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct CleanupReport {
@@ -155,4 +160,57 @@ pub fn cleanup_run(run: &str) -> Result<CleanupReport, TransportError> {
         }
     }
     Ok(report)
+}
+
+/// Whether every node of run `run` is dead (a run with no node at all counts as dead): a node
+/// iceoryx2 cannot read yet, or one being created, counts as alive.
+pub fn run_has_no_live_node(run: &str) -> Result<bool, TransportError> {
+    let config = run_config(run)?;
+    let mut alive = false;
+    Node::<ipc::Service>::list(&config, |state| {
+        if matches!(state, NodeState::Dead(_)) {
+            CallbackProgression::Continue
+        } else {
+            alive = true;
+            CallbackProgression::Stop
+        }
+    })
+    .map_err(|e| TransportError::ice("node listing", format!("run {run}"), e))?;
+    Ok(!alive)
+}
+
+/// Whether run `run` is dead: none of its nodes lives and none of its files changed for
+/// `grace`.
+pub fn run_is_dead(run: &str, grace: Duration) -> Result<bool, TransportError> {
+    if !run_has_no_live_node(run)? {
+        return Ok(false);
+    }
+    let now = std::time::SystemTime::now();
+    for path in leftover_files(run)? {
+        // A file that vanished meanwhile belongs to a process that is cleaning up right now.
+        let Ok(modified) = std::fs::symlink_metadata(&path).and_then(|m| m.modified()) else {
+            return Ok(false);
+        };
+        if now.duration_since(modified).unwrap_or_default() < grace {
+            return Ok(false);
+        }
+    }
+    Ok(true)
+}
+
+/// Removes what every dead run on this machine left ([`run_is_dead`] with [`SWEEP_GRACE`]),
+/// except the runs `keep` says are alive by other means; returns each swept run with what its
+/// cleanup did. Runs with a live node are not touched.
+pub fn sweep_dead_runs(
+    keep: &dyn Fn(&str) -> bool,
+) -> Vec<(String, Result<CleanupReport, TransportError>)> {
+    let mut swept = Vec::new();
+    for run in super::find_runs() {
+        if keep(&run) || !matches!(run_is_dead(&run, SWEEP_GRACE), Ok(true)) {
+            continue;
+        }
+        let report = cleanup_run(&run);
+        swept.push((run, report));
+    }
+    swept
 }

@@ -54,7 +54,10 @@ mod wire;
 #[cfg(test)]
 mod tests;
 
-pub use cleanup::{CleanupReport, cleanup_run, leftover_files};
+pub use cleanup::{
+    CleanupReport, SWEEP_GRACE, cleanup_run, leftover_files, run_has_no_live_node, run_is_dead,
+    sweep_dead_runs,
+};
 pub use deadline::{DeadlineEvent, watch_deadlines};
 pub use error::TransportError;
 pub use frame::{FrameLoan, FramePublisher, FrameSample, FrameSubscriber};

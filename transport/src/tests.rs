@@ -885,6 +885,25 @@ fn cleanup_removes_everything_a_killed_process_left() {
 }
 
 #[test]
+fn a_run_is_dead_once_no_node_lives_and_its_files_rest() {
+    let _watchdog = Watchdog::new("a_run_is_dead_once_no_node_lives_and_its_files_rest");
+    let run = unique_run("dead");
+    let _guard = RunGuard(run.clone());
+    let mut child = ChildProcess::spawn("publish-then-wait", &run, Some((0, 2)));
+    child.expect_line("sent");
+    // A live node keeps the run alive however old its files are.
+    assert!(!run_has_no_live_node(&run).unwrap());
+    assert!(!run_is_dead(&run, Duration::ZERO).unwrap());
+    child.signal(libc::SIGKILL);
+    child.wait();
+    assert!(run_has_no_live_node(&run).unwrap());
+    // Files younger than the grace: perhaps a process creating the run's first node.
+    assert!(!run_is_dead(&run, Duration::from_secs(3600)).unwrap());
+    assert!(run_is_dead(&run, Duration::ZERO).unwrap());
+    assert_cleaned(&run);
+}
+
+#[test]
 fn signals_interrupt_a_blocked_receive() {
     let _watchdog = Watchdog::new("signals_interrupt_a_blocked_receive");
     let run = unique_run("sigrecv");

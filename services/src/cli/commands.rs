@@ -63,9 +63,11 @@ pub fn dispatch(command: Command) -> Result<ExitCode> {
             args.count,
             args.timeout,
         ),
-        Command::Status(args) => {
-            crate::introspect::status(&args.run, args.dir.as_deref(), args.json)
-        }
+        Command::Status(args) => match &args.run {
+            Some(run) => crate::introspect::status(run, args.dir.as_deref(), args.json),
+            None => crate::introspect::status_all(args.json),
+        },
+        Command::Clean => crate::supervise::clean::clean(),
         Command::Import(Import::Tum(args)) => tools::import_tum(&args),
         Command::Devsim(args) => tools::devsim(&args),
     }

@@ -50,8 +50,11 @@ pub enum Command {
     Echo(EchoArgs),
     /// Measure a topic's message rate over a sliding window (a read-only observer).
     Hz(HzArgs),
-    /// Show a supervised run: processes, cycle, aspects, M1, restarts and topic health.
+    /// Show a supervised run: processes, cycle, aspects, M1, restarts and topic health (without
+    /// --run, every live run on this machine).
     Status(StatusArgs),
+    /// Remove what dead runs left in shared memory (every command also does this first).
+    Clean,
     /// Convert a dataset into a replayable recording (MCAP).
     #[command(subcommand)]
     Import(Import),
@@ -141,9 +144,9 @@ pub struct HzArgs {
 
 #[derive(Clone, Debug, Args)]
 pub struct StatusArgs {
-    /// The run.
+    /// The run (default: list every live run).
     #[arg(long)]
-    pub run: String,
+    pub run: Option<String>,
     /// The run folder (default: the one its supervisor registered).
     #[arg(long)]
     pub dir: Option<PathBuf>,

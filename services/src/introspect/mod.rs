@@ -642,6 +642,59 @@ pub fn status(run: &str, dir: Option<&std::path::Path>, json: bool) -> Result<Ex
     Ok(ExitCode::SUCCESS)
 }
 
+/// `imsl status` without `--run`: every live run on this machine, supervised runs with their
+/// status and process sets without a supervisor with their live processes.
+pub fn status_all(json: bool) -> Result<ExitCode> {
+    imsl_transport::quiet_iceoryx2_logs();
+    let mut statuses = Vec::new();
+    let mut text = String::new();
+    let registered = status::registered_runs();
+    for r in registered.iter().filter(|r| r.alive()) {
+        let Ok(s) = status::read_status(&r.dir) else {
+            text.push_str(&format!(
+                "run {}: starting (folder {})\n",
+                r.run,
+                r.dir.display()
+            ));
+            continue;
+        };
+        let age = Duration::from_millis(status::unix_ms().saturating_sub(s.updated_unix_ms));
+        text.push_str(&status_text(&s, age, true));
+        statuses.push(s);
+    }
+    let mut unsupervised = Vec::new();
+    for run in find_runs() {
+        if registered.iter().any(|r| r.run == run && r.alive()) {
+            continue;
+        }
+        let nodes = live_nodes(&run)?;
+        if nodes.is_empty() {
+            continue;
+        }
+        let list: Vec<String> = nodes
+            .iter()
+            .map(|n| format!("{} ({})", n.name, n.pid))
+            .collect();
+        text.push_str(&format!(
+            "run {run}: no supervisor; live processes: {}\n",
+            list.join(", ")
+        ));
+        unsupervised.push(serde_json::json!({ "run": run, "processes": list }));
+    }
+    if json {
+        let all = serde_json::json!({ "supervised": statuses, "unsupervised": unsupervised });
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&all).context("encoding the status")?
+        );
+    } else if text.is_empty() {
+        println!("no live imsl runs on this machine");
+    } else {
+        print!("{text}");
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -105,12 +105,13 @@ pub fn registry_dir() -> PathBuf {
     std::env::temp_dir().join("imsl-runs")
 }
 
-/// Records that run `run` keeps its run folder at `dir` (absolute).
+/// Records that run `run` keeps its run folder at `dir` (absolute) and is supervised by this
+/// process (the entry's first line is the folder, its second the supervisor's pid).
 pub fn register(run: &str, dir: &Path) -> Result<()> {
     let reg = registry_dir();
     std::fs::create_dir_all(&reg).with_context(|| format!("creating {}", reg.display()))?;
     let dir = std::path::absolute(dir).with_context(|| format!("resolving {}", dir.display()))?;
-    let text = dir.display().to_string();
+    let text = format!("{}\n{}\n", dir.display(), std::process::id());
     write_replace(&reg.join(run), text.as_bytes(), Durability::Process)
         .with_context(|| format!("registering run {run}"))
 }
@@ -120,10 +121,66 @@ pub fn unregister(run: &str) {
     let _ = std::fs::remove_file(registry_dir().join(run));
 }
 
+/// A run's entry in the registry.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Registered {
+    pub run: String,
+    pub dir: PathBuf,
+    /// The supervisor's pid (absent in entries of older versions).
+    pub supervisor: Option<u32>,
+}
+
+impl Registered {
+    /// Whether its supervisor lives, by the entry's pid or else by the status file's (an
+    /// entry with neither is taken as alive: its supervisor may not have written one yet).
+    pub fn alive(&self) -> bool {
+        match self
+            .supervisor
+            .or_else(|| read_status(&self.dir).ok().map(|s| s.supervisor_pid))
+        {
+            Some(pid) => pid_alive(pid),
+            None => true,
+        }
+    }
+}
+
+/// The registry entry of run `run`, if any.
+pub fn registered(run: &str) -> Option<Registered> {
+    let text = std::fs::read_to_string(registry_dir().join(run)).ok()?;
+    let mut lines = text.lines();
+    let dir = PathBuf::from(lines.next()?.trim());
+    let supervisor = lines.next().and_then(|l| l.trim().parse().ok());
+    Some(Registered {
+        run: run.to_string(),
+        dir,
+        supervisor,
+    })
+}
+
 /// The run folder registered for run `run`, if any.
 pub fn registered_dir(run: &str) -> Option<PathBuf> {
-    let text = std::fs::read_to_string(registry_dir().join(run)).ok()?;
-    Some(PathBuf::from(text.trim()))
+    registered(run).map(|r| r.dir)
+}
+
+/// Every entry of the registry, sorted by run name.
+pub fn registered_runs() -> Vec<Registered> {
+    let Ok(entries) = std::fs::read_dir(registry_dir()) else {
+        return Vec::new();
+    };
+    let mut runs: Vec<Registered> = entries
+        .flatten()
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            // Skips the temporary files of an entry being replaced (`.NAME.tmpPID`).
+            if name.starts_with('.') {
+                return None;
+            }
+            imsl_transport::validate_run_name(&name).ok()?;
+            registered(&name)
+        })
+        .collect();
+    runs.sort_by(|a, b| a.run.cmp(&b.run));
+    runs
 }
 
 /// Whether process `pid` exists.
