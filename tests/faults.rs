@@ -104,3 +104,127 @@ fn a_killed_supervisors_run_is_removed_by_the_next_command_and_by_clean() {
     let again = imsl_ok(&["clean"]);
     assert!(!again.contains(&name), "{again}");
 }
+
+/// SIGTERM at the start of a run, before or around the learner's first cycle: the run stops
+/// cleanly and writes its outputs (0 actions is an answer), and leaves nothing behind.
+#[test]
+fn sigterm_at_the_start_writes_the_outputs() {
+    let tmp = TempDir::new("earlyterm");
+    for (trial, delay_ms) in [0u64, 30, 120].into_iter().enumerate() {
+        let name = run_name(&format!("early{trial}"));
+        let out = tmp.path().join(format!("t{trial}"));
+        let mut child = start_run(&name, &out, 100_000, 0);
+        let start = Instant::now();
+        while !out.join(".imsl").join("run.json").exists() {
+            assert!(start.elapsed() < WATCHDOG, "the run never started");
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        std::thread::sleep(Duration::from_millis(delay_ms));
+        signal(child.id(), "TERM");
+        let status = wait_with_watchdog(&mut child, WATCHDOG);
+        assert!(
+            status.success(),
+            "trial {trial}: imsl run ended with {status}"
+        );
+        let summary: serde_json::Value = serde_json::from_str(&read(&out.join("summary.json")))
+            .unwrap_or_else(|e| panic!("trial {trial}: summary.json: {e}"));
+        let actions = summary["actions"].as_u64().expect("actions");
+        let rows = read(&out.join("trace.csv")).lines().count() as u64 - 1;
+        assert_eq!(actions, rows, "trial {trial}: {summary}");
+        assert_eq!(summary["habituated"], false, "trial {trial}");
+        let left = leftover_files(&name).expect("list leftovers");
+        assert!(left.is_empty(), "trial {trial}: run {name} left {left:?}");
+    }
+}
+
+/// Runs `imsl` with `args` to its end and returns its exit code and stderr.
+fn imsl_fails(args: &[&str]) -> (Option<i32>, String) {
+    let out = run_to_end(imsl().args(args), WATCHDOG);
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// An unreadable replay recording (from the command line or a launch file) and a serial
+/// device that does not exist are configuration errors: found before any service starts,
+/// one line naming the file, exit status 78; nothing is restarted.
+#[test]
+fn unreadable_replays_and_missing_devices_end_the_run_at_once() {
+    let tmp = TempDir::new("badreplay");
+    let rec = tmp.path().join("rec.mcap");
+    let (code, err) = imsl_fails(&[
+        "run",
+        "--quiet",
+        "--mode",
+        "inproc",
+        "--max-actions",
+        "3",
+        "--record",
+        rec.to_str().unwrap(),
+        "--out",
+        tmp.path().join("rec").to_str().unwrap(),
+    ]);
+    assert_eq!(code, Some(0), "{err}");
+    let bytes = std::fs::read(&rec).expect("the recording");
+    let mut flipped = bytes.clone();
+    flipped[bytes.len() / 2] ^= 0x10;
+    let cases: [(&str, Option<Vec<u8>>); 5] = [
+        ("empty", Some(Vec::new())),
+        ("garbage", Some(b"not a recording at all\n".repeat(100))),
+        ("truncated", Some(bytes[..bytes.len() / 2].to_vec())),
+        ("flipped", Some(flipped)),
+        ("missing", None),
+    ];
+    for (what, content) in cases {
+        let file = tmp.path().join(format!("{what}.mcap"));
+        if let Some(content) = content {
+            std::fs::write(&file, content).expect("write the case");
+        }
+        let replay = format!("replay:{}", file.display());
+        let launch = tmp.path().join(format!("{what}.toml"));
+        std::fs::write(
+            &launch,
+            format!("[run]\nmax_actions = 10\n\n[services.camera]\ndriver = \"{replay}\"\n"),
+        )
+        .expect("write the launch file");
+        let out = tmp.path().join(format!("out-{what}"));
+        for args in [
+            vec!["run", "--quiet", "--max-actions", "10", "--camera", &replay],
+            vec![
+                "run",
+                "--quiet",
+                "--max-actions",
+                "10",
+                "--actuator",
+                &replay,
+            ],
+            vec!["launch", "--quiet", launch.to_str().unwrap()],
+        ] {
+            let mut args = args.clone();
+            args.extend(["--out", out.to_str().unwrap()]);
+            let (code, err) = imsl_fails(&args);
+            let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+            assert_eq!(code, Some(78), "{what} {args:?}: {err}");
+            assert_eq!(lines.len(), 1, "{what} {args:?}: {err}");
+            assert!(
+                lines[0].starts_with("imsl: error: ")
+                    && lines[0].contains(&file.display().to_string()),
+                "{what} {args:?}: {err}"
+            );
+            // No service was started: the run folder does not exist.
+            assert!(!out.join(".imsl").exists(), "{what} {args:?}");
+        }
+    }
+    let (code, err) = imsl_fails(&[
+        "run",
+        "--quiet",
+        "--actuator",
+        "ptu:/dev/ttyNOPE0",
+        "--out",
+        tmp.path().join("ptu").to_str().unwrap(),
+    ]);
+    assert_eq!(code, Some(78), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(err.contains("/dev/ttyNOPE0 does not exist"), "{err}");
+}

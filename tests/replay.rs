@@ -119,6 +119,27 @@ fn inproc_recording_replays_identically_and_divergence_is_reported() {
         err.contains(&format!("no command for cycle {}", cycles - 1)),
         "{err}"
     );
+    assert_finished_cycles_kept(&rec, &tmp.path().join("long"));
+}
+
+/// A replay of recording run `rec` asked for more actions than recorded, ended by the end of
+/// the recording in `long`: its outputs hold every finished cycle, the recorded ones and the
+/// last one, whose command the recording lacked.
+fn assert_finished_cycles_kept(rec: &Path, long: &Path) {
+    let recorded = read(&rec.join("trace.csv"));
+    let kept = read(&long.join("trace.csv"));
+    assert!(kept.starts_with(&recorded), "{kept}");
+    assert_eq!(kept.lines().count(), recorded.lines().count() + 1, "{kept}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&read(&long.join("summary.json"))).expect("summary.json");
+    assert_eq!(
+        summary["actions"].as_u64(),
+        Some(recorded.lines().count() as u64),
+        "{summary}"
+    );
+    for f in ["atg.json", "atg.dot", "metrics.png"] {
+        assert!(long.join(f).exists(), "{f} missing");
+    }
 }
 
 #[test]
@@ -258,6 +279,7 @@ fn processes_divergence_and_paced_end_stop_the_run_at_once() {
         "{err}"
     );
     assert!(!err.contains("restarting it"), "{err}");
+    assert_finished_cycles_kept(&tmp.path().join("rec"), &tmp.path().join("long"));
     // The status file says which service stopped the run, and why.
     let status = imsl_services::run::status::read_status(&tmp.path().join("long").join(".imsl"))
         .expect("the status of the stopped run");
@@ -286,7 +308,7 @@ fn processes_divergence_and_paced_end_stop_the_run_at_once() {
     ] {
         let what = format!("{mode} {extra:?}");
         let mut args = vec!["--mode", mode, "--max-actions", "1000", "--camera", &paced];
-        args.extend(extra);
+        args.extend(extra.iter().copied());
         let out_dir = tmp.path().join(format!("paced-{mode}-{}", args.len()));
         let out = imsl_run(&args, &out_dir, &[]);
         assert!(
@@ -300,6 +322,17 @@ fn processes_divergence_and_paced_end_stop_the_run_at_once() {
             "{what}: {err}"
         );
         assert!(!err.contains("restarting it"), "{what}: {err}");
+        // The run ended by an error, yet every cycle it finished is in its outputs (a paced
+        // camera serves frames by their recorded times, so how many cycles finish varies).
+        let summary: serde_json::Value = serde_json::from_str(&read(&out_dir.join("summary.json")))
+            .unwrap_or_else(|e| panic!("{what}: summary.json: {e}"));
+        let actions = summary["actions"].as_u64().unwrap_or(0) as usize;
+        assert!(actions > 0 && actions <= cycles, "{what}: {summary}");
+        let trace = read(&out_dir.join("trace.csv"));
+        assert_eq!(trace.lines().count(), actions + 1, "{what}");
+        for f in ["atg.json", "atg.dot", "metrics.png"] {
+            assert!(out_dir.join(f).exists(), "{what}: {f} missing");
+        }
         if mode == "processes" {
             let status = imsl_services::run::status::read_status(&out_dir.join(".imsl"))
                 .expect("the status of the stopped run");

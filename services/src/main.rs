@@ -6,6 +6,12 @@ use std::process::ExitCode;
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    // A supervisor stops on SIGINT/SIGTERM with its outputs from its first instant on.
+    if matches!(cli.command, Command::Launch(_))
+        || matches!(&cli.command, Command::Run(a) if a.mode == imsl_services::run::mode::Mode::Processes)
+    {
+        imsl_transport::install_signal_handlers();
+    }
     // What dead runs left (a killed supervisor's shared memory) goes before anything starts;
     // `imsl clean` does it itself and reports it, a service leaves it to its supervisor.
     if !matches!(cli.command, Command::Clean | Command::Node(_)) {

@@ -7,9 +7,10 @@ use crate::report::monitor::Progress;
 use crate::report::outputs::Summary;
 use crate::run::clock::for_camera;
 use crate::run::config::RunSpec;
-use crate::run::inproc::run_inproc;
+use crate::run::inproc::run_inproc_to_end;
 use crate::run::launch::plan::Launch;
 use crate::run::mode::Mode;
+use crate::run::status::EXIT_CONFIG;
 use anyhow::Result;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::process::ExitCode;
@@ -98,8 +99,12 @@ pub fn run(args: &RunArgs) -> Result<ExitCode> {
     let mut run = spec.validate()?;
     run.record = args.record.clone();
     let line = ProgressLine::new(args.quiet);
-    let result = run_inproc(&run, &mut |p| line.update(p))?;
+    let ended = run_inproc_to_end(&run, &mut |p| line.update(p))?;
     line.finish();
+    if ended.error.is_some() {
+        eprintln!("imsl: the run failed; writing the outputs of its finished cycles");
+    }
+    let result = &ended.result;
     let summary = write_outputs(
         &args.out,
         &run,
@@ -109,7 +114,10 @@ pub fn run(args: &RunArgs) -> Result<ExitCode> {
         0,
     )?;
     print_summary(&summary, &args.out);
-    Ok(ExitCode::SUCCESS)
+    match ended.error {
+        Some(e) => Err(e),
+        None => Ok(ExitCode::SUCCESS),
+    }
 }
 
 fn print_summary(summary: &Summary, out: &std::path::Path) {
@@ -144,6 +152,12 @@ pub fn launch(args: &LaunchArgs) -> Result<ExitCode> {
 /// Runs `launch` as run `name` under the supervisor and writes its outputs.
 fn supervise(launch: &Launch, name: &str, quiet: bool) -> Result<ExitCode> {
     let run = launch.run(name)?;
+    // A driver that cannot open fails every service start the same way: say so once, before
+    // any starts, as the configuration error it is.
+    if let Err(e) = crate::run::factory::check_drivers(&run) {
+        eprintln!("imsl: error: {e:#}");
+        return Ok(ExitCode::from(EXIT_CONFIG));
+    }
     let line = ProgressLine::new(quiet);
     let dir = launch.run_dir();
     let supervised = crate::supervise::supervisor::run_processes(
@@ -160,6 +174,9 @@ fn supervise(launch: &Launch, name: &str, quiet: bool) -> Result<ExitCode> {
     if let Some(why) = &supervised.stopped {
         eprintln!("imsl: stopped: {why}; writing the outputs so far");
     }
+    if supervised.error.is_some() {
+        eprintln!("imsl: the run failed; writing the outputs of its finished cycles");
+    }
     let r = &supervised.result;
     let summary = write_outputs(
         &launch.out,
@@ -170,9 +187,26 @@ fn supervise(launch: &Launch, name: &str, quiet: bool) -> Result<ExitCode> {
         supervised.restarts,
     )?;
     print_summary(&summary, &launch.out);
-    Ok(if supervised.stopped.is_some() {
-        ExitCode::from(1)
-    } else {
-        ExitCode::SUCCESS
+    ended(supervised.error, supervised.fatal.is_some(), || {
+        supervised.stopped.is_some()
     })
+}
+
+/// The exit status of a run whose outputs are written: a configuration error (a service
+/// exited with [`EXIT_CONFIG`]) is reported on one line with that status, any other error as
+/// the command's error; a run stopped by a service whose policy is `never` exits with 1.
+fn ended(
+    error: Option<anyhow::Error>,
+    config_error: bool,
+    stopped: impl FnOnce() -> bool,
+) -> Result<ExitCode> {
+    match error {
+        Some(e) if config_error => {
+            eprintln!("imsl: error: {e:#}");
+            Ok(ExitCode::from(EXIT_CONFIG))
+        }
+        Some(e) => Err(e),
+        None if stopped() => Ok(ExitCode::from(1)),
+        None => Ok(ExitCode::SUCCESS),
+    }
 }

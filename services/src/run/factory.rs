@@ -21,6 +21,30 @@ use imsl_hw::replay::{Pace, ReplayActuator, ReplaySource};
 use imsl_sim::drivers::{SimActuator, SimCamera};
 use imsl_sim::truth::Truth;
 
+/// Checks, before any service starts, what a service would otherwise find only when it opens
+/// its driver, and would find again on every restart: that a replay recording can be read
+/// (every replay driver is opened once) and that a serial device exists. A device that
+/// vanishes later (unplugged mid-run) is a driver fault the services retry.
+pub fn check_drivers(run: &Run) -> Result<()> {
+    let guard = ReplayGuard::for_run(run)?;
+    if let DriverSpec::Replay(path) = &run.camera {
+        open_camera(path)?;
+    }
+    drop(guard);
+    for (role, spec) in [("camera", &run.camera), ("actuator", &run.actuator)] {
+        let device = match spec {
+            DriverSpec::Ptu { device, .. }
+            | DriverSpec::Grbl { device, .. }
+            | DriverSpec::Dynamixel { device, .. } => device,
+            _ => continue,
+        };
+        if !std::path::Path::new(device).exists() {
+            anyhow::bail!("--{role} {spec}: the serial device {device} does not exist");
+        }
+    }
+    Ok(())
+}
+
 /// The camera driver the run asks for. A paced replay camera is watched by `guard` for the end
 /// of its recording, a freenect camera for the end of the fakenect dump it may replay.
 pub fn camera_driver(run: &Run, guard: &ReplayGuard) -> Result<Box<dyn CameraDriver>> {

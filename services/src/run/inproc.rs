@@ -15,6 +15,29 @@ use imsl_common::pipeline::{ActuatorStage, CameraStage};
 ///
 /// `on_cycle` sees the progress after every cycle (for progress lines).
 pub fn run_inproc(run: &Run, on_cycle: &mut dyn FnMut(&Progress)) -> Result<RunResult> {
+    run_inproc_to_end(run, on_cycle)?.into_result()
+}
+
+/// A run that ended, at its end or by an error: what its finished cycles learned, and the
+/// error that ended it, if one did.
+pub struct Ended {
+    pub result: RunResult,
+    pub error: Option<anyhow::Error>,
+}
+
+impl Ended {
+    /// The result of a run that ended at its end; the error of one that did not.
+    pub fn into_result(self) -> Result<RunResult> {
+        match self.error {
+            Some(e) => Err(e),
+            None => Ok(self.result),
+        }
+    }
+}
+
+/// [`run_inproc`] that keeps the finished cycles of a run ended by an error (the end of a
+/// replay, a driver that failed); an error only if the run could not start.
+pub fn run_inproc_to_end(run: &Run, on_cycle: &mut dyn FnMut(&Progress)) -> Result<Ended> {
     let guard = ReplayGuard::for_run(run)?;
     let camera = factory::camera_driver(run, &guard)?;
     let actuator = factory::actuator_driver(run, &guard, None)?;
@@ -78,7 +101,7 @@ pub fn run_inproc_hooked<H: StageHook>(
     hook: &mut H,
 ) -> Result<RunResult> {
     let guard = ReplayGuard::for_run(run)?;
-    run_guarded(run, &guard, camera, actuator, on_cycle, hook)
+    run_guarded(run, &guard, camera, actuator, on_cycle, hook)?.into_result()
 }
 
 /// The loop of [`run_inproc_with`], checked by `guard` (which opened the camera, if it is a
@@ -90,7 +113,7 @@ fn run_guarded<H: StageHook>(
     actuator: Box<dyn ActuatorDriver>,
     on_cycle: &mut dyn FnMut(&Progress),
     hook: &mut H,
-) -> Result<RunResult> {
+) -> Result<Ended> {
     let mut camera = CameraStage::new(camera);
     let mut features = factory::feature_stage(run);
     let mut aspects = factory::aspect_stage(run, None);
@@ -107,53 +130,63 @@ fn run_guarded<H: StageHook>(
     let mut feature_set = Box::<FeatureSet>::default();
     let mut belief = Box::<Belief>::default();
     let mut state = actuator.current();
-    loop {
-        guard.check_state(&state)?;
-        let fault = hook.stage(Stage::Camera, || {
-            camera.step(&state, &mut header, &mut payload)
-        })?;
-        if let Some(fault) = fault {
-            eprintln!("imsl: camera fault at cycle {}: {fault}", state.stamp.k);
-        }
-        hook.stage(Stage::Features, || {
-            features.step(&header, &payload, &mut feature_set)
-        })?;
-        hook.stage(Stage::Aspects, || aspects.step(&feature_set, &mut belief))?;
-        let Some((command, _)) = hook.stage(Stage::Learner, || learner.step(&belief))? else {
-            bail!("learner dropped cycle {} as a duplicate", belief.stamp.k);
-        };
-        if let Some(r) = &mut recorder {
-            r.cycle(&state, &header, &payload, &feature_set, &belief, &command)?;
-        }
-        hook.stage(Stage::Monitor, || monitor.observe(&belief, &command));
-        on_cycle(monitor.progress());
-        if command.stamp.has(flags::DONE) {
-            break;
-        }
-        guard.check_command(&command)?;
-        match hook.stage(Stage::Actuator, || actuator.step(&command))? {
-            Some((next, fault)) => {
-                if let Some(fault) = fault {
-                    eprintln!(
-                        "imsl: actuator fault at command {}: {fault}",
-                        command.stamp.k
-                    );
-                }
-                state = next;
+    let mut cycles = || -> Result<()> {
+        loop {
+            guard.check_state(&state)?;
+            let fault = hook.stage(Stage::Camera, || {
+                camera.step(&state, &mut header, &mut payload)
+            })?;
+            if let Some(fault) = fault {
+                eprintln!("imsl: camera fault at cycle {}: {fault}", state.stamp.k);
             }
-            None => bail!(
-                "actuator dropped command {} as a duplicate",
-                command.stamp.k
-            ),
+            hook.stage(Stage::Features, || {
+                features.step(&header, &payload, &mut feature_set)
+            })?;
+            hook.stage(Stage::Aspects, || aspects.step(&feature_set, &mut belief))?;
+            let Some((command, _)) = hook.stage(Stage::Learner, || learner.step(&belief))? else {
+                bail!("learner dropped cycle {} as a duplicate", belief.stamp.k);
+            };
+            // The cycle is finished once the learner has decided: it counts however the run ends.
+            hook.stage(Stage::Monitor, || monitor.observe(&belief, &command));
+            on_cycle(monitor.progress());
+            if let Some(r) = &mut recorder {
+                r.cycle(&state, &header, &payload, &feature_set, &belief, &command)?;
+            }
+            if command.stamp.has(flags::DONE) {
+                return Ok(());
+            }
+            guard.check_command(&command)?;
+            match hook.stage(Stage::Actuator, || actuator.step(&command))? {
+                Some((next, fault)) => {
+                    if let Some(fault) = fault {
+                        eprintln!(
+                            "imsl: actuator fault at command {}: {fault}",
+                            command.stamp.k
+                        );
+                    }
+                    state = next;
+                }
+                None => bail!(
+                    "actuator dropped command {} as a duplicate",
+                    command.stamp.k
+                ),
+            }
         }
+    };
+    let mut error = cycles().err();
+    // The recording is finished however the run ended, so what was recorded stays readable.
+    if let Some(r) = recorder
+        && let Err(e) = r.finish()
+    {
+        error.get_or_insert(e);
     }
-    if let Some(r) = recorder {
-        r.finish()?;
-    }
-    Ok(RunResult {
-        monitor,
-        learner: learner.learner().clone(),
-        bank: aspects.bank().clone(),
+    Ok(Ended {
+        result: RunResult {
+            monitor,
+            learner: learner.learner().clone(),
+            bank: aspects.bank().clone(),
+        },
+        error,
     })
 }
 

@@ -45,6 +45,12 @@ pub struct Supervised {
     pub interrupted: bool,
     /// Why the supervisor stopped the run early (a failed service whose policy is `never`).
     pub stopped: Option<String>,
+    /// The error that ended the run, if one did (the outputs of its finished cycles are in
+    /// `result` all the same).
+    pub error: Option<anyhow::Error>,
+    /// The service that ended the run with a configuration error ([`EXIT_CONFIG`]), if one
+    /// did.
+    pub fatal: Option<FatalStatus>,
 }
 
 struct Slot {
@@ -376,8 +382,21 @@ pub fn run_processes(
     let spec = serde_json::to_string_pretty(&run.spec).context("encoding the run")?;
     crate::report::outputs::write_text(&dir.join(RUN_FILE), &spec)?;
     let name = run.spec.run.clone();
+    // From here a SIGINT/SIGTERM stops the run with its outputs, even before its first cycle.
+    imsl_transport::install_signal_handlers();
     status::register(&name, dir)?;
-    let outcome = supervise(run, launch, dir, on_progress, log);
+    let outcome = match supervise(run, launch, dir, on_progress, log) {
+        // A signal during the start (creating a port, say) is a stop like any other.
+        Err(_) if imsl_transport::interrupted() => Ok(Supervised {
+            result: result_from(run, dir, monitor(run))?,
+            restarts: 0,
+            interrupted: true,
+            stopped: None,
+            error: None,
+            fatal: None,
+        }),
+        other => other,
+    };
     status::unregister(&name);
     // Every resource of the run goes, however the run ended.
     if let Err(e) = cleanup_run(&name) {
@@ -587,29 +606,41 @@ fn supervise(
         &health,
     );
     // The recording is finished even when the run failed, so what was recorded stays readable.
-    let recorded = recorder.as_mut().map(|r| r.finish());
-    outcome?;
-    final_write?;
-    if let Some(r) = recorded {
-        r?;
+    let recorded = recorder.as_mut().map(|r| r.finish()).transpose();
+    // Cycles the services finished while the supervisor was stopping them count too.
+    if drain(&mut beliefs, &mut commands, &mut pairing).is_ok() {
+        pairing.feed(&mut monitor);
     }
     drop(health);
     drop((beliefs, commands, transport));
-    let learner = learner_checkpoint(dir)?
-        .context("the learner left no checkpoint: the run ended before its first cycle")?
-        .learner;
+    let error = outcome.err().or(final_write.err()).or(recorded.err());
+    Ok(Supervised {
+        result: result_from(run, dir, monitor)?,
+        restarts,
+        interrupted,
+        stopped,
+        error,
+        fatal: children.fatal.clone(),
+    })
+}
+
+/// What the finished cycles of the run in `dir` learned, however the run ended: the services'
+/// checkpoints with the cycles `monitor` saw (a run stopped before its first cycle learned
+/// nothing: 0 actions).
+fn result_from(run: &Run, dir: &Path, monitor: Monitor) -> Result<RunResult> {
+    let learner = match learner_checkpoint(dir)? {
+        Some(state) => state.learner,
+        None => crate::run::factory::learner_stage(run, None)?
+            .learner()
+            .clone(),
+    };
     let bank = match aspects_checkpoint(dir)? {
         Some(state) => state.bank,
         None => imsl_common::perception::aspects::AspectBank::new(run.aspects.clone()),
     };
-    Ok(Supervised {
-        result: RunResult {
-            monitor,
-            learner,
-            bank,
-        },
-        restarts,
-        interrupted,
-        stopped,
+    Ok(RunResult {
+        monitor,
+        learner,
+        bank,
     })
 }
