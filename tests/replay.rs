@@ -120,6 +120,60 @@ fn inproc_recording_replays_identically_and_divergence_is_reported() {
         "{err}"
     );
     assert_finished_cycles_kept(&rec, &tmp.path().join("long"));
+
+    // One bit flipped in the middle of the recording (inside a chunk of frames): the replay
+    // refuses it at once with one line naming the file and the chunk, as the official readers
+    // do, instead of feeding a different frame.
+    let mut bytes = std::fs::read(&file).unwrap();
+    let middle = bytes.len() / 2;
+    bytes[middle] ^= 0x10;
+    let bad = tmp.path().join("flipped.mcap");
+    std::fs::write(&bad, &bytes).unwrap();
+    let out = imsl_run(
+        &["--mode", "inproc", "--seed", "3"],
+        &tmp.path().join("flipped"),
+        &replay_args(&bad),
+    );
+    assert!(
+        !out.status.success(),
+        "a corrupted recording must not replay"
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    let lines: Vec<&str> = err.lines().collect();
+    assert_eq!(lines.len(), 1, "{err}");
+    assert!(
+        lines[0].starts_with("imsl: error: ")
+            && lines[0].contains(&format!("{}: chunk record at byte ", bad.display())),
+        "{err}"
+    );
+    // An empty file, a directory and a missing file: one line each, the cause said once.
+    let empty = tmp.path().join("empty.mcap");
+    std::fs::write(&empty, b"").unwrap();
+    let dir = tmp.path().join("dir.mcap");
+    std::fs::create_dir_all(&dir).unwrap();
+    let missing = tmp.path().join("missing.mcap");
+    for (path, cause) in [
+        (&empty, "the file is empty (0 bytes), not an MCAP recording"),
+        (&dir, "is a directory, not an MCAP recording"),
+        (&missing, "No such file or directory (os error 2)"),
+    ] {
+        let out = imsl_run(
+            &[
+                "--mode",
+                "inproc",
+                "--camera",
+                &format!("replay:{}", path.display()),
+            ],
+            &tmp.path().join("bad"),
+            &[],
+        );
+        assert!(!out.status.success());
+        let p = path.display();
+        assert_eq!(
+            String::from_utf8_lossy(&out.stderr),
+            format!("imsl: error: --camera replay:{p}: {p}: {cause}\n")
+        );
+    }
 }
 
 /// A replay of recording run `rec` asked for more actions than recorded, ended by the end of
@@ -271,10 +325,13 @@ fn processes_divergence_and_paced_end_stop_the_run_at_once() {
     assert!(
         err.contains(&format!(
             "imsl: error: the actuator service stopped the run: {}: the recording has no \
-             command for cycle {} (it ends at cycle {})",
+             command for cycle {}: its run ended at cycle {} after {} actions (replay it with \
+             --max-actions {} or fewer)\n",
             file.display(),
             cycles - 1,
-            cycles - 2
+            cycles - 1,
+            cycles - 1,
+            cycles - 1
         )),
         "{err}"
     );
@@ -318,7 +375,7 @@ fn processes_divergence_and_paced_end_stop_the_run_at_once() {
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(
             err.contains("the recording has no frame for cycle")
-                && err.contains(&format!("(it ends at cycle {})", cycles - 1)),
+                && err.contains(&format!("(its last frame is of cycle {})", cycles - 1)),
             "{what}: {err}"
         );
         assert!(!err.contains("restarting it"), "{what}: {err}");

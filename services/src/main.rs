@@ -21,7 +21,7 @@ fn main() -> ExitCode {
     match imsl_services::cli::commands::dispatch(cli.command) {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("imsl: error: {e:#}");
+            eprintln!("imsl: error: {}", imsl_services::error_line(&e));
             ExitCode::from(2)
         }
     }

@@ -58,9 +58,9 @@ mod tests;
 #[cfg(test)]
 pub(crate) mod testutil;
 
-pub use bounded::exact_blob_log;
+pub use bounded::{exact_blob_log, exact_memory_bytes};
 pub use fast::BlobDetector;
-pub use gray::GrayF32;
+pub use gray::{GrayF32, ImageInfo};
 pub use reference::reference_blob_log;
 
 use serde::{Deserialize, Serialize};
@@ -136,10 +136,11 @@ impl Default for LogParams {
     }
 }
 
-fn invalid(name: &'static str, value: impl ToString, expected: impl ToString) -> BlobError {
+fn invalid(name: &'static str, value: impl std::fmt::Debug, expected: impl ToString) -> BlobError {
     BlobError::InvalidParam {
         name,
-        value: value.to_string(),
+        // Debug, not Display: a float prints as 1e308, not with 309 digits.
+        value: format!("{value:?}"),
         expected: expected.to_string(),
     }
 }
@@ -159,7 +160,7 @@ impl LogParams {
             return Err(invalid(
                 "max_sigma",
                 p.max_sigma,
-                format!("a number in [min_sigma = {}, {SIGMA_LIMIT}]", p.min_sigma),
+                format!("a number in [min_sigma = {:?}, {SIGMA_LIMIT}]", p.min_sigma),
             ));
         }
         if !(1..=NUM_SIGMA_LIMIT).contains(&p.num_sigma) {

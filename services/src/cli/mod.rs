@@ -4,6 +4,7 @@
 
 pub mod commands;
 pub mod deploy;
+pub mod memory;
 pub mod run;
 pub mod tools;
 
@@ -220,7 +221,8 @@ pub struct DevsimArgs {
     /// Inject a fault SECONDS after the start: SECONDS:FAULT with FAULT one of drop=N (swallow
     /// the next N replies), corrupt=N (corrupt the next N replies), limit (the next move hits
     /// a limit or an obstruction), unplug=SECONDS (the port vanishes and comes back after that
-    /// long). Repeatable. The same FAULT forms typed on standard input are injected at once.
+    /// long), refuse=CODE (GRBL: every move is answered error:CODE until refuse=off).
+    /// Repeatable. The same FAULT forms typed on standard input are injected at once.
     #[arg(long = "fault", value_name = "SECONDS:FAULT")]
     pub faults: Vec<String>,
 }
@@ -479,10 +481,17 @@ pub struct BlobsArgs {
     /// Print a JSON array of {x, y, sigma, radius, response}.
     #[arg(long)]
     pub json: bool,
-    /// Use the pipeline's fast pyramid detector instead of the exact reference (it can miss
-    /// some blobs along long straight edges).
-    #[arg(long)]
+    /// Use the pipeline's fast pyramid detector (the default; it can miss a blob where the
+    /// definition has maxima a few pixels apart, e.g. along long straight edges).
+    #[arg(long, conflicts_with = "exact")]
     pub fast: bool,
+    /// Give exactly the blobs of the definition (the reference's, bit for bit), about 10x
+    /// slower than the default.
+    #[arg(long)]
+    pub exact: bool,
+    /// Run the detection this many times and print its median and least time on stderr.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=10000))]
+    pub repeat: u32,
 }
 
 #[derive(Clone, Debug, Args)]

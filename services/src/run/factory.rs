@@ -16,6 +16,7 @@ use imsl_common::pipeline::{
     ActuatorRecord, ActuatorStage, AspectStage, AspectState, FeatureStage, LearnerStage,
     LearnerState,
 };
+use imsl_hw::actuator::{RefusalPolicy, Refusals};
 use imsl_hw::camera::freenect::FreenectCamera;
 use imsl_hw::replay::{Pace, ReplayActuator, ReplaySource};
 use imsl_sim::drivers::{SimActuator, SimCamera};
@@ -69,7 +70,7 @@ pub fn camera_driver(run: &Run, guard: &ReplayGuard) -> Result<Box<dyn CameraDri
 
 /// The actuator driver the run asks for: a replay actuator answers from the recording `guard`
 /// loaded; a simulated actuator resumes at `pose` if given (a hardware actuator is where it
-/// is).
+/// is, and `guard` watches it for refusing every command).
 pub fn actuator_driver(
     run: &Run,
     guard: &ReplayGuard,
@@ -78,23 +79,27 @@ pub fn actuator_driver(
     if let Some(script) = guard.script() {
         return Ok(Box::new(ReplayActuator::from_script(script.clone())));
     }
-    match &run.actuator {
+    let driver: Box<dyn ActuatorDriver> = match &run.actuator {
         DriverSpec::Sim => {
             let mut sim = SimActuator::new(&run.world, run.spec.seed);
             if let Some(theta) = pose {
                 sim.set_pose(theta)
                     .with_context(|| format!("restoring the actuator pose {theta}"))?;
             }
-            Ok(Box::new(sim))
+            return Ok(Box::new(sim));
         }
         DriverSpec::Replay(path) => {
             let source = ReplaySource::parse(path)?;
             let driver = ReplayActuator::open(&source)
                 .with_context(|| format!("--actuator {}", run.actuator))?;
-            Ok(Box::new(driver))
+            Box::new(driver)
         }
-        hw => imsl_hw::open_actuator(hw).with_context(|| format!("--actuator {hw}")),
-    }
+        hw => imsl_hw::open_actuator(hw).with_context(|| format!("--actuator {hw}"))?,
+    };
+    // A hardware (or recorded) actuator is watched for refusing every command.
+    let guarded = Refusals::new(driver, RefusalPolicy::default());
+    guard.watch_refusals(guarded.signal());
+    Ok(Box::new(guarded))
 }
 
 /// The camera and actuator drivers of a run, opened through a guard of their own (which loads

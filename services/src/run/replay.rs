@@ -19,6 +19,7 @@ use crate::run::config::Run;
 use anyhow::{Context, Result};
 use imsl_common::driver::DriverSpec;
 use imsl_common::msg::{ActuatorState, Command, flags};
+use imsl_hw::actuator::RefusedSignal;
 use imsl_hw::camera::freenect::DumpEnd;
 use imsl_hw::mcap_io::{read_info, topics};
 use imsl_hw::replay::{EndSignal, Pace, ReplayCamera, ReplayError, ReplayScript, ReplaySource};
@@ -34,6 +35,9 @@ pub enum GuardError {
     /// A camera that plays a finite source (a fakenect dump) has no more frames.
     #[error("camera {camera}: {cause}")]
     CameraEnded { camera: String, cause: String },
+    /// The hardware actuator refused too many commands in a row.
+    #[error("{0}")]
+    ActuatorRefused(String),
 }
 
 /// Opens `--camera replay:FILE[?pace=...]`.
@@ -56,6 +60,9 @@ pub struct ReplayGuard {
     dump: OnceLock<(String, DumpEnd)>,
     /// The first error a guarded inbox stopped on.
     fatal: OnceLock<String>,
+    /// A hardware actuator opened by [`ReplayGuard::actuator_driver`]: set when its device has
+    /// refused too many commands in a row.
+    refused: OnceLock<RefusedSignal>,
 }
 
 impl ReplayGuard {
@@ -82,6 +89,11 @@ impl ReplayGuard {
     /// The recorded commands a replay actuator answers from, if the run has one.
     pub fn script(&self) -> Option<&Arc<ReplayScript>> {
         self.script.as_ref()
+    }
+
+    /// Watches a hardware actuator for refusing too many commands in a row.
+    pub fn watch_refusals(&self, signal: RefusedSignal) {
+        let _ = self.refused.set(signal);
     }
 
     /// Watches a paced replay camera reading `file` for the end of its recording.
@@ -139,8 +151,12 @@ impl ReplayGuard {
         }
     }
 
-    /// Whether the replay actuator's recording has this command.
+    /// Whether the actuator can answer this command: a hardware device has not refused too
+    /// many commands in a row, and a replay actuator's recording has it.
     pub fn check_command(&self, command: &Command) -> Result<(), GuardError> {
+        if let Some(message) = self.refused.get().and_then(|signal| signal.get()) {
+            return Err(GuardError::ActuatorRefused(message.clone()));
+        }
         match &self.script {
             Some(script) if !command.stamp.has(flags::DONE) => script
                 .check(command.stamp.k, command.action, command.theta)

@@ -9,7 +9,10 @@
 //! - [`schema`]: the file as written (TOML types).
 //! - [`validate`]: text to a [`plan::Launch`], errors naming file and key.
 //! - [`plan`]: the validated launch the supervisor, `imsl node` and `imsl deploy` use.
+//! - `fuzz` (tests): mutated example files give a plan or an error, never a panic.
 
+#[cfg(test)]
+mod fuzz;
 pub mod plan;
 pub mod schema;
 pub mod validate;
