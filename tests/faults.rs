@@ -69,6 +69,9 @@ fn kill_supervisor(name: &str, out: &Path) {
     let dir = out.join(".imsl");
     let mut child = start_run(name, out, 100_000, 0);
     wait_for_checkpoint(&dir);
+    // Without --run, `imsl status` lists every live run, this one too.
+    let listed = imsl_ok(&["status"]);
+    assert!(listed.contains(&format!("run {name}: ")), "{listed}");
     signal(child.id(), "KILL");
     let _ = child.wait();
     wait_for_services_gone(&dir);
@@ -227,4 +230,29 @@ fn unreadable_replays_and_missing_devices_end_the_run_at_once() {
     assert_eq!(code, Some(78), "{err}");
     assert_eq!(err.trim().lines().count(), 1, "{err}");
     assert!(err.contains("/dev/ttyNOPE0 does not exist"), "{err}");
+}
+
+/// `imsl run` says its run name at the start, so a second terminal can follow it.
+#[test]
+fn imsl_run_says_its_run_name() {
+    let tmp = TempDir::new("name");
+    let out = run_to_end(
+        imsl()
+            .args(["run", "--max-actions", "2", "--out"])
+            .arg(tmp.path().join("out")),
+        WATCHDOG,
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let line = err
+        .lines()
+        .find(|l| l.starts_with("imsl: run "))
+        .unwrap_or_else(|| panic!("no run name in: {err}"));
+    let name = line["imsl: run ".len()..].split(' ').next().unwrap_or("");
+    assert!(
+        line.contains(&format!("imsl status --run {name}")) && !name.is_empty(),
+        "{line}"
+    );
+    let summary = read(&tmp.path().join("out").join(".imsl").join("run.json"));
+    assert!(summary.contains(&format!("\"{name}\"")), "{summary}");
 }

@@ -140,6 +140,19 @@ fn print_summary(summary: &Summary, out: &std::path::Path) {
 /// `imsl launch FILE`.
 pub fn launch(args: &LaunchArgs) -> Result<ExitCode> {
     let mut launch = Launch::load(&args.file)?;
+    if let Ok(text) = std::fs::read_to_string(&args.file)
+        && !Launch::has_run_table(&text)
+    {
+        eprintln!(
+            "imsl: warning: launch file {} has no [run] table: running the defaults (world {}, {})",
+            args.file.display(),
+            launch.world,
+            match launch.learner.max_actions {
+                Some(n) => format!("up to {n} actions"),
+                None => "no action limit: until habituation".to_string(),
+            }
+        );
+    }
     if let Some(out) = &args.out {
         launch.out = out.clone();
     }
@@ -152,11 +165,14 @@ pub fn launch(args: &LaunchArgs) -> Result<ExitCode> {
 /// Runs `launch` as run `name` under the supervisor and writes its outputs.
 fn supervise(launch: &Launch, name: &str, quiet: bool) -> Result<ExitCode> {
     let run = launch.run(name)?;
-    // A driver that cannot open fails every service start the same way: say so once, before
-    // any starts, as the configuration error it is.
-    if let Err(e) = crate::run::factory::check_drivers(&run) {
+    // A driver that cannot open, or cores this machine lacks, fail every service start the
+    // same way: say so once, before any starts, as the configuration error it is.
+    if let Err(e) = check_cores(launch).and_then(|()| crate::run::factory::check_drivers(&run)) {
         eprintln!("imsl: error: {e:#}");
         return Ok(ExitCode::from(EXIT_CONFIG));
+    }
+    if !quiet {
+        eprintln!("imsl: run {name} (follow it with `imsl status --run {name}`)");
     }
     let line = ProgressLine::new(quiet);
     let dir = launch.run_dir();
@@ -208,5 +224,103 @@ fn ended(
         Some(e) => Err(e),
         None if stopped() => Ok(ExitCode::from(1)),
         None => Ok(ExitCode::SUCCESS),
+    }
+}
+
+/// The cores this process may run on (its affinity mask: online cores not excluded by a
+/// cgroup or a parent's pinning).
+fn allowed_cores() -> Vec<usize> {
+    // SAFETY: a zeroed cpu_set_t is a valid empty set.
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    // SAFETY: reads this thread's affinity into a valid set of the size given.
+    let rc =
+        unsafe { libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) };
+    if rc != 0 {
+        return Vec::new();
+    }
+    // SAFETY: reads bits of a valid set, below its size in bits.
+    (0..libc::CPU_SETSIZE as usize)
+        .filter(|&c| unsafe { libc::CPU_ISSET(c, &set) })
+        .collect()
+}
+
+/// Every core a service of `launch` is pinned to exists on this machine (checked where the
+/// services start, not where a launch file is read: `imsl deploy` may write units for another
+/// machine).
+fn check_cores(launch: &Launch) -> Result<()> {
+    let allowed = allowed_cores();
+    if allowed.is_empty() {
+        return Ok(());
+    }
+    let pinned: Vec<_> = launch.services.iter().map(|p| &p.affinity).collect();
+    let same = pinned.windows(2).all(|w| w[0] == w[1]);
+    for plan in &launch.services {
+        let Some(cpus) = &plan.affinity else { continue };
+        let missing: Vec<usize> = cpus
+            .cores()
+            .iter()
+            .copied()
+            .filter(|c| !allowed.contains(c))
+            .collect();
+        if missing.is_empty() {
+            continue;
+        }
+        let key = if same {
+            "defaults.affinity".to_string()
+        } else {
+            format!("services.{}.affinity", plan.service.name())
+        };
+        let have: Vec<String> = allowed.iter().map(usize::to_string).collect();
+        anyhow::bail!(
+            "launch file {}: {key} = {:?}: expected cores of this machine ({}); it has no core {}",
+            launch.origin,
+            cpus.cores(),
+            have.join(", "),
+            missing
+                .iter()
+                .map(usize::to_string)
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn launch(text: &str) -> Launch {
+        Launch::parse(text, "test.toml", std::path::Path::new(".")).expect("valid launch file")
+    }
+
+    #[test]
+    fn cores_the_machine_lacks_are_an_error_naming_the_file_and_key() {
+        assert!(check_cores(&launch("[run]\nmax_actions = 3\n")).is_ok());
+        let first = allowed_cores()[0];
+        let ok = format!("[services.camera]\naffinity = [{first}]\n");
+        assert!(check_cores(&launch(&ok)).is_ok());
+        let e = check_cores(&launch("[services.camera]\naffinity = [1023]\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("launch file test.toml: services.camera.affinity = [1023]: expected cores of this machine")
+                && e.ends_with("it has no core 1023"),
+            "{e}"
+        );
+        let e = check_cores(&launch("[defaults]\naffinity = [1023]\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("defaults.affinity = [1023]"), "{e}");
+    }
+
+    #[test]
+    fn a_launch_file_without_a_run_table_is_noticed() {
+        assert!(!Launch::has_run_table(""));
+        assert!(!Launch::has_run_table(
+            "[services.camera]\naffinity = [0]\n"
+        ));
+        assert!(Launch::has_run_table("[run]\nmax_actions = 3\n"));
+        assert!(Launch::has_run_table("run.max_actions = 3\n"));
     }
 }

@@ -63,6 +63,15 @@ impl LaunchError {
 }
 
 impl Launch {
+    /// Whether a launch file's text has a `[run]` table (one without it runs the defaults,
+    /// which is valid but rarely what was meant).
+    pub fn has_run_table(text: &str) -> bool {
+        text.lines().any(|l| {
+            let l = l.trim_start();
+            l.starts_with("[run]") || l.starts_with("run.") || l.starts_with("run =")
+        })
+    }
+
     /// Reads and validates a launch file.
     pub fn load(path: &Path) -> Result<Launch, LaunchError> {
         let text = std::fs::read_to_string(path).map_err(|source| LaunchError::Read {
