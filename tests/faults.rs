@@ -256,3 +256,134 @@ fn imsl_run_says_its_run_name() {
     let summary = read(&tmp.path().join("out").join(".imsl").join("run.json"));
     assert!(summary.contains(&format!("\"{name}\"")), "{summary}");
 }
+
+/// A small seeded generator (SplitMix64) for the chaos plan.
+struct Chaos(u64);
+
+impl Chaos {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    fn below(&mut self, n: u64) -> u64 {
+        self.next() % n
+    }
+}
+
+/// The cycle the supervisor of the run in `dir` reports (0 before its first status).
+fn cycle(dir: &Path) -> u64 {
+    imsl_services::run::status::read_status(dir).map_or(0, |s| s.cycle)
+}
+
+fn wait_for_cycle(dir: &Path, child: &mut Child, k: u64) -> bool {
+    while cycle(dir) < k {
+        if child.try_wait().expect("check the run").is_some() {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    true
+}
+
+fn assert_same_outputs(a: &Path, b: &Path, what: &str) {
+    for f in ["trace.csv", "atg.json"] {
+        assert_eq!(read(&a.join(f)), read(&b.join(f)), "{what}: {f} differs");
+    }
+}
+
+/// Chaos: SIGKILL of random services at random cycles (sometimes two at once, sometimes the
+/// same one twice), and of the supervisor followed by a rerun; every result is the
+/// uninterrupted run's and no run leaves a file. Seeded: the seed is printed, and
+/// `IMSL_CHAOS_SEED` replays it; `IMSL_CHAOS_TRIALS` runs more trials (3 by default).
+#[test]
+fn chaos_kills_change_no_result_and_leave_nothing() {
+    let seed = std::env::var("IMSL_CHAOS_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| {
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_nanos() as u64)
+        });
+    let trials: u64 = std::env::var("IMSL_CHAOS_TRIALS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(3);
+    eprintln!("chaos seed {seed} ({trials} trials; IMSL_CHAOS_SEED={seed} replays them)");
+    let mut rng = Chaos(seed);
+    let tmp = TempDir::new("chaos");
+    const ACTIONS: u64 = 300;
+    let run_seed = rng.below(4);
+    let base = tmp.path().join("base");
+    let out = run_to_end(
+        imsl()
+            .args(["run", "--quiet", "--mode", "inproc", "--max-actions"])
+            .arg(ACTIONS.to_string())
+            .args(["--seed", &run_seed.to_string(), "--out"])
+            .arg(&base),
+        WATCHDOG,
+    );
+    assert!(out.status.success(), "the baseline run failed");
+    for trial in 0..trials {
+        let what = format!("chaos seed {seed} trial {trial}");
+        let name = run_name(&format!("chaos{trial}"));
+        let out = tmp.path().join(format!("t{trial}"));
+        let dir = out.join(".imsl");
+        let mut child = start_run(&name, &out, ACTIONS, run_seed);
+        let kill_supervisor = rng.below(4) == 0;
+        let mut at = 1 + rng.below(60);
+        let mut kills = Vec::new();
+        if kill_supervisor {
+            if wait_for_cycle(&dir, &mut child, at) {
+                signal(child.id(), "KILL");
+                kills.push(format!("supervisor at cycle {at}"));
+            }
+            let _ = child.wait();
+            wait_for_services_gone(&dir);
+            // The rerun of the same run folder under a new name gives the same result.
+            let rerun = run_name(&format!("chaos{trial}re"));
+            let mut again = start_run(&rerun, &out, ACTIONS, run_seed);
+            let status = wait_with_watchdog(&mut again, WATCHDOG);
+            assert!(status.success(), "{what}: the rerun ended with {status}");
+            std::thread::sleep(SWEEP_GRACE);
+            imsl_ok(&["clean"]);
+            for r in [&name, &rerun] {
+                let left = leftover_files(r).expect("list leftovers");
+                assert!(left.is_empty(), "{what} ({kills:?}): run {r} left {left:?}");
+            }
+        } else {
+            for _ in 0..1 + rng.below(2) {
+                let double = rng.below(3) == 0;
+                let victims: Vec<&str> = (0..if double { 2 } else { 1 })
+                    .map(|_| SERVICES[rng.below(5) as usize])
+                    .collect();
+                if !wait_for_cycle(&dir, &mut child, at) {
+                    break;
+                }
+                for v in &victims {
+                    if let Some(pid) = service_pid(v, &dir) {
+                        signal(pid, "KILL");
+                        kills.push(format!("{v} at cycle {at}"));
+                    }
+                }
+                at += 1 + rng.below(40);
+            }
+            let status = wait_with_watchdog(&mut child, WATCHDOG);
+            assert!(
+                status.success(),
+                "{what} ({kills:?}): imsl run ended with {status}"
+            );
+            let left = leftover_files(&name).expect("list leftovers");
+            assert!(
+                left.is_empty(),
+                "{what} ({kills:?}): run {name} left {left:?}"
+            );
+        }
+        eprintln!("{what}: killed {kills:?}");
+        assert_same_outputs(&base, &out, &format!("{what} ({kills:?})"));
+    }
+}
