@@ -8,6 +8,7 @@
 //! the run folder. A hop is the input's publish stamp to its receive; a stage is the receive to
 //! the publish of the output; the cycle is actuator state k to k+1. The in-process run calls
 //! `run_inproc` in this process and times each cycle. Modes alternate, `REPEATS` runs each.
+//! The CPU time of both modes' runs (all processes, user and system) is printed per cycle too.
 
 #[allow(dead_code)]
 #[path = "transport.rs"]
@@ -22,7 +23,7 @@ use imsl_transport::leftover_files;
 use std::path::Path;
 use std::process::{Command as Process, Stdio};
 use std::time::{Duration, Instant};
-use transport_bench::{Case, Res, run_case, run_peer_if_asked};
+use transport_bench::{Case, Res, fill_cost, run_case_sized, run_peer_if_asked};
 
 /// Cycles per run; the first `WARMUP` of them are dropped.
 const CYCLES: u64 = 300;
@@ -41,7 +42,7 @@ const STAGES: [(&str, &str); 5] = [
 /// The hop into each service, in the order of [`STAGES`].
 const HOPS: [&str; 5] = [
     "actuator -> camera (state)",
-    "camera -> features (frame 1.5 MB)",
+    "camera -> features (frame)",
     "features -> aspects (features)",
     "aspects -> learner (belief)",
     "learner -> actuator (command)",
@@ -60,6 +61,21 @@ struct ProcessFigures {
     stages: [Vec<u64>; 5],
     hops: [Vec<u64>; 5],
     cycles: Vec<u64>,
+    /// CPU seconds of all processes of the runs (user and system).
+    cpu: f64,
+}
+
+/// User plus system CPU seconds of this process (`RUSAGE_SELF`) or of its waited-for children
+/// (`RUSAGE_CHILDREN`).
+fn cpu_seconds(who: libc::c_int) -> f64 {
+    // SAFETY: `usage` is a plain struct getrusage fills; `who` is one of the two constants.
+    let usage = unsafe {
+        let mut usage: libc::rusage = std::mem::zeroed();
+        assert_eq!(libc::getrusage(who, &mut usage), 0, "getrusage failed");
+        usage
+    };
+    let secs = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    secs(usage.ru_utime) + secs(usage.ru_stime)
 }
 
 fn steady(rows: Vec<CycleTiming>) -> Vec<CycleTiming> {
@@ -72,6 +88,7 @@ fn steady(rows: Vec<CycleTiming>) -> Vec<CycleTiming> {
 fn run_processes(root: &Path, rep: usize, figures: &mut ProcessFigures) -> Res<()> {
     let out = root.join(format!("processes-{rep}"));
     let run = format!("bench-pipe-{}-{rep}", std::process::id());
+    let cpu_before = cpu_seconds(libc::RUSAGE_CHILDREN);
     let status = Process::new(env!("CARGO_BIN_EXE_imsl"))
         .args(["run", "--quiet", "--mode", "processes", "--world", "room"])
         .args([
@@ -86,6 +103,7 @@ fn run_processes(root: &Path, rep: usize, figures: &mut ProcessFigures) -> Res<(
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .status()?;
+    figures.cpu += cpu_seconds(libc::RUSAGE_CHILDREN) - cpu_before;
     if !status.success() {
         return Err(format!("imsl run --mode processes failed: {status}").into());
     }
@@ -110,12 +128,15 @@ fn run_processes(root: &Path, rep: usize, figures: &mut ProcessFigures) -> Res<(
     Ok(())
 }
 
-fn run_inproc_cycles(rep: usize, cycles: &mut Vec<u64>) -> Res<()> {
+fn run_inproc_cycles(rep: usize, cycles: &mut Vec<u64>, cpu: &mut f64) -> Res<()> {
     let name = format!("bench-inproc-{}-{rep}", std::process::id());
     let run = RunSpec::from_args(&loop_args(), name, "im", SEED, Mode::Inproc, "sim", "sim")?
         .validate()?;
     let mut stamps = Vec::with_capacity(CYCLES as usize);
-    run_inproc(&run, &mut |_| stamps.push(Instant::now()))?;
+    let cpu_before = cpu_seconds(libc::RUSAGE_SELF);
+    // On a pool thread, as `imsl run --mode inproc` runs it.
+    rayon::scope(|_| run_inproc(&run, &mut |_| stamps.push(Instant::now())))?;
+    *cpu += cpu_seconds(libc::RUSAGE_SELF) - cpu_before;
     let steady = &stamps[WARMUP as usize..stamps.len().saturating_sub(2)];
     cycles.extend(steady.windows(2).map(|w| (w[1] - w[0]).as_nanos() as u64));
     Ok(())
@@ -141,7 +162,27 @@ fn main() -> Res<()> {
     let root = std::env::temp_dir().join(format!("imsl-bench-pipeline-{}", std::process::id()));
     std::fs::create_dir_all(&root)?;
 
-    // Round-trip baselines across two processes (the transport bench's cases).
+    // Round-trip baselines across two processes (the transport bench's cases), the frame cases
+    // with the room's frames, the ones the pipeline's frame hop carries.
+    let room = RunSpec::from_args(
+        &loop_args(),
+        "bench-layout".into(),
+        "im",
+        SEED,
+        Mode::Inproc,
+        "sim",
+        "sim",
+    )?
+    .validate()?;
+    let layout = imsl_sim::Renderer::new(&room.world).layout();
+    let fill = dur_ns(fill_cost(layout)?);
+    eprintln!(
+        "frames {}x{} ({} bytes); writing one into a loan: {:.1} us",
+        layout.width,
+        layout.height,
+        layout.len(),
+        us(fill)
+    );
     let baseline_cases = [
         Case::RawSmall,
         Case::ImslSmall,
@@ -152,7 +193,7 @@ fn main() -> Res<()> {
     ];
     let mut baselines = Vec::new();
     for case in baseline_cases {
-        let (median, p99) = run_case(case)?;
+        let (median, p99) = run_case_sized(case, layout)?;
         eprintln!(
             "baseline {:<44} median {:>8.1} us",
             case.name(),
@@ -169,9 +210,10 @@ fn main() -> Res<()> {
 
     let mut processes = ProcessFigures::default();
     let mut inproc = Vec::new();
+    let mut inproc_cpu = 0.0;
     let started = Instant::now();
     for rep in 0..REPEATS {
-        run_inproc_cycles(rep, &mut inproc)?;
+        run_inproc_cycles(rep, &mut inproc, &mut inproc_cpu)?;
         eprintln!(
             "inproc run {rep} done ({:.0} s)",
             started.elapsed().as_secs_f64()
@@ -259,6 +301,15 @@ fn main() -> Res<()> {
         "overhead, processes cycle / inproc cycle (median):  {:.3}x (goal <= 1.10)",
         cycle_p.median_ns as f64 / cycle_i.median_ns as f64
     );
+    // CPU time per cycle, whole runs (start-up included) in both modes: what the process set
+    // costs in work, which a loaded machine disturbs far less than the cycle's wall time.
+    let cycles = (REPEATS as u64 * CYCLES) as f64;
+    println!(
+        "CPU per cycle, processes / inproc (whole runs):    {:.3}x ({:.2} / {:.2} ms; goal for the cycle time <= 1.10)",
+        processes.cpu / inproc_cpu,
+        processes.cpu / cycles * 1e3,
+        inproc_cpu / cycles * 1e3
+    );
     let worst_small = [0usize, 2, 3, 4]
         .iter()
         .map(|&i| spread(&processes.hops[i]).map(|s| s.median_ns))
@@ -281,6 +332,15 @@ fn main() -> Res<()> {
     println!(
         "Unix socket plain-copy frame RTT / frame hop:       {:.1}x",
         base(Case::UdsFrameBytes) as f64 / frame_hop as f64
+    );
+    // The socket round trips write every byte of the frame first; without that writing (the
+    // camera renders into the loan in the pipeline) the socket costs this much more than the hop.
+    println!(
+        "(socket postcard RTT - frame writing) / frame hop:  {:.1}x ({}x{} frames, writing {:.1} us)",
+        base(Case::UdsFramePostcard).saturating_sub(fill) as f64 / frame_hop as f64,
+        layout.width,
+        layout.height,
+        us(fill)
     );
     Ok(())
 }

@@ -99,7 +99,9 @@ pub fn run(args: &RunArgs) -> Result<ExitCode> {
     let mut run = spec.validate()?;
     run.record = args.record.clone();
     let line = ProgressLine::new(args.quiet);
-    let ended = run_inproc_to_end(&run, &mut |p| line.update(p))?;
+    // On a thread of rayon's pool, so the stages' parallel loops start on the calling thread
+    // instead of handing their work over and sleeping (see `node::entry::run_node`).
+    let ended = rayon::scope(|_| run_inproc_to_end(&run, &mut |p| line.update(p)))?;
     line.finish();
     if ended.error.is_some() {
         eprintln!("imsl: the run failed; writing the outputs of its finished cycles");

@@ -8,7 +8,6 @@ use crate::node::checkpoint::{
     ACTUATOR_CHECKPOINT, ACTUATOR_KIND, ASPECTS_CHECKPOINT, ASPECTS_KIND, LEARNER_CHECKPOINT,
     LEARNER_KIND, aspects_checkpoint, learner_checkpoint, load_checkpoint, saver,
 };
-use crate::node::clock::MonotonicClock;
 use crate::node::freerun::{run_camera_free, run_features_free};
 use crate::node::guarded::GuardedInbox;
 use crate::node::loops::{
@@ -26,6 +25,7 @@ use crate::run::factory;
 use crate::run::replay::ReplayGuard;
 use crate::run::service::Service;
 use crate::run::status::{EXIT_CONFIG, record_clean_stop, record_start, write_fatal};
+use crate::run::timebase::MonotonicClock;
 use anyhow::{Context, Result};
 use imsl_common::msg::{ActuatorState, Belief, Command, FeatureSet};
 use imsl_common::pipeline::{ActuatorRecord, CameraStage};
@@ -88,19 +88,27 @@ pub fn run_node(options: &NodeOptions) -> Result<ExitCode> {
             ),
         }
     }
-    if let Some(cores) = crate::node::affinity::pin_from_env(service.name())? {
-        eprintln!("imsl {}: pinned to cores {cores:?}", service.name());
-    }
+    // The stages' parallel loops (render bands, blob filter rows) run on rayon's pool. Called
+    // from a thread outside the pool, each of them hands its work to a pool thread and sleeps
+    // until it is done: two thread wake-ups per call, dozens of calls per frame, each a wait for
+    // the scheduler on a busy machine. The service runs on a pool thread instead, where a
+    // parallel loop starts on the calling thread and idle pool threads only steal from it.
+    let (dir, out) = (setup.dir.as_path(), setup.out.as_deref());
+    rayon::scope(|_| serve(service, dir, out, &run))
+}
+
+/// The service's ports and loop, run on a thread of rayon's pool by [`run_node`].
+fn serve(service: Service, dir: &Path, out: Option<&Path>, run: &Run) -> Result<ExitCode> {
+    let mut log = |m: &str| eprintln!("imsl {}: {m}", service.name());
     let transport = Transport::open(&run.spec.run, service.name())
         .with_context(|| format!("opening the transport of run {}", run.spec.run))?;
-    let dir = setup.dir.as_path();
     let timing_log = TimingLog::from_env(dir, service.name())?;
     let timing = Rc::new(Timing::new(Box::new(MonotonicClock), timing_log));
-    let guard = ReplayGuard::for_run(&run)?;
+    let guard = ReplayGuard::for_run(run)?;
     let node = Node {
-        run: &run,
+        run,
         dir,
-        out: setup.out.as_deref(),
+        out,
         transport: &transport,
         timing: &timing,
         guard: &guard,
