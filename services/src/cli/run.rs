@@ -7,9 +7,10 @@ use crate::report::monitor::Progress;
 use crate::report::outputs::Summary;
 use crate::run::clock::for_camera;
 use crate::run::config::RunSpec;
-use crate::run::inproc::run_inproc;
+use crate::run::inproc::run_inproc_to_end;
 use crate::run::launch::plan::Launch;
 use crate::run::mode::Mode;
+use crate::run::status::EXIT_CONFIG;
 use anyhow::Result;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::process::ExitCode;
@@ -100,8 +101,12 @@ pub fn run(args: &RunArgs) -> Result<ExitCode> {
     let line = ProgressLine::new(args.quiet);
     // On a thread of rayon's pool, so the stages' parallel loops start on the calling thread
     // instead of handing their work over and sleeping (see `node::entry::run_node`).
-    let result = rayon::scope(|_| run_inproc(&run, &mut |p| line.update(p)))?;
+    let ended = rayon::scope(|_| run_inproc_to_end(&run, &mut |p| line.update(p)))?;
     line.finish();
+    if ended.error.is_some() {
+        eprintln!("imsl: the run failed; writing the outputs of its finished cycles");
+    }
+    let result = &ended.result;
     let summary = write_outputs(
         &args.out,
         &run,
@@ -111,7 +116,10 @@ pub fn run(args: &RunArgs) -> Result<ExitCode> {
         0,
     )?;
     print_summary(&summary, &args.out);
-    Ok(ExitCode::SUCCESS)
+    match ended.error {
+        Some(e) => Err(e),
+        None => Ok(ExitCode::SUCCESS),
+    }
 }
 
 fn print_summary(summary: &Summary, out: &std::path::Path) {
@@ -134,6 +142,19 @@ fn print_summary(summary: &Summary, out: &std::path::Path) {
 /// `imsl launch FILE`.
 pub fn launch(args: &LaunchArgs) -> Result<ExitCode> {
     let mut launch = Launch::load(&args.file)?;
+    if let Ok(text) = std::fs::read_to_string(&args.file)
+        && !Launch::has_run_table(&text)
+    {
+        eprintln!(
+            "imsl: warning: launch file {} has no [run] table: running the defaults (world {}, {})",
+            args.file.display(),
+            launch.world,
+            match launch.learner.max_actions {
+                Some(n) => format!("up to {n} actions"),
+                None => "no action limit: until habituation".to_string(),
+            }
+        );
+    }
     if let Some(out) = &args.out {
         launch.out = out.clone();
     }
@@ -146,6 +167,15 @@ pub fn launch(args: &LaunchArgs) -> Result<ExitCode> {
 /// Runs `launch` as run `name` under the supervisor and writes its outputs.
 fn supervise(launch: &Launch, name: &str, quiet: bool) -> Result<ExitCode> {
     let run = launch.run(name)?;
+    // A driver that cannot open, or cores this machine lacks, fail every service start the
+    // same way: say so once, before any starts, as the configuration error it is.
+    if let Err(e) = check_cores(launch).and_then(|()| crate::run::factory::check_drivers(&run)) {
+        eprintln!("imsl: error: {e:#}");
+        return Ok(ExitCode::from(EXIT_CONFIG));
+    }
+    if !quiet {
+        eprintln!("imsl: run {name} (follow it with `imsl status --run {name}`)");
+    }
     let line = ProgressLine::new(quiet);
     let dir = launch.run_dir();
     let supervised = crate::supervise::supervisor::run_processes(
@@ -162,6 +192,9 @@ fn supervise(launch: &Launch, name: &str, quiet: bool) -> Result<ExitCode> {
     if let Some(why) = &supervised.stopped {
         eprintln!("imsl: stopped: {why}; writing the outputs so far");
     }
+    if supervised.error.is_some() {
+        eprintln!("imsl: the run failed; writing the outputs of its finished cycles");
+    }
     let r = &supervised.result;
     let summary = write_outputs(
         &launch.out,
@@ -172,9 +205,124 @@ fn supervise(launch: &Launch, name: &str, quiet: bool) -> Result<ExitCode> {
         supervised.restarts,
     )?;
     print_summary(&summary, &launch.out);
-    Ok(if supervised.stopped.is_some() {
-        ExitCode::from(1)
-    } else {
-        ExitCode::SUCCESS
+    ended(supervised.error, supervised.fatal.is_some(), || {
+        supervised.stopped.is_some()
     })
+}
+
+/// The exit status of a run whose outputs are written: a configuration error (a service
+/// exited with [`EXIT_CONFIG`]) is reported on one line with that status, any other error as
+/// the command's error; a run stopped by a service whose policy is `never` exits with 1.
+fn ended(
+    error: Option<anyhow::Error>,
+    config_error: bool,
+    stopped: impl FnOnce() -> bool,
+) -> Result<ExitCode> {
+    match error {
+        Some(e) if config_error => {
+            eprintln!("imsl: error: {e:#}");
+            Ok(ExitCode::from(EXIT_CONFIG))
+        }
+        Some(e) => Err(e),
+        None if stopped() => Ok(ExitCode::from(1)),
+        None => Ok(ExitCode::SUCCESS),
+    }
+}
+
+/// The cores this process may run on (its affinity mask: online cores not excluded by a
+/// cgroup or a parent's pinning).
+fn allowed_cores() -> Vec<usize> {
+    // SAFETY: a zeroed cpu_set_t is a valid empty set.
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    // SAFETY: reads this thread's affinity into a valid set of the size given.
+    let rc =
+        unsafe { libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) };
+    if rc != 0 {
+        return Vec::new();
+    }
+    // SAFETY: reads bits of a valid set, below its size in bits.
+    (0..libc::CPU_SETSIZE as usize)
+        .filter(|&c| unsafe { libc::CPU_ISSET(c, &set) })
+        .collect()
+}
+
+/// Every core a service of `launch` is pinned to exists on this machine (checked where the
+/// services start, not where a launch file is read: `imsl deploy` may write units for another
+/// machine).
+fn check_cores(launch: &Launch) -> Result<()> {
+    let allowed = allowed_cores();
+    if allowed.is_empty() {
+        return Ok(());
+    }
+    let pinned: Vec<_> = launch.services.iter().map(|p| &p.affinity).collect();
+    let same = pinned.windows(2).all(|w| w[0] == w[1]);
+    for plan in &launch.services {
+        let Some(cpus) = &plan.affinity else { continue };
+        let missing: Vec<usize> = cpus
+            .cores()
+            .iter()
+            .copied()
+            .filter(|c| !allowed.contains(c))
+            .collect();
+        if missing.is_empty() {
+            continue;
+        }
+        let key = if same {
+            "defaults.affinity".to_string()
+        } else {
+            format!("services.{}.affinity", plan.service.name())
+        };
+        let have: Vec<String> = allowed.iter().map(usize::to_string).collect();
+        anyhow::bail!(
+            "launch file {}: {key} = {:?}: expected cores of this machine ({}); it has no core {}",
+            launch.origin,
+            cpus.cores(),
+            have.join(", "),
+            missing
+                .iter()
+                .map(usize::to_string)
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn launch(text: &str) -> Launch {
+        Launch::parse(text, "test.toml", std::path::Path::new(".")).expect("valid launch file")
+    }
+
+    #[test]
+    fn cores_the_machine_lacks_are_an_error_naming_the_file_and_key() {
+        assert!(check_cores(&launch("[run]\nmax_actions = 3\n")).is_ok());
+        let first = allowed_cores()[0];
+        let ok = format!("[services.camera]\naffinity = [{first}]\n");
+        assert!(check_cores(&launch(&ok)).is_ok());
+        let e = check_cores(&launch("[services.camera]\naffinity = [1023]\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("launch file test.toml: services.camera.affinity = [1023]: expected cores of this machine")
+                && e.ends_with("it has no core 1023"),
+            "{e}"
+        );
+        let e = check_cores(&launch("[defaults]\naffinity = [1023]\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("defaults.affinity = [1023]"), "{e}");
+    }
+
+    #[test]
+    fn a_launch_file_without_a_run_table_is_noticed() {
+        assert!(!Launch::has_run_table(""));
+        assert!(!Launch::has_run_table(
+            "[services.camera]\naffinity = [0]\n"
+        ));
+        assert!(Launch::has_run_table("[run]\nmax_actions = 3\n"));
+        assert!(Launch::has_run_table("run.max_actions = 3\n"));
+    }
 }
