@@ -13,6 +13,7 @@ pub use table1::table1;
 pub use table2::table2;
 
 use crate::report::monitor::TraceRow;
+pub use crate::report::monitor::same_trace;
 use crate::run::config::LoopArgs;
 use crate::run::config::{Run, RunSpec};
 use crate::run::mode::Mode;
@@ -90,11 +91,6 @@ pub fn actions_to_threshold(rows: &[TraceRow], threshold: f64, habituated: bool)
         .position(|r| r.m1 < threshold)
         .map(|i| i as u64)
         .or(habituated.then_some(rows.len() as u64))
-}
-
-/// Whether two traces are the same, bit for bit (NaN equal to NaN, unlike `==`).
-pub fn same_trace(a: &[TraceRow], b: &[TraceRow]) -> bool {
-    format!("{a:?}") == format!("{b:?}")
 }
 
 /// Minimum, median and maximum across runs of one value per action.

@@ -41,6 +41,11 @@ pub struct TraceRow {
     pub fault: bool,
 }
 
+/// Whether two traces are the same, bit for bit (NaN equal to NaN, unlike `==`).
+pub fn same_trace(a: &[TraceRow], b: &[TraceRow]) -> bool {
+    format!("{a:?}") == format!("{b:?}")
+}
+
 /// The final state of a monitored run.
 #[derive(Clone, Debug, Default)]
 pub struct Progress {

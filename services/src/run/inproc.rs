@@ -223,7 +223,7 @@ mod tests {
         let hooked =
             run_inproc_hooked(&run, camera, actuator, &mut |_| {}, &mut hook).expect("hooked run");
         let plain = run_inproc(&run, &mut |_| {}).expect("plain run");
-        assert!(crate::experiment::same_trace(
+        assert!(crate::report::monitor::same_trace(
             hooked.monitor.rows(),
             plain.monitor.rows()
         ));
