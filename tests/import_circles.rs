@@ -712,3 +712,30 @@ fn iceoryx2_is_named_only_in_the_transport() {
         "files outside transport/ name iceoryx2: {offenders:?}"
     );
 }
+
+#[test]
+fn zenoh_is_named_only_in_the_bridge() {
+    // Only bridge/ depends on zenoh (Cargo enforces it for [dependencies]); this keeps the
+    // other crates' sources, the end-to-end tests and the benches free of it too.
+    let root = repo_root();
+    let mut files = Vec::new();
+    for dir in crate_sources(&root)
+        .into_iter()
+        .filter(|src| !src.starts_with("bridge/"))
+        .chain(["tests".to_string(), "benches".to_string()])
+    {
+        rust_files(&root.join(dir), &mut files);
+    }
+    let offenders: Vec<String> = files
+        .iter()
+        .filter(|f| {
+            let code = blank_non_code(&std::fs::read_to_string(f).expect("a source file"));
+            code.contains("zenoh::")
+        })
+        .map(|f| f.strip_prefix(&root).unwrap_or(f).display().to_string())
+        .collect();
+    assert!(
+        offenders.is_empty(),
+        "files outside bridge/ name zenoh: {offenders:?}"
+    );
+}

@@ -1,6 +1,6 @@
 //! Removal of every iceoryx2 resource of a run, and the listing of what a run left on disk.
 
-use super::{TransportError, run_config, run_prefix, validate_run_name};
+use super::{TransportError, domain_owns, run_config, run_prefix, split_domain};
 use iceoryx2::prelude::*;
 use iceoryx2::service::static_config::messaging_pattern::MessagingPattern as StaticPattern;
 use std::path::{Path, PathBuf};
@@ -32,21 +32,21 @@ pub struct CleanupReport {
     pub files_removed: Vec<PathBuf>,
 }
 
-/// Every file of run `run` in `/dev/shm` and under the iceoryx2 root directory.
+/// Every file of run `run` (or of one host's domain of it) in `/dev/shm` and under the iceoryx2
+/// root directory; a plain run's files never include its hosts' ([`super::domain_owns`]).
 pub fn leftover_files(run: &str) -> Result<Vec<PathBuf>, TransportError> {
     let config = run_config(run)?;
-    let prefix = run_prefix(run);
     let root = PathBuf::from(config.global.root_path().to_string());
     let mut found = Vec::new();
-    collect(Path::new(SHM_DIR), &prefix, false, &mut found)?;
-    collect(&root, &prefix, true, &mut found)?;
+    collect(Path::new(SHM_DIR), run, false, &mut found)?;
+    collect(&root, run, true, &mut found)?;
     found.sort();
     Ok(found)
 }
 
 fn collect(
     dir: &Path,
-    prefix: &str,
+    domain: &str,
     recurse: bool,
     found: &mut Vec<PathBuf>,
 ) -> Result<(), TransportError> {
@@ -63,10 +63,11 @@ fn collect(
     for entry in entries.flatten() {
         let path = entry.path();
         let is_dir = entry.file_type().map(|t| t.is_dir()).unwrap_or(false);
-        if entry.file_name().to_string_lossy().starts_with(prefix) {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if domain_owns(domain, &name) {
             found.push(path);
-        } else if is_dir && recurse {
-            collect(&path, prefix, recurse, found)?;
+        } else if is_dir && recurse && !name.starts_with(&run_prefix(domain)) {
+            collect(&path, domain, recurse, found)?;
         }
     }
     Ok(())
@@ -76,7 +77,7 @@ fn collect(
 /// if no node of the run is alive any more, its remaining services and any file of the run
 /// still in `/dev/shm` or under `/tmp/iceoryx2`. With live nodes only the dead ones are cleaned.
 pub fn cleanup_run(run: &str) -> Result<CleanupReport, TransportError> {
-    validate_run_name(run)?;
+    split_domain(run)?;
     let config = run_config(run)?;
     let mut report = CleanupReport::default();
 
@@ -200,7 +201,8 @@ pub fn run_is_dead(run: &str, grace: Duration) -> Result<bool, TransportError> {
 
 /// Removes what every dead run on this machine left ([`run_is_dead`] with [`SWEEP_GRACE`]),
 /// except the runs `keep` says are alive by other means; returns each swept run with what its
-/// cleanup did. Runs with a live node are not touched.
+/// cleanup did. Runs with a live node are not touched. Each host's domain of a split run is a
+/// run of its own here: one dead host is swept while its peer lives on.
 pub fn sweep_dead_runs(
     keep: &dyn Fn(&str) -> bool,
 ) -> Vec<(String, Result<CleanupReport, TransportError>)> {

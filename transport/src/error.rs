@@ -8,6 +8,12 @@ pub enum TransportError {
     /// A run name that cannot name iceoryx2 resources.
     #[error("invalid run name {run:?}: expected {expected}")]
     InvalidRun { run: String, expected: &'static str },
+    /// A host name that cannot name a host's domain.
+    #[error("invalid host name {host:?}: expected {expected}")]
+    InvalidHost {
+        host: String,
+        expected: &'static str,
+    },
     /// A node name iceoryx2 does not accept.
     #[error("invalid node name {name:?}: expected {expected}")]
     InvalidNodeName {

@@ -15,6 +15,11 @@
 //! other runs are invisible to it (listing, dead-node cleanup), and [`cleanup_run`] can account
 //! for every resource of a run. Run names are therefore restricted to `[A-Za-z0-9.-]`.
 //!
+//! A run split over hosts ([`host_domain`]) has one iceoryx2 domain per host, `<run>_h.<host>`
+//! with the prefix `imsl_<run>_h.<host>_`: the hosts share no shared memory and meet only through
+//! their bridges. Every function here that takes a run also takes such a domain, and treats it
+//! on its own: a plain run's files never include those of its hosts' domains.
+//!
 //! # Quality of service (lockstep)
 //! Safe overflow is disabled and publishers retry until every subscriber has room, so no sample
 //! is ever lost (a slow subscriber slows its publisher down; a slow monitor slows the pipeline).
@@ -170,15 +175,78 @@ pub fn validate_run_name(run: &str) -> Result<(), TransportError> {
     }
 }
 
-/// The file-name prefix of every iceoryx2 resource of run `run`.
-pub fn run_prefix(run: &str) -> String {
-    format!("imsl_{run}_")
+/// Longest host name accepted.
+pub const MAX_HOST_LEN: usize = 32;
+
+/// What separates a run from its host in a domain name (`_` never occurs in a run name).
+const HOST_MARK: &str = "_h.";
+
+/// Checks that `host` can name a host of a split run.
+pub fn validate_host_name(host: &str) -> Result<(), TransportError> {
+    const EXPECTED: &str = "1 to 32 characters from [A-Za-z0-9-], starting with a letter or digit";
+    let ok = !host.is_empty()
+        && host.len() <= MAX_HOST_LEN
+        && host.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-')
+        && host.as_bytes()[0].is_ascii_alphanumeric();
+    if ok {
+        Ok(())
+    } else {
+        Err(TransportError::InvalidHost {
+            host: host.to_string(),
+            expected: EXPECTED,
+        })
+    }
 }
 
-/// The iceoryx2 configuration of run `run` (its own prefix; otherwise defaults). Built in code, so
-/// no config file is looked up and iceoryx2 does not warn about a missing one.
-pub fn run_config(run: &str) -> Result<Config, TransportError> {
-    validate_run_name(run)?;
+/// The iceoryx2 domain of host `host` of run `run`: `<run>_h.<host>`.
+pub fn host_domain(run: &str, host: &str) -> String {
+    format!("{run}{HOST_MARK}{host}")
+}
+
+/// The domain of a run, or of one of its hosts.
+pub fn domain_of(run: &str, host: Option<&str>) -> String {
+    match host {
+        Some(host) => host_domain(run, host),
+        None => run.to_string(),
+    }
+}
+
+/// A domain's run and host (`None` for a run on one host); checks both names.
+pub fn split_domain(domain: &str) -> Result<(&str, Option<&str>), TransportError> {
+    match domain.split_once(HOST_MARK) {
+        Some((run, host)) => {
+            validate_run_name(run)?;
+            validate_host_name(host)?;
+            Ok((run, Some(host)))
+        }
+        None => {
+            validate_run_name(domain)?;
+            Ok((domain, None))
+        }
+    }
+}
+
+/// The file-name prefix of every iceoryx2 resource of domain `domain` (a run, or a host of one).
+pub fn run_prefix(domain: &str) -> String {
+    format!("imsl_{domain}_")
+}
+
+/// Whether the file `name` belongs to domain `domain`. A plain run's prefix `imsl_<run>_` is also
+/// the start of its hosts' prefixes `imsl_<run>_h.<host>_`; those files are not the run's (the
+/// names iceoryx2 appends to a prefix start with a hash or a number, never with `h.`).
+pub fn domain_owns(domain: &str, name: &str) -> bool {
+    let prefix = run_prefix(domain);
+    match name.strip_prefix(&prefix) {
+        Some(rest) => domain.contains(HOST_MARK) || !rest.starts_with(&HOST_MARK[1..]),
+        None => false,
+    }
+}
+
+/// The iceoryx2 configuration of domain `domain` (its own prefix; otherwise defaults). Built in
+/// code, so no config file is looked up and iceoryx2 does not warn about a missing one.
+pub fn run_config(domain: &str) -> Result<Config, TransportError> {
+    let run = domain;
+    split_domain(run)?;
     let mut config = Config::default();
     config.global.prefix = FileName::new(run_prefix(run).as_bytes())
         .map_err(|e| TransportError::ice("config prefix", run, e))?;
@@ -207,13 +275,15 @@ impl std::fmt::Debug for Transport {
 }
 
 impl Transport {
-    /// Opens the transport of run `run` as node `node_name` (a label for introspection, e.g.
-    /// `camera`). Installs the SIGINT/SIGTERM handlers, keeps iceoryx2 quiet, and removes the
-    /// resources of dead nodes of this run.
-    pub fn open(run: &str, node_name: &str) -> Result<Transport, TransportError> {
+    /// Opens the transport of run `run` (or of one host's domain of a split run,
+    /// [`host_domain`]) as node `node_name` (a label for introspection, e.g. `camera`). Installs
+    /// the SIGINT/SIGTERM handlers, keeps iceoryx2 quiet, and removes the resources of dead nodes
+    /// of this domain. Service names carry the run only, so every host names a topic alike.
+    pub fn open(domain: &str, node_name: &str) -> Result<Transport, TransportError> {
         install_signal_handlers();
         quiet_iceoryx2_logs();
-        let config = run_config(run)?;
+        let config = run_config(domain)?;
+        let run = split_domain(domain)?.0;
         let name = NodeName::new(node_name).map_err(|_| TransportError::InvalidNodeName {
             name: node_name.to_string(),
             expected: "a name of at most 128 bytes",

@@ -2,7 +2,7 @@
 //! runs with resources (by the `imsl_<run>_` file prefixes), a run's live nodes, and its topics
 //! with their publisher and subscriber counts.
 
-use super::{Message, TransportError, Wire, run_config, validate_run_name};
+use super::{Message, TransportError, Wire, run_config, split_domain};
 use iceoryx2::config::Config;
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
@@ -36,7 +36,8 @@ pub fn live_nodes(run: &str) -> Result<Vec<NodeInfo>, TransportError> {
     Ok(nodes)
 }
 
-/// The runs with iceoryx2 resources on this machine (from the `imsl_<run>_` file prefixes).
+/// The runs with iceoryx2 resources on this machine (from the `imsl_<run>_` file prefixes); a
+/// split run's hosts appear as their domains `<run>_h.<host>` ([`super::host_domain`]).
 pub fn find_runs() -> BTreeSet<String> {
     let mut runs = BTreeSet::new();
     let root = Config::default().global.root_path().to_string();
@@ -46,15 +47,24 @@ pub fn find_runs() -> BTreeSet<String> {
         };
         for entry in entries.flatten() {
             let name = entry.file_name().to_string_lossy().into_owned();
-            if let Some(rest) = name.strip_prefix("imsl_")
-                && let Some((run, _)) = rest.split_once('_')
-                && validate_run_name(run).is_ok()
-            {
-                runs.insert(run.to_string());
+            if let Some(domain) = domain_of_file(&name) {
+                runs.insert(domain);
             }
         }
     }
     runs
+}
+
+/// The domain a file named `name` belongs to: `imsl_<run>_...` or `imsl_<run>_h.<host>_...`.
+pub(crate) fn domain_of_file(name: &str) -> Option<String> {
+    let rest = name.strip_prefix("imsl_")?;
+    let (run, rest) = rest.split_once('_')?;
+    let domain = match rest.strip_prefix("h.").and_then(|r| r.split_once('_')) {
+        Some((host, _)) => super::host_domain(run, host),
+        None => run.to_string(),
+    };
+    split_domain(&domain).ok()?;
+    Some(domain)
 }
 
 /// One topic of a run as `imsl topics` shows it.

@@ -1013,3 +1013,87 @@ fn a_restarted_process_gets_the_state_it_missed_from_a_waiting_publisher() {
     }
     assert_cleaned(&run);
 }
+
+// ---------------------------------------------------------------------------------------------
+// Split runs: one domain per host.
+
+#[test]
+fn a_domain_name_tells_a_run_from_its_hosts() {
+    assert_eq!(host_domain("r1", "robot"), "r1_h.robot");
+    assert_eq!(split_domain("r1").unwrap(), ("r1", None));
+    assert_eq!(split_domain("r1_h.robot").unwrap(), ("r1", Some("robot")));
+    for bad in ["r1_h.", "r1_h.a.b", "r1_x.robot", "r1_h.ro_bot", "_h.robot"] {
+        assert!(split_domain(bad).is_err(), "{bad}");
+    }
+    // The run's prefix starts its hosts' prefixes, but owns none of their files.
+    let host_file = format!("{}0123abcd.service", run_prefix("r1_h.robot"));
+    assert!(host_file.starts_with(&run_prefix("r1")));
+    assert!(!domain_owns("r1", &host_file));
+    assert!(domain_owns("r1_h.robot", &host_file));
+    assert!(!domain_owns("r1_h.work", &host_file));
+    assert!(domain_owns(
+        "r1",
+        &format!("{}0123abcd.service", run_prefix("r1"))
+    ));
+    // Names of other runs that share a start are apart too.
+    assert!(!domain_owns("r1", "imsl_r1.2_0123.service"));
+    assert_eq!(
+        crate::listing::domain_of_file(&host_file).as_deref(),
+        Some("r1_h.robot")
+    );
+    assert_eq!(
+        crate::listing::domain_of_file("imsl_r1_0123.service").as_deref(),
+        Some("r1")
+    );
+    // A transport of a host names its topics by the run alone.
+    let run = unique_run("names");
+    let domain = host_domain(&run, "robot");
+    let _guard = RunGuard(domain.clone());
+    let t = Transport::open(&domain, "names").unwrap();
+    assert_eq!(t.run(), run);
+    assert_eq!(
+        t.service_name(Topic::Command),
+        format!("imsl/{run}/command")
+    );
+}
+
+#[test]
+fn the_sweep_takes_each_host_of_a_run_on_its_own() {
+    let _watchdog = Watchdog::new("the_sweep_takes_each_host_of_a_run_on_its_own");
+    let run = unique_run("hosts");
+    let (live, dead) = (host_domain(&run, "work"), host_domain(&run, "robot"));
+    let (_g1, _g2, _g3) = (
+        RunGuard(live.clone()),
+        RunGuard(dead.clone()),
+        RunGuard(run.clone()),
+    );
+    // Host `work` lives in this process; host `robot` is a killed process.
+    let t = Transport::open(&live, "live").unwrap();
+    let publisher = t.publisher::<Command>().unwrap();
+    let mut subscriber = t.subscriber::<Command>().unwrap();
+    let mut child = ChildProcess::spawn("publish-then-wait", &dead, Some((0, 2)));
+    child.expect_line("sent");
+    child.signal(libc::SIGKILL);
+    child.wait();
+    let live_files = leftover_files(&live).unwrap();
+    let dead_files = leftover_files(&dead).unwrap();
+    assert!(!live_files.is_empty() && !dead_files.is_empty());
+    assert!(live_files.iter().all(|f| !dead_files.contains(f)));
+    // The plain run owns neither host's files; cleaning it touches neither.
+    assert!(leftover_files(&run).unwrap().is_empty());
+    let runs = find_runs();
+    assert!(runs.contains(&live) && runs.contains(&dead) && !runs.contains(&run));
+    cleanup_run(&run).unwrap();
+    assert_eq!(leftover_files(&live).unwrap(), live_files);
+    // Once its files rest, the sweep removes the dead host and leaves the live one alone.
+    thread::sleep(SWEEP_GRACE + Duration::from_millis(200));
+    let swept = sweep_dead_runs(&|d| !d.starts_with(&run));
+    let names: Vec<&str> = swept.iter().map(|(d, _)| d.as_str()).collect();
+    assert_eq!(names, vec![dead.as_str()], "{swept:?}");
+    assert!(leftover_files(&dead).unwrap().is_empty());
+    assert_eq!(leftover_files(&live).unwrap(), live_files);
+    publisher.send(&command(7)).unwrap();
+    assert_eq!(subscriber.recv(PATIENCE).unwrap().unwrap().stamp.k, 7);
+    drop((publisher, subscriber, t));
+    assert_cleaned(&live);
+}

@@ -61,9 +61,11 @@ pub fn dispatch(command: Command) -> Result<ExitCode> {
             cpus: args.cpus,
             sched: args.sched,
             out: args.out,
+            host: args.host,
         }),
         Command::Latency(args) => crate::introspect::latency::latency(&args.run, args.seconds),
         Command::Launch(args) => run::launch(&args),
+        Command::Bridge(args) => run::bridge(&args),
         Command::Deploy(Deploy::Systemd(args)) => deploy::deploy_systemd(&args),
         Command::Topics(args) => crate::introspect::topics(args.run.as_deref()),
         Command::Echo(args) => {

@@ -43,6 +43,9 @@ pub enum Command {
     Latency(LatencyArgs),
     /// Start the process set of a launch file (TOML) and supervise it.
     Launch(LaunchArgs),
+    /// Run the zenoh bridge of one host of a split run by hand (`imsl launch --host` starts
+    /// it on its own).
+    Bridge(BridgeArgs),
     /// Write deployment files for a launch file.
     #[command(subcommand)]
     Deploy(Deploy),
@@ -78,6 +81,24 @@ pub struct LaunchArgs {
     /// Print no progress line.
     #[arg(long)]
     pub quiet: bool,
+    /// Start only the services the file places on this `[hosts.NAME]`, and its zenoh bridge.
+    #[arg(long)]
+    pub host: Option<String>,
+}
+
+#[derive(Clone, Debug, Args)]
+pub struct BridgeArgs {
+    /// The launch file with the `[hosts.NAME]` tables.
+    pub file: PathBuf,
+    /// The host whose bridge this is.
+    #[arg(long)]
+    pub host: String,
+    /// Run name, overriding the file's `run.name`.
+    #[arg(long)]
+    pub run: Option<String>,
+    /// The folder the bridge keeps its link state in (default: the host's run folder).
+    #[arg(long)]
+    pub dir: Option<PathBuf>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -556,6 +577,9 @@ pub struct NodeArgs {
     /// learner writes none unless this is given (a supervisor writes them).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// The host of a split run this service runs on (`[hosts.NAME]`): its iceoryx2 domain.
+    #[arg(long)]
+    pub host: Option<String>,
 }
 
 #[derive(Clone, Debug, Args)]

@@ -1,7 +1,7 @@
 //! `imsl run` and `imsl launch`: a run in process (`--mode inproc`) or as a supervised process
 //! set, its progress line, and the summary printed at the end.
 
-use crate::cli::{LaunchArgs, RunArgs};
+use crate::cli::{BridgeArgs, LaunchArgs, RunArgs};
 use crate::report::finish::write_outputs;
 use crate::report::monitor::Progress;
 use crate::report::outputs::Summary;
@@ -11,7 +11,7 @@ use crate::run::inproc::run_inproc_to_end;
 use crate::run::launch::plan::Launch;
 use crate::run::mode::Mode;
 use crate::run::status::EXIT_CONFIG;
-use anyhow::Result;
+use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::process::ExitCode;
 use std::time::Instant;
@@ -94,7 +94,7 @@ pub fn run(args: &RunArgs) -> Result<ExitCode> {
             args.out.clone(),
             args.record.clone(),
         );
-        return supervise(&launch, &name, args.quiet);
+        return supervise(&launch, &name, args.quiet, None);
     }
     let mut run = spec.validate()?;
     run.record = args.record.clone();
@@ -158,14 +158,72 @@ pub fn launch(args: &LaunchArgs) -> Result<ExitCode> {
     if let Some(out) = &args.out {
         launch.out = out.clone();
     }
-    let name = launch
-        .run_name(args.run.as_deref())
-        .unwrap_or_else(unique_run_name);
-    supervise(&launch, &name, args.quiet)
+    let host = match &args.host {
+        Some(h) => {
+            if launch.host(h).is_none() {
+                let names: Vec<&str> = launch.hosts.iter().map(|h| h.name.as_str()).collect();
+                eprintln!(
+                    "imsl: error: launch file {}: --host {h:?}: expected one of its hosts ({})",
+                    args.file.display(),
+                    if names.is_empty() {
+                        "it has no [hosts]".to_string()
+                    } else {
+                        names.join(", ")
+                    }
+                );
+                return Ok(ExitCode::from(EXIT_CONFIG));
+            }
+            Some(h.as_str())
+        }
+        None if !launch.hosts.is_empty() => {
+            eprintln!(
+                "imsl: error: launch file {} places its services on hosts: start each with --host NAME",
+                args.file.display()
+            );
+            return Ok(ExitCode::from(EXIT_CONFIG));
+        }
+        None => None,
+    };
+    // A split run needs one name on every host: the file's or --run.
+    let name = match (host, launch.run_name(args.run.as_deref())) {
+        (_, Some(name)) => name,
+        (Some(_), None) => {
+            eprintln!(
+                "imsl: error: launch file {}: run.name: a run split over hosts needs a name every host shares (run.name or --run)",
+                args.file.display()
+            );
+            return Ok(ExitCode::from(EXIT_CONFIG));
+        }
+        (None, None) => unique_run_name(),
+    };
+    supervise(&launch, &name, args.quiet, host)
 }
 
-/// Runs `launch` as run `name` under the supervisor and writes its outputs.
-fn supervise(launch: &Launch, name: &str, quiet: bool) -> Result<ExitCode> {
+/// `imsl bridge FILE --host NAME`: one host's zenoh bridge, by hand.
+pub fn bridge(args: &BridgeArgs) -> Result<ExitCode> {
+    let launch = Launch::load(&args.file)?;
+    let Some(name) = launch.run_name(args.run.as_deref()) else {
+        anyhow::bail!(
+            "launch file {}: run.name: the bridge needs the run's name (run.name or --run)",
+            args.file.display()
+        );
+    };
+    let dir = args
+        .dir
+        .clone()
+        .unwrap_or_else(|| launch.host_run_dir(Some(&args.host)));
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let config = launch.bridge_config(&name, &args.host, &dir)?;
+    match imsl_bridge::run_bridge(&config) {
+        Ok(()) => Ok(ExitCode::SUCCESS),
+        Err(e) if e.is_interrupted() => Ok(ExitCode::SUCCESS),
+        Err(e) => Err(e.into()),
+    }
+}
+
+/// Runs `launch` as run `name` (on host `host` of a split run) under the supervisor and writes
+/// its outputs (on the primary host of a split run, the one with the learner).
+fn supervise(launch: &Launch, name: &str, quiet: bool, host: Option<&str>) -> Result<ExitCode> {
     let run = launch.run(name)?;
     // A driver that cannot open, or cores this machine lacks, fail every service start the
     // same way: say so once, before any starts, as the configuration error it is.
@@ -176,11 +234,13 @@ fn supervise(launch: &Launch, name: &str, quiet: bool) -> Result<ExitCode> {
     if !quiet {
         eprintln!("imsl: run {name} (follow it with `imsl status --run {name}`)");
     }
-    let line = ProgressLine::new(quiet);
-    let dir = launch.run_dir();
+    let primary = host.is_none() || host == launch.primary_host();
+    let line = ProgressLine::new(quiet || !primary);
+    let dir = launch.host_run_dir(host);
     let supervised = crate::supervise::supervisor::run_processes(
         &run,
         launch,
+        host,
         &dir,
         &mut |p| line.update(p),
         &mut |m| line.log(m),
@@ -194,6 +254,16 @@ fn supervise(launch: &Launch, name: &str, quiet: bool) -> Result<ExitCode> {
     }
     if supervised.error.is_some() {
         eprintln!("imsl: the run failed; writing the outputs of its finished cycles");
+    }
+    if !primary {
+        eprintln!(
+            "imsl: host {} of run {name} ended; host {} writes the outputs",
+            host.unwrap_or_default(),
+            launch.primary_host().unwrap_or_default()
+        );
+        return ended(supervised.error, supervised.fatal.is_some(), || {
+            supervised.stopped.is_some()
+        });
     }
     let r = &supervised.result;
     let summary = write_outputs(

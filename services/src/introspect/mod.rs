@@ -273,7 +273,7 @@ pub fn observe(
     idle: Option<Duration>,
     on: &mut dyn FnMut(Observation) -> bool,
 ) -> Result<ObserveEnd> {
-    let transport = Transport::open(run, node)?;
+    let transport = Transport::open(&observe_domain(run, topic), node)?;
     let end = match topic {
         Topic::ActuatorState => {
             small::<ActuatorState>(&transport, idle, summarize_actuator_state, |m| m.stamp, on)
@@ -488,12 +488,56 @@ pub fn topics_table(run: &str, nodes: &[NodeInfo], topics: &[TopicInfo]) -> Stri
     s
 }
 
+/// The environment variable that picks one host of a split run for the introspection commands.
+pub const HOST_VAR: &str = "IMSL_HOST";
+
+/// The iceoryx2 domains of run `run` on this machine: its own if it runs on one host, else
+/// those of its hosts (`IMSL_HOST=NAME` picks one), found by their files and the registry.
+pub fn run_domains(run: &str) -> Vec<String> {
+    if let Ok(host) = std::env::var(HOST_VAR)
+        && !host.is_empty()
+    {
+        return vec![imsl_transport::host_domain(run, &host)];
+    }
+    let mut domains: std::collections::BTreeSet<String> = find_runs()
+        .into_iter()
+        .filter(|d| imsl_transport::split_domain(d).is_ok_and(|(r, _)| r == run))
+        .collect();
+    for r in status::registered_runs() {
+        if imsl_transport::split_domain(&r.run).is_ok_and(|(name, _)| name == run) {
+            domains.insert(r.run.clone());
+        }
+    }
+    if domains.is_empty() {
+        domains.insert(run.to_string());
+    }
+    domains.into_iter().collect()
+}
+
+/// The domain of run `run` to observe `topic` in: the only one, or the first of its hosts'
+/// where the topic has a publisher.
+fn observe_domain(run: &str, topic: Topic) -> String {
+    let domains = run_domains(run);
+    if domains.len() > 1 {
+        for d in &domains {
+            if run_topics(d).is_ok_and(|ts| ts.iter().any(|t| t.topic == topic && t.publishers > 0))
+            {
+                return d.clone();
+            }
+        }
+    }
+    domains
+        .into_iter()
+        .next()
+        .unwrap_or_else(|| run.to_string())
+}
+
 /// `imsl topics [--run NAME]`.
 pub fn topics(run: Option<&str>) -> Result<ExitCode> {
     imsl_transport::quiet_iceoryx2_logs();
     let chosen = run;
     let runs: Vec<String> = match chosen {
-        Some(run) => vec![run.to_string()],
+        Some(run) => run_domains(run),
         None => find_runs().into_iter().collect(),
     };
     if runs.is_empty() {
@@ -533,6 +577,13 @@ pub fn status_text(s: &RunStatus, age: Duration, supervisor_alive: bool) -> Stri
         s.supervisor_pid,
         age.as_secs_f64()
     ));
+    if let Some(host) = &s.host {
+        t.push_str(&format!("  host {host}"));
+        for l in &s.links {
+            t.push_str(&format!(", link to {} {}", l.peer, l.state));
+        }
+        t.push('\n');
+    }
     // The supervisor's reason quotes a service's fatal error; it is shown once.
     if let Some(reason) = &s.reason
         && !s
@@ -595,6 +646,20 @@ pub fn status_text(s: &RunStatus, age: Duration, supervisor_alive: bool) -> Stri
 /// `imsl status --run NAME`.
 pub fn status(run: &str, dir: Option<&std::path::Path>, json: bool) -> Result<ExitCode> {
     imsl_transport::validate_run_name(run)?;
+    // A run split over hosts: each host's supervisor has its own status.
+    if dir.is_none() && status::registered_dir(run).is_none() {
+        let hosts: Vec<String> = run_domains(run)
+            .into_iter()
+            .filter(|d| d != run && status::registered_dir(d).is_some())
+            .collect();
+        if !hosts.is_empty() {
+            for domain in hosts {
+                let dir = status::registered_dir(&domain).unwrap_or_default();
+                status(run, Some(&dir), json)?;
+            }
+            return Ok(ExitCode::SUCCESS);
+        }
+    }
     let dir = dir
         .map(std::path::Path::to_path_buf)
         .or_else(|| status::registered_dir(run));

@@ -94,14 +94,21 @@ pub fn run_node(options: &NodeOptions) -> Result<ExitCode> {
     // the scheduler on a busy machine. The service runs on a pool thread instead, where a
     // parallel loop starts on the calling thread and idle pool threads only steal from it.
     let (dir, out) = (setup.dir.as_path(), setup.out.as_deref());
-    rayon::scope(|_| serve(service, dir, out, &run))
+    let domain = imsl_transport::domain_of(&run.spec.run, options.host.as_deref());
+    rayon::scope(|_| serve(service, dir, out, &run, &domain))
 }
 
 /// The service's ports and loop, run on a thread of rayon's pool by [`run_node`].
-fn serve(service: Service, dir: &Path, out: Option<&Path>, run: &Run) -> Result<ExitCode> {
+fn serve(
+    service: Service,
+    dir: &Path,
+    out: Option<&Path>,
+    run: &Run,
+    domain: &str,
+) -> Result<ExitCode> {
     let mut log = |m: &str| eprintln!("imsl {}: {m}", service.name());
-    let transport = Transport::open(&run.spec.run, service.name())
-        .with_context(|| format!("opening the transport of run {}", run.spec.run))?;
+    let transport = Transport::open(domain, service.name())
+        .with_context(|| format!("opening the transport of run {domain}"))?;
     let timing_log = TimingLog::from_env(dir, service.name())?;
     let timing = Rc::new(Timing::new(Box::new(MonotonicClock), timing_log));
     let guard = ReplayGuard::for_run(run)?;

@@ -21,6 +21,8 @@ pub struct NodeOptions {
     pub cpus: Option<String>,
     pub sched: Option<String>,
     pub out: Option<PathBuf>,
+    /// The host of a split run the service runs on (its iceoryx2 domain).
+    pub host: Option<String>,
 }
 
 /// What `imsl node` runs: the validated run, its run folder, where the learner writes the run's

@@ -74,6 +74,21 @@ pub struct RunStatus {
     pub restarts: u64,
     pub services: Vec<ServiceStatus>,
     pub topics: Vec<TopicStatus>,
+    /// The host of a split run this supervisor runs (absent on one host).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub host: Option<String>,
+    /// A split run's zenoh links to the other hosts, as this host's bridge sees them.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub links: Vec<LinkStatus>,
+}
+
+/// One zenoh link of a split run's host to a peer host.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LinkStatus {
+    pub peer: String,
+    /// `up` or `down`.
+    pub state: String,
+    pub changed_unix_ms: u64,
 }
 
 /// Milliseconds since the Unix epoch.
@@ -175,7 +190,7 @@ pub fn registered_runs() -> Vec<Registered> {
             if name.starts_with('.') {
                 return None;
             }
-            imsl_transport::validate_run_name(&name).ok()?;
+            imsl_transport::split_domain(&name).ok()?;
             registered(&name)
         })
         .collect();

@@ -20,13 +20,7 @@ const POLL: Duration = Duration::from_millis(100);
 
 /// The service that publishes `topic`.
 pub fn producer(topic: Topic) -> Service {
-    match topic {
-        Topic::ActuatorState => Service::Actuator,
-        Topic::Frame => Service::Camera,
-        Topic::Features => Service::FeatureExtraction,
-        Topic::Belief => Service::AspectInference,
-        Topic::Command => Service::Learner,
-    }
+    crate::run::launch::plan::producer(topic)
 }
 
 /// The topic the producer of `topic` consumes (the ring's previous topic).

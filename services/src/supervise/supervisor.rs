@@ -20,7 +20,7 @@ use crate::run::status::EXIT_CONFIG;
 use crate::run::status::{self, FatalStatus, RunStatus, ServiceStatus, TopicStatus};
 use crate::supervise::health::{HealthEvent, HealthWatch, producer};
 use anyhow::{Context, Result, bail};
-use imsl_common::msg::{Belief, Command};
+use imsl_common::msg::{Belief, Command, Topic};
 use imsl_transport::{Subscriber, Transport, TransportError, cleanup_run};
 use std::collections::BTreeMap;
 use std::os::unix::process::CommandExt as _;
@@ -54,6 +54,8 @@ pub struct Supervised {
 }
 
 struct Slot {
+    /// The service, or `None` for the host's zenoh bridge.
+    service: Option<Service>,
     plan: ServicePlan,
     child: Option<Child>,
     started: Instant,
@@ -69,6 +71,10 @@ struct Slot {
 }
 
 impl Slot {
+    fn name(&self) -> &'static str {
+        self.service.map_or("bridge", Service::name)
+    }
+
     fn state(&self) -> &'static str {
         if self.finished {
             "finished"
@@ -90,18 +96,39 @@ impl Slot {
 struct Children {
     exe: PathBuf,
     dir: PathBuf,
+    /// The host of a split run, with the launch file and run its bridge reads.
+    host: Option<(String, String, String)>,
     slots: Vec<Slot>,
     /// The error of the service that stopped the run, once one did.
     fatal: Option<FatalStatus>,
 }
 
 impl Children {
-    fn spawn(&self, plan: &ServicePlan) -> Result<Child> {
+    fn spawn(&self, service: Option<Service>, plan: &ServicePlan) -> Result<Child> {
         let mut cmd = Process::new(&self.exe);
-        cmd.arg("node")
-            .arg(plan.service.name())
-            .arg("--dir")
-            .arg(&self.dir);
+        match (service, &self.host) {
+            (Some(service), host) => {
+                cmd.arg("node")
+                    .arg(service.name())
+                    .arg("--dir")
+                    .arg(&self.dir);
+                if let Some((host, _, _)) = host {
+                    cmd.arg("--host").arg(host);
+                }
+            }
+            (None, Some((host, file, run))) => {
+                cmd.arg("bridge")
+                    .arg(file)
+                    .arg("--host")
+                    .arg(host)
+                    .arg("--run")
+                    .arg(run)
+                    .arg("--dir")
+                    .arg(&self.dir);
+            }
+            (None, None) => bail!("a bridge needs a host"),
+        }
+        let what = service.map_or("bridge", Service::name);
         if let Some(cpus) = &plan.affinity {
             cmd.arg("--cpus").arg(cpus.arg());
         }
@@ -125,12 +152,12 @@ impl Children {
             .stdout(Stdio::null())
             .stderr(Stdio::inherit())
             .spawn()
-            .with_context(|| format!("starting the {} service", plan.service.name()))
+            .with_context(|| format!("starting the {what} service"))
     }
 
     fn start_all(&mut self) -> Result<()> {
         for i in 0..self.slots.len() {
-            let child = self.spawn(&self.slots[i].plan)?;
+            let child = self.spawn(self.slots[i].service, &self.slots[i].plan)?;
             self.slots[i].child = Some(child);
             self.slots[i].started = Instant::now();
         }
@@ -138,7 +165,7 @@ impl Children {
     }
 
     fn slot_mut(&mut self, service: Service) -> Option<&mut Slot> {
-        self.slots.iter_mut().find(|s| s.plan.service == service)
+        self.slots.iter_mut().find(|s| s.service == Some(service))
     }
 
     /// Reaps exited children, schedules restarts of those that failed (by their policy) and
@@ -152,7 +179,7 @@ impl Children {
             if let Some(due) = self.slots[i].restart_at
                 && now >= due
             {
-                let child = self.spawn(&self.slots[i].plan)?;
+                let child = self.spawn(self.slots[i].service, &self.slots[i].plan)?;
                 let slot = &mut self.slots[i];
                 slot.child = Some(child);
                 slot.started = now;
@@ -168,7 +195,7 @@ impl Children {
             let Some(status) = status else { continue };
             let slot = &mut self.slots[i];
             slot.child = None;
-            let name = slot.plan.service.name();
+            let name = slot.name();
             if status.success() {
                 slot.finished = true;
                 slot.stalled = false;
@@ -176,10 +203,12 @@ impl Children {
             }
             let how = describe(status);
             slot.last_exit = Some(how.clone());
-            if status.code() == Some(i32::from(EXIT_CONFIG)) {
+            if status.code() == Some(i32::from(EXIT_CONFIG))
+                && let Some(service) = slot.service
+            {
                 // The service left its one-line error in the run folder (a replay divergence,
                 // the end of a recording, a placement that is not permitted).
-                let fatal = crate::run::status::fatal_file(&self.dir, slot.plan.service);
+                let fatal = crate::run::status::fatal_file(&self.dir, service);
                 if let Ok(message) = std::fs::read_to_string(&fatal)
                     && !message.trim().is_empty()
                 {
@@ -292,7 +321,7 @@ impl Children {
         self.slots
             .iter()
             .map(|s| ServiceStatus {
-                service: s.plan.service.name().to_string(),
+                service: s.name().to_string(),
                 pid: s.child.as_ref().map(Child::id),
                 state: s.state().to_string(),
                 restarts: s.restarts,
@@ -370,6 +399,7 @@ fn drain(
 pub fn run_processes(
     run: &Run,
     launch: &Launch,
+    host: Option<&str>,
     dir: &Path,
     on_progress: &mut dyn FnMut(&Progress),
     log: &mut dyn FnMut(&str),
@@ -381,11 +411,12 @@ pub fn run_processes(
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let spec = serde_json::to_string_pretty(&run.spec).context("encoding the run")?;
     crate::report::outputs::write_text(&dir.join(RUN_FILE), &spec)?;
-    let name = run.spec.run.clone();
+    // The run's iceoryx2 domain: the run's own, or this host's of a split run.
+    let name = imsl_transport::domain_of(&run.spec.run, host);
     // From here a SIGINT/SIGTERM stops the run with its outputs, even before its first cycle.
     imsl_transport::install_signal_handlers();
     status::register(&name, dir)?;
-    let outcome = match supervise(run, launch, dir, on_progress, log) {
+    let outcome = match supervise(run, launch, host, dir, on_progress, log) {
         // A signal during the start (creating a port, say) is a stop like any other.
         Err(_) if imsl_transport::interrupted() => Ok(Supervised {
             result: result_from(run, dir, monitor(run))?,
@@ -408,6 +439,9 @@ pub fn run_processes(
 /// What the status file says about the run as a whole.
 struct RunState {
     name: String,
+    host: Option<String>,
+    /// The topics in this host's domain.
+    local: Vec<Topic>,
     started_unix_ms: u64,
     last_write: Option<Instant>,
     /// Why the run is stalled, while it is.
@@ -439,8 +473,18 @@ impl RunState {
             habituated_or_done: progress.done,
             restarts,
             services: children.status(),
+            host: self.host.clone(),
+            links: imsl_bridge::LinkState::read(dir)
+                .into_iter()
+                .map(|l| status::LinkStatus {
+                    peer: l.peer,
+                    state: if l.up { "up" } else { "down" }.to_string(),
+                    changed_unix_ms: l.changed_unix_ms,
+                })
+                .collect(),
             topics: topics
                 .iter()
+                .filter(|t| self.local.contains(&t.topic))
                 .map(|t| TopicStatus {
                     topic: t.topic.name().to_string(),
                     deadline_ms: t.deadline.as_millis() as u64,
@@ -462,14 +506,19 @@ impl RunState {
 fn supervise(
     run: &Run,
     launch: &Launch,
+    host: Option<&str>,
     dir: &Path,
     on_progress: &mut dyn FnMut(&Progress),
     log: &mut dyn FnMut(&str),
 ) -> Result<Supervised> {
-    let transport = Transport::open(&run.spec.run, "supervisor")?;
+    let domain = imsl_transport::domain_of(&run.spec.run, host);
+    // The host with the learner (every run on one host) follows the cycles for the outputs.
+    let primary = host.is_none() || host == launch.primary_host();
+    let local_topics = launch.topics_on(host);
+    let transport = Transport::open(&domain, "supervisor")?;
     let mut beliefs = transport.subscriber::<Belief>()?;
     let mut commands = transport.subscriber::<Command>()?;
-    let health = HealthWatch::start(&run.spec.run, &launch.health)?;
+    let health = HealthWatch::start(&domain, &launch.health)?;
     let mut monitor = monitor(run);
     let mut pairing = Pairing {
         beliefs: BTreeMap::new(),
@@ -485,13 +534,33 @@ fn supervise(
         Service::Camera,
         Service::Actuator,
     ];
+    let here: Vec<Service> = match host {
+        Some(h) => launch.services_on(h),
+        None => Service::ALL.to_vec(),
+    };
+    let mut slots: Vec<(Option<Service>, ServicePlan)> = order
+        .iter()
+        .filter(|s| here.contains(s))
+        .map(|&s| (Some(s), launch.plan(s).clone()))
+        .collect();
+    if host.is_some() {
+        // The bridge restarts on failure like a service (the run's default policy).
+        let plan = ServicePlan {
+            affinity: None,
+            scheduling: None,
+            ..launch.plan(Service::Learner).clone()
+        };
+        slots.insert(0, (None, plan));
+    }
     let mut children = Children {
         exe,
         dir: dir.to_path_buf(),
-        slots: order
-            .iter()
-            .map(|&service| Slot {
-                plan: launch.plan(service).clone(),
+        host: host.map(|h| (h.to_string(), launch.origin.clone(), run.spec.run.clone())),
+        slots: slots
+            .into_iter()
+            .map(|(service, plan)| Slot {
+                service,
+                plan,
                 child: None,
                 started: Instant::now(),
                 finished: false,
@@ -512,6 +581,8 @@ fn supervise(
     };
     let mut state = RunState {
         name: run.spec.run.clone(),
+        host: host.map(str::to_string),
+        local: local_topics.clone(),
         started_unix_ms: status::unix_ms(),
         last_write: None,
         stall: None,
@@ -539,10 +610,43 @@ fn supervise(
                 stopped = Some(why);
                 return Ok(());
             }
-            let done = monitor.progress().done;
+            // A host without the learner is done when its services are.
+            let done = if primary {
+                monitor.progress().done
+            } else {
+                children.slots.iter().any(|s| s.finished)
+            };
             for event in health.take_events() {
                 // Once the learner is done the ring winds down: silence is expected.
                 if done {
+                    continue;
+                }
+                // A split run's host watches only the topics in its own domain.
+                let topic = match &event {
+                    HealthEvent::Stalled { topic, .. } | HealthEvent::Recovered { topic } => *topic,
+                };
+                if !local_topics.contains(&topic) {
+                    continue;
+                }
+                // A topic another host produces stalls on the link to that host.
+                if let (
+                    HealthEvent::Stalled {
+                        silent, deadline, ..
+                    },
+                    Some(peer),
+                ) = (&event, remote_producer(launch, host, topic))
+                {
+                    let link = link_word(dir, peer);
+                    let why = format!(
+                        "link to {peer} {link}: no {} for {:.1} s, deadline {} ms",
+                        topic.name(),
+                        silent.as_secs_f64(),
+                        deadline.as_millis()
+                    );
+                    if state.stall.as_deref() != Some(why.as_str()) && state.stall.is_none() {
+                        log(&format!("health: {why}"));
+                    }
+                    state.stall = Some(why);
                     continue;
                 }
                 match event {
@@ -564,7 +668,11 @@ fn supervise(
                     // Downstream of the stalled service: shown in the status, not logged.
                     HealthEvent::Stalled { suspect: None, .. } => {}
                     HealthEvent::Recovered { topic } => {
-                        if children.recovered(producer(topic)) {
+                        if remote_producer(launch, host, topic).is_some() {
+                            if state.stall.take().is_some() {
+                                log(&format!("health: {} has messages again", topic.name()));
+                            }
+                        } else if children.recovered(producer(topic)) {
                             log(&format!("health: {} has messages again", topic.name()));
                             state.stall = None;
                         }
@@ -572,7 +680,11 @@ fn supervise(
                 }
             }
             if state.due() {
-                let stalled = health.topics().iter().any(|t| t.stalled) && !done;
+                let stalled = health
+                    .topics()
+                    .iter()
+                    .any(|t| t.stalled && local_topics.contains(&t.topic))
+                    && !done;
                 let (label, reason) = if stalled {
                     ("stalled", state.stall.clone())
                 } else {
@@ -622,6 +734,26 @@ fn supervise(
         error,
         fatal: children.fatal.clone(),
     })
+}
+
+/// The host that produces `topic` when it is not `host` (a split run's link carries it).
+fn remote_producer<'a>(launch: &'a Launch, host: Option<&str>, topic: Topic) -> Option<&'a str> {
+    let host = host?;
+    let from = launch.host_of(producer(topic))?;
+    (from != host).then_some(from)
+}
+
+/// `up` or `down`, as this host's bridge last saw its link to `peer` (`unknown` before the
+/// bridge saw it at all).
+fn link_word(dir: &Path, peer: &str) -> &'static str {
+    match imsl_bridge::LinkState::read(dir)
+        .into_iter()
+        .find(|l| l.peer == peer)
+    {
+        Some(l) if l.up => "up",
+        Some(_) => "down",
+        None => "not up yet",
+    }
 }
 
 /// What the finished cycles of the run in `dir` learned, however the run ended: the services'

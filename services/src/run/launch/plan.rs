@@ -254,6 +254,42 @@ pub struct Launch {
     pub clock: ClockSpec,
     /// `imsl run --record FILE.mcap`: where the supervisor records every topic, if anywhere.
     pub record: Option<PathBuf>,
+    /// `[hosts.NAME]`: the hosts of a split run, sorted by name (empty: one host).
+    pub hosts: Vec<HostPlan>,
+    /// The host of each service, indexed like [`Service::ALL`] (with [`Launch::hosts`]).
+    pub placement: Option<[String; 5]>,
+}
+
+/// One host of a run split over machines: its zenoh link and frame compression.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HostPlan {
+    pub name: String,
+    /// Endpoints, TLS and user; the password stays in `password_file` until a bridge starts.
+    pub link: imsl_bridge::LinkConfig,
+    pub password_file: Option<PathBuf>,
+    pub compress: imsl_bridge::Compress,
+}
+
+/// The service that reads `topic` (the ring's next stage).
+pub fn consumer(topic: Topic) -> Service {
+    match topic {
+        Topic::ActuatorState => Service::Camera,
+        Topic::Frame => Service::FeatureExtraction,
+        Topic::Features => Service::AspectInference,
+        Topic::Belief => Service::Learner,
+        Topic::Command => Service::Actuator,
+    }
+}
+
+/// The service that publishes `topic`.
+pub fn producer(topic: Topic) -> Service {
+    match topic {
+        Topic::ActuatorState => Service::Actuator,
+        Topic::Frame => Service::Camera,
+        Topic::Features => Service::FeatureExtraction,
+        Topic::Belief => Service::AspectInference,
+        Topic::Command => Service::Learner,
+    }
 }
 
 /// The frame rate of a free-running camera started from a launch file without `run.fps`.
@@ -298,6 +334,114 @@ impl Launch {
             health: Health::uniform(DEFAULT_DEADLINE),
             clock: spec.clock,
             record,
+            hosts: Vec::new(),
+            placement: None,
+        }
+    }
+
+    /// The host `service` runs on (`None` in a run on one host).
+    pub fn host_of(&self, service: Service) -> Option<&str> {
+        self.placement
+            .as_ref()
+            .map(|p| p[service_index(service)].as_str())
+    }
+
+    /// The host named `name`.
+    pub fn host(&self, name: &str) -> Option<&HostPlan> {
+        self.hosts.iter().find(|h| h.name == name)
+    }
+
+    /// The services placed on host `name`, in pipeline order.
+    pub fn services_on(&self, name: &str) -> Vec<Service> {
+        Service::ALL
+            .into_iter()
+            .filter(|&s| self.host_of(s) == Some(name))
+            .collect()
+    }
+
+    /// The host that runs the learner: it collects and writes the run's outputs.
+    pub fn primary_host(&self) -> Option<&str> {
+        self.host_of(Service::Learner)
+    }
+
+    /// The topics host `name`'s bridge carries: (produced here and read elsewhere, read here
+    /// and produced elsewhere), in pipeline order.
+    pub fn bridge_topics(&self, name: &str) -> (Vec<Topic>, Vec<Topic>) {
+        let here = |s| self.host_of(s) == Some(name);
+        let outbound = Topic::ALL
+            .into_iter()
+            .filter(|&t| here(producer(t)) && !here(consumer(t)))
+            .collect();
+        let inbound = Topic::ALL
+            .into_iter()
+            .filter(|&t| here(consumer(t)) && !here(producer(t)))
+            .collect();
+        (outbound, inbound)
+    }
+
+    /// The run folder of host `name` of a split run launched from this file
+    /// (`<out>/.imsl-<host>`), or of a run on one host.
+    pub fn host_run_dir(&self, host: Option<&str>) -> PathBuf {
+        match host {
+            Some(h) => self.out.join(format!(".imsl-{h}")),
+            None => self.run_dir(),
+        }
+    }
+
+    /// What host `host`'s bridge runs with in run `run`, keeping its state in `dir`; reads the
+    /// host's password file.
+    pub fn bridge_config(
+        &self,
+        run: &str,
+        host: &str,
+        dir: &std::path::Path,
+    ) -> anyhow::Result<imsl_bridge::BridgeConfig> {
+        let Some(plan) = self.host(host) else {
+            let names: Vec<&str> = self.hosts.iter().map(|h| h.name.as_str()).collect();
+            anyhow::bail!(
+                "launch file {}: --host {host:?}: expected one of its hosts ({})",
+                self.origin,
+                if names.is_empty() {
+                    "it has no [hosts]".to_string()
+                } else {
+                    names.join(", ")
+                }
+            );
+        };
+        let mut link = plan.link.clone();
+        if let Some(path) = &plan.password_file {
+            link.password = Some(super::validate::read_password(path).map_err(|e| {
+                anyhow::anyhow!(
+                    "launch file {}: hosts.{host}.password_file = {}: expected {e}",
+                    self.origin,
+                    path.display()
+                )
+            })?);
+        }
+        let (outbound, inbound) = self.bridge_topics(host);
+        Ok(imsl_bridge::BridgeConfig {
+            run: run.to_string(),
+            host: host.to_string(),
+            domain: imsl_transport::host_domain(run, host),
+            outbound,
+            inbound,
+            compress: plan.compress,
+            link,
+            dir: dir.to_path_buf(),
+        })
+    }
+
+    /// The topics that exist in host `name`'s domain (`None`: every topic, one host).
+    pub fn topics_on(&self, name: Option<&str>) -> Vec<Topic> {
+        match name {
+            None => Topic::ALL.to_vec(),
+            Some(name) => Topic::ALL
+                .into_iter()
+                .filter(|&t| {
+                    self.host_of(producer(t)) == Some(name)
+                        || self.host_of(consumer(t)) == Some(name)
+                })
+                .collect(),
         }
     }
 

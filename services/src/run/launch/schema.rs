@@ -18,6 +18,30 @@ pub struct LaunchToml {
     pub services: ServicesToml,
     #[serde(default)]
     pub health: HealthToml,
+    /// `[hosts.NAME]`: the hosts of a run split over machines, joined by zenoh.
+    #[serde(default)]
+    pub hosts: std::collections::BTreeMap<String, HostToml>,
+}
+
+/// `[hosts.NAME]`: one host's zenoh link.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HostToml {
+    pub listen: Option<Vec<String>>,
+    pub connect: Option<Vec<String>>,
+    pub tls: Option<TlsToml>,
+    pub user: Option<String>,
+    pub password_file: Option<PathBuf>,
+    pub compress: Option<String>,
+}
+
+/// `[hosts.NAME.tls]`: PEM files of mutual TLS.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TlsToml {
+    pub ca: PathBuf,
+    pub cert: PathBuf,
+    pub key: PathBuf,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -74,6 +98,8 @@ pub struct PlacementToml {
 #[serde(deny_unknown_fields)]
 pub struct ServiceToml {
     pub driver: Option<String>,
+    /// The `[hosts.NAME]` the service runs on.
+    pub host: Option<String>,
     pub restart: Option<RestartToml>,
     pub affinity: Option<Vec<i64>>,
     pub scheduling: Option<SchedulingToml>,

@@ -3,21 +3,23 @@
 
 use crate::run::clock::{ClockArg, for_camera};
 use crate::run::config::{DEFAULT_OUT, DEFAULT_SEED, DEFAULT_STRATEGY, LoopArgs};
+use crate::run::launch::plan::HostPlan;
 use crate::run::launch::plan::{
     Backoff, CpuSet, DEFAULT_BACKOFF, DEFAULT_DEADLINE, FILE_FPS, Health, Launch, Restart,
     Scheduling, ServicePlan,
 };
 use crate::run::launch::schema::{
-    HealthToml, LaunchToml, RestartPolicyToml, RestartToml, SchedulingToml,
+    HealthToml, HostToml, LaunchToml, RestartPolicyToml, RestartToml, SchedulingToml,
 };
 use crate::run::mode::Mode;
 use crate::run::service::Service;
+use imsl_bridge::{Compress, LinkConfig, TlsFiles};
 use imsl_common::driver::DriverSpec;
 use imsl_common::learner::{LearnerParams, Reading};
 use imsl_common::msg::Topic;
 use imsl_common::perception::aspects::AspectParams;
 use imsl_sim::world::World;
-use imsl_transport::validate_run_name;
+use imsl_transport::{validate_host_name, validate_run_name};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -96,6 +98,17 @@ impl Launch {
             })?;
         Validator { origin, base }.launch(file)
     }
+}
+
+/// The password in `path`: its first line, not empty.
+pub fn read_password(path: &Path) -> Result<String, String> {
+    let text =
+        std::fs::read_to_string(path).map_err(|e| format!("a readable password file ({e})"))?;
+    let line = text.lines().next().unwrap_or("").trim().to_string();
+    if line.is_empty() {
+        return Err("a password file whose first line is the password".into());
+    }
+    Ok(line)
 }
 
 struct Validator<'a> {
@@ -232,9 +245,11 @@ impl Validator<'_> {
         let mut camera = "sim".to_string();
         let mut actuator = "sim".to_string();
         let mut services = Vec::with_capacity(5);
+        let mut placed: Vec<Option<String>> = Vec::with_capacity(5);
         for (service, section) in Service::ALL.into_iter().zip(sections) {
             let section = section.unwrap_or_default();
             let prefix = format!("services.{}", service.name());
+            placed.push(section.host);
             if let Some(driver) = section.driver {
                 let key = format!("{prefix}.driver");
                 let resolved = self.driver(&key, service, &driver)?;
@@ -258,6 +273,7 @@ impl Validator<'_> {
             Err(_) => unreachable!("one plan per service"),
         };
         let health = self.health(file.health)?;
+        let (hosts, placement) = self.hosts(file.hosts, placed)?;
         let fps = match run.fps {
             None => FILE_FPS,
             Some(fps) if fps.is_finite() && fps > 0.0 && fps <= crate::run::clock::MAX_FPS => fps,
@@ -290,7 +306,132 @@ impl Validator<'_> {
             health,
             clock,
             record: None,
+            hosts,
+            placement,
         })
+    }
+
+    /// `[hosts.NAME]` and `services.SERVICE.host`: with hosts, every service names one of them.
+    fn hosts(
+        &self,
+        tables: std::collections::BTreeMap<String, HostToml>,
+        placed: Vec<Option<String>>,
+    ) -> R<(Vec<HostPlan>, Option<[String; 5]>)> {
+        if tables.is_empty() {
+            if let Some((service, Some(host))) = Service::ALL
+                .into_iter()
+                .zip(&placed)
+                .find(|(_, h)| h.is_some())
+            {
+                return Err(self.invalid(
+                    &format!("services.{}.host", service.name()),
+                    format!("{host:?}"),
+                    "a host defined by a [hosts.NAME] table (the file has none)",
+                ));
+            }
+            return Ok((Vec::new(), None));
+        }
+        let mut hosts = Vec::new();
+        for (name, t) in tables {
+            let key = format!("hosts.{name}");
+            validate_host_name(&name).map_err(|_| {
+                self.invalid(
+                    &key,
+                    format!("{name:?}"),
+                    "a host name of 1 to 32 characters from [A-Za-z0-9-], starting with a letter or digit",
+                )
+            })?;
+            let tls = t.tls.map(|tls| TlsFiles {
+                ca: self.resolve(&tls.ca),
+                cert: self.resolve(&tls.cert),
+                key: self.resolve(&tls.key),
+            });
+            if let Some(tls) = &tls {
+                for (field, path) in [("ca", &tls.ca), ("cert", &tls.cert), ("key", &tls.key)] {
+                    if !path.is_file() {
+                        return Err(self.invalid(
+                            &format!("{key}.tls.{field}"),
+                            path.display(),
+                            "a readable PEM file",
+                        ));
+                    }
+                }
+            }
+            let password_file = t.password_file.map(|p| self.resolve(&p));
+            let password = match &password_file {
+                Some(path) => Some(read_password(path).map_err(|e| {
+                    self.invalid(&format!("{key}.password_file"), path.display(), &e)
+                })?),
+                None => None,
+            };
+            let link = LinkConfig {
+                listen: t.listen.unwrap_or_default(),
+                connect: t.connect.unwrap_or_default(),
+                tls,
+                user: t.user,
+                password,
+            };
+            if link.listen.is_empty() && link.connect.is_empty() {
+                return Err(self.invalid(
+                    &format!("{key}.listen"),
+                    "[]",
+                    "at least one endpoint to listen on or connect to",
+                ));
+            }
+            link.check().map_err(|(field, expected)| {
+                let value = match field.as_str() {
+                    "listen" => format!("{:?}", link.listen),
+                    "connect" => format!("{:?}", link.connect),
+                    _ => format!("{:?}", link.user),
+                };
+                self.invalid(&format!("{key}.{field}"), value, &expected)
+            })?;
+            let compress = match t.compress {
+                None => Compress::None,
+                Some(c) => c
+                    .parse()
+                    .map_err(|e: String| self.invalid(&format!("{key}.compress"), &c, &e))?,
+            };
+            hosts.push(HostPlan {
+                name,
+                link: LinkConfig {
+                    password: None,
+                    ..link
+                },
+                password_file,
+                compress,
+            });
+        }
+        let names: Vec<&str> = hosts.iter().map(|h| h.name.as_str()).collect();
+        let mut placement = Vec::with_capacity(5);
+        for (service, host) in Service::ALL.into_iter().zip(placed) {
+            let key = format!("services.{}.host", service.name());
+            match host {
+                Some(h) if names.contains(&h.as_str()) => placement.push(h),
+                Some(h) => {
+                    return Err(self.invalid(
+                        &key,
+                        format!("{h:?}"),
+                        &format!("one of the hosts {}", names.join(", ")),
+                    ));
+                }
+                None => {
+                    return Err(self.invalid(
+                        &key,
+                        "(missing)",
+                        &format!(
+                            "a host for every service when [hosts] is given: one of {}",
+                            names.join(", ")
+                        ),
+                    ));
+                }
+            }
+        }
+        let placement: [String; 5] = match placement.try_into() {
+            Ok(p) => p,
+            Err(_) => unreachable!("one host per service"),
+        };
+        Ok((hosts, Some(placement)))
     }
 
     /// The world's name, its TOML text and its `[perception] confirm_views`.
