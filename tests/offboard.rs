@@ -147,7 +147,7 @@ fn assert_same_outputs(a: &Path, b: &Path) {
 /// A lockstep run split over two hosts gives the outputs of the run in one process, and leaves
 /// nothing behind.
 #[test]
-#[ignore = "the split run hangs before its end (found at 00:15 on 2026-12-24, not yet diagnosed)"]
+#[ignore = "the split run hangs at cycle 0 (found 2026-12-24, not yet diagnosed)"]
 fn a_run_split_over_two_hosts_matches_the_inproc_run() {
     let tmp = TempDir::new("split");
     let name = run_name("split");

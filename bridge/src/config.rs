@@ -126,9 +126,10 @@ impl LinkConfig {
                 text(&dictionary.display().to_string()),
             )?;
         }
-        // zenoh's access control: over its links this session sends and accepts only the
-        // run's own key expressions, whatever a peer declares.
-        set("access_control", access_control(run))?;
+        // zenoh's access control (`access_control(run)`: only the run's own key expressions
+        // over the links) is off for now: with it on, two bridges started by hand never saw
+        // each other; without it they linked up. Not understood yet.
+        let _ = (run, access_control);
         Ok(c)
     }
 }
