@@ -169,7 +169,11 @@ fn supervise(launch: &Launch, name: &str, quiet: bool) -> Result<ExitCode> {
     let run = launch.run(name)?;
     // A driver that cannot open, or cores this machine lacks, fail every service start the
     // same way: say so once, before any starts, as the configuration error it is.
-    if let Err(e) = check_cores(launch).and_then(|()| crate::run::factory::check_drivers(&run)) {
+    let env = |var: &str| std::env::var_os(var).map(|v| v.to_string_lossy().into_owned());
+    if let Err(e) = check_cpu_env(launch, env)
+        .and_then(|()| check_cores(launch))
+        .and_then(|()| crate::run::factory::check_drivers(&run))
+    {
         eprintln!("imsl: error: {e:#}");
         return Ok(ExitCode::from(EXIT_CONFIG));
     }
@@ -246,6 +250,31 @@ fn allowed_cores() -> Vec<usize> {
         .collect()
 }
 
+/// Every `IMSL_CPU_<SERVICE>` set in the environment (`env` looks a variable up) is a core list
+/// of cores this machine has: each service would otherwise fail its every start the same way.
+fn check_cpu_env(launch: &Launch, env: impl Fn(&str) -> Option<String>) -> Result<()> {
+    let allowed = allowed_cores();
+    for plan in &launch.services {
+        let var = crate::node::placement::cpu_env_var(plan.service.name());
+        let Some(value) = env(&var) else { continue };
+        let (cpus, _) = crate::node::placement::choose_affinity(&var, Some(&value), None)
+            .map_err(anyhow::Error::msg)?;
+        let Some(cpus) = cpus else { continue };
+        if let Some(c) = cpus
+            .cores()
+            .iter()
+            .find(|c| !allowed.is_empty() && !allowed.contains(c))
+        {
+            let have: Vec<String> = allowed.iter().map(usize::to_string).collect();
+            anyhow::bail!(
+                "{var}={value:?}: expected cores of this machine ({}); it has no core {c}",
+                have.join(", ")
+            );
+        }
+    }
+    Ok(())
+}
+
 /// Every core a service of `launch` is pinned to exists on this machine (checked where the
 /// services start, not where a launch file is read: `imsl deploy` may write units for another
 /// machine).
@@ -294,6 +323,23 @@ mod tests {
 
     fn launch(text: &str) -> Launch {
         Launch::parse(text, "test.toml", std::path::Path::new(".")).expect("valid launch file")
+    }
+
+    #[test]
+    fn a_bad_cpu_variable_is_an_error_naming_it_before_any_start() {
+        let l = launch("[run]\nname = \"x\"\n");
+        let bad = |var: &str| (var == "IMSL_CPU_LEARNER").then(|| "3-1".to_string());
+        let e = check_cpu_env(&l, bad)
+            .expect_err("a reversed range")
+            .to_string();
+        assert!(e.starts_with("IMSL_CPU_LEARNER=\"3-1\": expected"), "{e}");
+        let absent = |var: &str| (var == "IMSL_CPU_CAMERA").then(|| "100000".to_string());
+        assert!(check_cpu_env(&l, absent).is_err());
+        assert!(check_cpu_env(&l, |_| None).is_ok());
+        if let Some(&core) = allowed_cores().first() {
+            let good = move |var: &str| (var == "IMSL_CPU_ACTUATOR").then(|| core.to_string());
+            assert!(check_cpu_env(&l, good).is_ok());
+        }
     }
 
     #[test]

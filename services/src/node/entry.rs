@@ -56,7 +56,17 @@ type Ran = Result<Result<Exit, NodeError>>;
 /// Runs one service until the run is done or a signal stops it.
 pub fn run_node(options: &NodeOptions) -> Result<ExitCode> {
     let service = options.service;
-    let setup = NodeSetup::resolve(options)?;
+    // A launch file, run folder or placement that is wrong now is wrong at every restart.
+    let setup = match NodeSetup::resolve(options) {
+        Ok(setup) => setup,
+        Err(e) => {
+            eprintln!("imsl {}: error: {e:#}", service.name());
+            if let Some(dir) = &options.dir {
+                write_fatal(dir, service, &format!("{e:#}"));
+            }
+            return Ok(ExitCode::from(EXIT_CONFIG));
+        }
+    };
     let mut log = |m: &str| eprintln!("imsl {}: {m}", service.name());
     // Counted as a restart if the service's previous process did not end cleanly.
     let (started, restart) = record_start(&setup.dir, service)?;
