@@ -38,9 +38,9 @@
 //! pyramid in `f32` (see the `fast` module), then checks every candidate with exact
 //! full-resolution responses, evaluated only on the pixels it needs with the very arithmetic of
 //! the reference, so every peak it reports is a peak of the reference cube, bit for bit. Its
-//! blobs equal the reference's on scenes of blobs, discs and rendered balls (tested, also
-//! against scikit-image itself); along long straight edges of bright regions, where the
-//! definition has maxima a few pixels apart, it misses about 9% of the reference's edge blobs.
+//! blobs equal the reference's on rendered balls, on scenes of long straight edges and on the
+//! scikit-image fixtures, and have recall and precision of at least 0.999 against it on a fixed
+//! corpus of 400 random scenes of blobs and discs (tested; measured equal on every scene).
 //! Results are deterministic and do not depend on the number of threads.
 
 mod bounded;

@@ -17,14 +17,21 @@
 //! Candidates are the spatial 3x3 maxima of each approximate sigma above
 //! `(1 - THRESHOLD_MARGIN) * threshold` whose quadratically interpolated peak is at least
 //! `1 - SCALE_MARGIN` times the neighbouring sigmas' values (bilinear, the largest over the
-//! full-resolution 3x3 around the interpolated position).
+//! full-resolution 3x3 around the interpolated position). On level 1 a pixel that a neighbour
+//! exceeds by at most `LEVEL_TOLERANCE` of its value counts as a maximum too (along ridges the
+//! approximation reorders nearly equal values). Interpolation at a level's border uses the
+//! level's `reflect` mirror. Where an image side is not a multiple of `2^l` pixels, level `l`
+//! stops short of it and its values there are unreliable: its last pixels on that side need
+//! only `EDGE_THRESHOLD` times the threshold, skip the scale test, and climb from the image's
+//! edge too.
 //!
 //! # Exact stage (`f64`)
 //! Exact responses come from an [`ExactCache`] per 64-pixel cell of candidates, computed only
 //! where asked, with the reference's arithmetic (so they are bit-identical to the reference
 //! cube). Level-1 candidates look for exact local maxima among all the full-resolution pixels
-//! of their level pixel (and climb from the largest one if it is not a maximum); others climb
-//! from their interpolated position to a local maximum. A maximum is a peak if it passes the
+//! of their level pixel and the one-pixel ring around it (and climb from the largest one if it
+//! is not a maximum; near-maxima look inside their level pixel only); others climb from their
+//! interpolated position to a local maximum. A maximum is a peak if it passes the
 //! threshold and the border rule and no exact value of the neighbouring sigmas in its 3x3
 //! window is larger: precisely the reference's test. Plateaus of equal values contribute all
 //! their maxima. Every peak found is therefore a peak of the reference cube.
@@ -35,9 +42,13 @@
 //! confirmed, and candidates well inside such a blob are not followed: this skips most of the
 //! maxima along the edges of bright discs (balls), which lie inside the disc's own blob.
 //!
-//! On scenes of blobs, discs and rendered balls the output equals the reference's (tested).
-//! Along long straight edges, where the definition has maxima a few pixels apart that the
-//! coarse levels merge, about 9% of the reference's edge blobs are missed (tested).
+//! What holds (tested): on a fixed corpus of 400 random scenes of Gaussian blobs and discs with
+//! noise (sizes 96..220 x 96..180, min_sigma 1, 2 or 3), recall and precision against the
+//! reference are at least 0.999 (measured: every scene equal, 2476 blobs; also 1200 of 1200 in
+//! a longer run); on rendered balls and on scenes of long straight edges (292 blobs) the output
+//! equals the reference's. This is measured, not proved: a ridge on which the approximation
+//! errs by more than `LEVEL_TOLERANCE`, or a maximum that no candidate's climb reaches, is
+//! missed (the blobs that a missed one would have pruned then appear as extras).
 
 use super::exact::{ExactCache, ScaleKernels};
 use super::filters::{
@@ -70,14 +81,26 @@ const GROUP_CELL: usize = 64;
 /// Most pixels of a plateau of equal responses explored around one maximum.
 const PLATEAU_LIMIT: usize = 256;
 /// Candidates on levels `1..=BLOCK_MAX_LEVEL` look for maxima among all the full-resolution
-/// pixels of their level pixel.
+/// pixels of their level pixel and the one-pixel ring around them.
 const BLOCK_MAX_LEVEL: usize = 1;
-/// The block and its border fit the fixed window of [`BlobDetector::verify`].
-const _: () = assert!((1 << BLOCK_MAX_LEVEL) + 2 <= 6);
+/// The block (level pixel and ring) and its border fit the fixed window of
+/// [`BlobDetector::verify`].
+const _: () = assert!((1 << BLOCK_MAX_LEVEL) + 4 <= 6);
 /// Images of up to this many pixels keep their pyramid and scratch planes for the next one.
 const KEEP_BUFFERS_MAX: usize = 4 << 20;
 /// Per-thread row buffers and bookkeeping, in bytes per image column (generous).
 const ROW_BYTES_SLACK: u64 = 4096;
+/// Candidates on a side the level does not reach (see [`BlobDetector::candidates`]) need an
+/// approximate value above `EDGE_THRESHOLD` times the threshold.
+const EDGE_THRESHOLD: f64 = 0.5;
+/// A level pixel is a local maximum of the approximate response if no neighbour exceeds it by
+/// more than `LEVEL_TOLERANCE[l]` of its value on level `l` (the last entry for coarser
+/// levels). On level 1, the least accurate (see `SCALE_MARGIN`), the approximation's error
+/// (about 3% of the plane's peak values) reorders the nearly equal values along ridges, and an
+/// exact maximum can lie under a level pixel that is not quite the largest (measured: up to
+/// 2.9% below a neighbour). Level 0 uses the exact kernels; on coarser levels no such miss was
+/// measured.
+const LEVEL_TOLERANCE: [f64; 2] = [0.0, 0.03];
 /// Longest hill climb from a candidate (each step strictly increases the response).
 const MAX_CLIMB: usize = 64;
 
@@ -208,6 +231,9 @@ struct Candidate {
     /// On fine levels, the full-resolution pixels `x0..x1, y0..y1` of the candidate's level
     /// pixel, all of which start a climb.
     block: Option<(usize, usize, usize, usize)>,
+    /// Not a strict maximum of its level, only within `LEVEL_TOLERANCE` of one: only the
+    /// maxima inside its block count (no ring, no climb).
+    near: bool,
     x: usize,
     y: usize,
 }
@@ -424,29 +450,49 @@ impl BlobDetector {
                 let r = &self.responses[i];
                 let mut out = Vec::new();
                 let thr32 = thr as f32;
+                // Sides whose last level pixel does not reach the image's last pixel (sizes not
+                // divisible by 2^l): there the level's own `reflect` border falls up to 2^l - 1
+                // pixels inside the image, so its values near that side are unreliable.
+                let open_x = lw << l != plan.width;
+                let open_y = lh << l != plan.height;
+                let edge_thr = (EDGE_THRESHOLD * thr) as f32;
                 let mut above = Vec::new();
                 for (y, row) in r.chunks_exact(lw).enumerate().take(ya1).skip(ya0) {
+                    let row_thr = if open_y && y + 1 == lh {
+                        edge_thr
+                    } else {
+                        thr32
+                    };
                     // Pixels above the threshold, skipping 16 at a time (a vectorizable test).
                     above.clear();
                     for (cx, chunk) in row.chunks(16).enumerate() {
-                        if chunk.iter().fold(false, |a, &u| a | (u > thr32)) {
+                        if chunk.iter().fold(false, |a, &u| a | (u > row_thr)) {
                             above.extend(
                                 (0..chunk.len())
-                                    .filter(|&k| chunk[k] > thr32)
+                                    .filter(|&k| chunk[k] > row_thr)
                                     .map(|k| cx * 16 + k),
                             );
                         }
+                    }
+                    if open_x && row[lw - 1] > edge_thr && row[lw - 1] <= row_thr {
+                        above.push(lw - 1);
                     }
                     for &x in &above {
                         let v = row[x];
                         let (ya, yb) = (y.saturating_sub(1), (y + 1).min(lh - 1));
                         let (xa, xb) = (x.saturating_sub(1), (x + 1).min(lw - 1));
-                        if (ya..=yb).any(|yy| r[yy * lw + xa..=yy * lw + xb].iter().any(|&u| u > v))
+                        let lt = LEVEL_TOLERANCE[l.min(LEVEL_TOLERANCE.len() - 1)];
+                        let top = v + (lt * f64::from(v.abs())) as f32;
+                        if (ya..=yb)
+                            .any(|yy| r[yy * lw + xa..=yy * lw + xb].iter().any(|&u| u > top))
                         {
                             continue;
                         }
+                        let near = (ya..=yb)
+                            .any(|yy| r[yy * lw + xa..=yy * lw + xb].iter().any(|&u| u > v));
                         let v = f64::from(v);
-                        // Quadratic interpolation of the peak along each axis.
+                        // Quadratic interpolation of the peak along each axis; past a border
+                        // the level's `reflect` mirror supplies the missing neighbour.
                         let refine = |a: f64, c: f64| -> (f64, f64) {
                             let den = a - 2.0 * v + c;
                             if den < 0.0 {
@@ -456,45 +502,67 @@ impl BlobDetector {
                                 (0.0, 0.0)
                             }
                         };
-                        let (dx, gx) = if x > 0 && x + 1 < lw {
-                            refine(f64::from(r[y * lw + x - 1]), f64::from(r[y * lw + x + 1]))
-                        } else {
-                            (0.0, 0.0)
-                        };
-                        let (dy, gy) = if y > 0 && y + 1 < lh {
-                            refine(
-                                f64::from(r[(y - 1) * lw + x]),
-                                f64::from(r[(y + 1) * lw + x]),
-                            )
-                        } else {
-                            (0.0, 0.0)
-                        };
+                        let at = |x: usize, y: usize| f64::from(r[y * lw + x]);
+                        let (dx, gx) =
+                            refine(at(x.saturating_sub(1), y), at((x + 1).min(lw - 1), y));
+                        let (dy, gy) =
+                            refine(at(x, y.saturating_sub(1)), at(x, (y + 1).min(lh - 1)));
                         let peak = v + gx + gy;
                         let px = (x as f64 + dx) * f + off;
                         let py = (y as f64 + dy) * f + off;
-                        let mut nb = f64::NEG_INFINITY;
-                        for j in [i.wrapping_sub(1), i + 1].into_iter().filter(|&j| j < n) {
-                            for oy in [-1.0, 0.0, 1.0] {
-                                for ox in [-1.0, 0.0, 1.0] {
-                                    nb = nb.max(self.sample(plan, j, px + ox, py + oy));
+                        let (edge_x, edge_y) = (open_x && x + 1 == lw, open_y && y + 1 == lh);
+                        if !(edge_x || edge_y) {
+                            let mut nb = f64::NEG_INFINITY;
+                            for j in [i.wrapping_sub(1), i + 1].into_iter().filter(|&j| j < n) {
+                                for oy in [-1.0, 0.0, 1.0] {
+                                    for ox in [-1.0, 0.0, 1.0] {
+                                        nb = nb.max(self.sample(plan, j, px + ox, py + oy));
+                                    }
                                 }
                             }
-                        }
-                        if peak < (1.0 - SCALE_MARGIN[l.min(SCALE_MARGIN.len() - 1)]) * nb {
-                            continue;
+                            if peak < (1.0 - SCALE_MARGIN[l.min(SCALE_MARGIN.len() - 1)]) * nb {
+                                continue;
+                            }
                         }
                         let block = (1..=BLOCK_MAX_LEVEL).contains(&l).then(|| {
                             let s = 1usize << l;
                             let (bx, by) =
                                 ((x * s).min(plan.width - 1), (y * s).min(plan.height - 1));
-                            (bx, (bx + s).min(plan.width), by, (by + s).min(plan.height))
+                            // The level pixel's full-resolution pixels and a one-pixel ring:
+                            // exact maxima a pixel outside it (on ridges of noise, say) merge
+                            // into this level pixel's maximum.
+                            let ring = usize::from(!near);
+                            (
+                                bx.saturating_sub(ring),
+                                (bx + s + ring).min(plan.width),
+                                by.saturating_sub(ring),
+                                (by + s + ring).min(plan.height),
+                            )
                         });
+                        let (cx, cy) = (
+                            px.round().clamp(0.0, (plan.width - 1) as f64) as usize,
+                            py.round().clamp(0.0, (plan.height - 1) as f64) as usize,
+                        );
                         out.push(Candidate {
                             scale: i,
                             block,
-                            x: px.round().clamp(0.0, (plan.width - 1) as f64) as usize,
-                            y: py.round().clamp(0.0, (plan.height - 1) as f64) as usize,
+                            near,
+                            x: cx,
+                            y: cy,
                         });
+                        // Near an unreliable side the maximum may lie on the image's edge,
+                        // past the level's last pixel: climb from there too.
+                        if (edge_x || edge_y) && block.is_none() {
+                            let ex = if edge_x { plan.width - 1 } else { cx };
+                            let ey = if edge_y { plan.height - 1 } else { cy };
+                            out.push(Candidate {
+                                scale: i,
+                                block,
+                                near,
+                                x: ex,
+                                y: ey,
+                            });
+                        }
                     }
                 }
                 out
@@ -547,6 +615,7 @@ impl BlobDetector {
         }
         // A block whose largest value is not a maximum leads uphill out of the block.
         if let Some(b) = best
+            && !c.near
             && !tops.iter().any(|t| (t.0, t.1) == (b.0, b.1))
             && let Some(top) = climb(cache, (w, h), i, (b.0, b.1))
             && !tops.iter().any(|t| (t.0, t.1) == (top.0, top.1))

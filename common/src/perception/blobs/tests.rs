@@ -506,9 +506,9 @@ fn along_ridges_fast_finds_only_true_peaks_and_nearly_all_blobs() {
         }
     }
     println!("ridge scenes: {blobs} reference blobs, {exact} found exactly, {near} within 1 px");
-    // Measured: 267 of 292 found exactly, none more within 1 px. The misses are maxima along
-    // straight edges a few pixels apart, which the coarse levels merge.
-    assert!(near as f64 >= 0.85 * blobs as f64, "{near} of {blobs}");
+    // Measured: 292 of 292 found exactly (267 before level-1 candidates took near-maxima too).
+    assert!(blobs > 250, "{blobs}");
+    assert!(exact as f64 >= 0.99 * blobs as f64, "{exact} of {blobs}");
 }
 
 /// Shaded balls with hard edges on a dark background, as the simulator renders them, seen
@@ -599,17 +599,71 @@ proptest! {
     }
 }
 
+/// The random scenes of the fast detector's corpus and property: Gaussian blobs and discs with
+/// noise, at sizes that the pyramid's levels do not divide (odd, or not multiples of 8).
+fn corpus_scene(
+    seed: u64,
+    w: u32,
+    h: u32,
+    n: usize,
+    noise: f64,
+    min_sigma: f64,
+) -> (LogSpec, GrayF32) {
+    let spec = LogParams {
+        min_sigma,
+        ..Default::default()
+    }
+    .validate()
+    .expect("valid");
+    (spec, random_scene(seed, w, h, n, (2.0, 22.0), noise).0)
+}
+
+#[test]
+fn fast_has_the_reference_blobs_on_a_corpus_of_random_scenes() {
+    use rand::{RngExt, SeedableRng};
+    // A fixed corpus of 400 scenes, drawn from a seeded generator.
+    let mut rng = rand::rngs::ChaCha8Rng::seed_from_u64(7);
+    let (mut refs, mut found, mut fasts, mut true_fast, mut equal) = (0, 0, 0, 0, 0);
+    let scenes = 400;
+    for _ in 0..scenes {
+        let seed = rng.random_range(0u64..1_000_000);
+        let w = rng.random_range(96u32..220);
+        let h = rng.random_range(96u32..180);
+        let n = rng.random_range(2usize..9);
+        let noise = rng.random_range(0.0f64..0.03);
+        let min_sigma = [1.0, 2.0, 3.0][rng.random_range(0..3)];
+        let (spec, img) = corpus_scene(seed, w, h, n, noise, min_sigma);
+        let reference = reference_blob_log(&spec, &img);
+        let fast = BlobDetector::new(spec).detect(&img);
+        refs += reference.len();
+        fasts += fast.len();
+        found += reference.iter().filter(|b| fast.contains(b)).count();
+        true_fast += fast.iter().filter(|b| reference.contains(b)).count();
+        equal += usize::from(fast == reference);
+    }
+    let recall = found as f64 / refs as f64;
+    let precision = true_fast as f64 / fasts as f64;
+    println!(
+        "corpus: {scenes} scenes, {equal} equal; {refs} reference blobs, {found} found exactly \
+         (recall {recall:.5}); {fasts} fast blobs, {true_fast} exact (precision {precision:.5})"
+    );
+    // Measured: all 400 scenes equal (and 1200 of 1200 in a longer run).
+    assert!(refs > 2000, "{refs}");
+    assert!(recall >= 0.999, "recall {recall}");
+    assert!(precision >= 0.999, "precision {precision}");
+}
+
 proptest! {
     #![proptest_config(Config {
-        cases: 6,
-        rng_seed: RngSeed::Fixed(20240611),
+        cases: 24,
+        rng_seed: RngSeed::Fixed(20261223),
         failure_persistence: None,
         ..Config::default()
     })]
 
     /// On scenes of Gaussian blobs and discs the fast detector gives the reference's blobs.
     #[test]
-    fn fast_matches_the_reference_on_random_scenes(
+    fn fast_equals_the_reference_on_random_scenes(
         seed in 0u64..1_000_000,
         w in 96u32..220,
         h in 96u32..180,
@@ -617,16 +671,9 @@ proptest! {
         noise in 0.0f64..0.03,
         min_sigma in prop::sample::select(vec![1.0, 2.0, 3.0]),
     ) {
-        let spec = LogParams { min_sigma, ..Default::default() }.validate().expect("valid");
-        let (img, _) = random_scene(seed, w, h, n, (2.0, 22.0), noise);
+        let (spec, img) = corpus_scene(seed, w, h, n, noise, min_sigma);
         let reference = reference_blob_log(&spec, &img);
-        let fast = BlobDetector::new(spec).detect(&img);
-        for b in &reference {
-            prop_assert!(has_match(&fast, b, 1.0, 0.1), "missed {:?}", b);
-        }
-        for b in &fast {
-            prop_assert!(has_match(&reference, b, 1.0, 0.1), "extra {:?}", b);
-        }
+        prop_assert_eq!(BlobDetector::new(spec).detect(&img), reference);
     }
 }
 
