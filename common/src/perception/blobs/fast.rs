@@ -17,9 +17,9 @@
 //! Candidates are the spatial 3x3 maxima of each approximate sigma above
 //! `(1 - THRESHOLD_MARGIN) * threshold` whose quadratically interpolated peak is at least
 //! `1 - SCALE_MARGIN` times the neighbouring sigmas' values (bilinear, the largest over the
-//! full-resolution 3x3 around the interpolated position). On level 1 a pixel that a neighbour
-//! exceeds by at most `LEVEL_TOLERANCE` of its value counts as a maximum too (along ridges the
-//! approximation reorders nearly equal values). Interpolation at a level's border uses the
+//! full-resolution 3x3 around the interpolated position). On the decimated levels a pixel that
+//! a neighbour exceeds by at most `LEVEL_TOLERANCE` of its value counts as a maximum too (along
+//! ridges the approximation reorders nearly equal values). Interpolation at a level's border uses the
 //! level's `reflect` mirror. Where an image side is not a multiple of `2^l` pixels, level `l`
 //! stops short of it and its values there are unreliable: its last pixels on that side need
 //! only `EDGE_THRESHOLD` times the threshold, skip the scale test, and climb from the image's
@@ -95,11 +95,11 @@ const ROW_BYTES_SLACK: u64 = 4096;
 const EDGE_THRESHOLD: f64 = 0.5;
 /// A level pixel is a local maximum of the approximate response if no neighbour exceeds it by
 /// more than `LEVEL_TOLERANCE[l]` of its value on level `l` (the last entry for coarser
-/// levels). On level 1, the least accurate (see `SCALE_MARGIN`), the approximation's error
-/// (about 3% of the plane's peak values) reorders the nearly equal values along ridges, and an
-/// exact maximum can lie under a level pixel that is not quite the largest (measured: up to
-/// 2.9% below a neighbour). Level 0 uses the exact kernels; on coarser levels no such miss was
-/// measured.
+/// levels). On the decimated levels the approximation's error (about 3% of the plane's peak
+/// values) reorders the nearly equal values along ridges, and an exact maximum can lie under a
+/// level pixel that is not quite the largest (measured on the random corpus: up to 2.9% below
+/// a neighbour, on level 1; on coarser levels along straight edges). Level 0 uses the exact
+/// kernels. Costs about 30% more time on rendered frames with the pipeline's parameters.
 const LEVEL_TOLERANCE: [f64; 2] = [0.0, 0.03];
 /// Longest hill climb from a candidate (each step strictly increases the response).
 const MAX_CLIMB: usize = 64;
