@@ -18,7 +18,7 @@
 //! `(1 - THRESHOLD_MARGIN) * threshold` whose quadratically interpolated peak is at least
 //! `1 - SCALE_MARGIN` times the neighbouring sigmas' values (bilinear, the largest over the
 //! full-resolution 3x3 around the interpolated position). On the decimated levels a pixel that
-//! a neighbour exceeds by at most `LEVEL_TOLERANCE` of its value counts as a maximum too (along
+//! a neighbour exceeds by at most `RIDGE_TOLERANCE` of its value counts as a maximum too (along
 //! ridges the approximation reorders nearly equal values). Interpolation at a level's border uses the
 //! level's `reflect` mirror. Where an image side is not a multiple of `2^l` pixels, level `l`
 //! stops short of it and its values there are unreliable: its last pixels on that side need
@@ -47,7 +47,7 @@
 //! reference are at least 0.999 (measured: every scene equal, 2476 blobs; also 1200 of 1200 in
 //! a longer run); on rendered balls and on scenes of long straight edges (292 blobs) the output
 //! equals the reference's. This is measured, not proved: a ridge on which the approximation
-//! errs by more than `LEVEL_TOLERANCE`, or a maximum that no candidate's climb reaches, is
+//! errs by more than `RIDGE_TOLERANCE`, or a maximum that no candidate's climb reaches, is
 //! missed (the blobs that a missed one would have pruned then appear as extras).
 
 use super::exact::{ExactCache, ScaleKernels};
@@ -93,14 +93,15 @@ const ROW_BYTES_SLACK: u64 = 4096;
 /// Candidates on a side the level does not reach (see [`BlobDetector::candidates`]) need an
 /// approximate value above `EDGE_THRESHOLD` times the threshold.
 const EDGE_THRESHOLD: f64 = 0.5;
-/// A level pixel is a local maximum of the approximate response if no neighbour exceeds it by
-/// more than `LEVEL_TOLERANCE[l]` of its value on level `l` (the last entry for coarser
-/// levels). On the decimated levels the approximation's error (about 3% of the plane's peak
-/// values) reorders the nearly equal values along ridges, and an exact maximum can lie under a
-/// level pixel that is not quite the largest (measured on the random corpus: up to 2.9% below
-/// a neighbour, on level 1; on coarser levels along straight edges). Level 0 uses the exact
-/// kernels. Costs about 30% more time on rendered frames with the pipeline's parameters.
-const LEVEL_TOLERANCE: [f64; 2] = [0.0, 0.03];
+/// A pixel of a decimated level is a local maximum of the approximate response if no neighbour
+/// exceeds it by more than this fraction of its value (the default of
+/// [`BlobDetector::with_ridge_tolerance`]). On the decimated levels the approximation's error
+/// (about 3% of the plane's peak values) reorders the nearly equal values along ridges, and an
+/// exact maximum can lie under a level pixel that is not quite the largest (measured on the
+/// random corpus: up to 2.9% below a neighbour, on level 1; on coarser levels along straight
+/// edges). Level 0 uses the exact kernels and strict maxima. Costs about 30-50% more time on
+/// rendered ball frames with the pipeline's parameters, where ball edges are ridges.
+pub const RIDGE_TOLERANCE: f64 = 0.03;
 /// Longest hill climb from a candidate (each step strictly increases the response).
 const MAX_CLIMB: usize = 64;
 
@@ -231,7 +232,7 @@ struct Candidate {
     /// On fine levels, the full-resolution pixels `x0..x1, y0..y1` of the candidate's level
     /// pixel, all of which start a climb.
     block: Option<(usize, usize, usize, usize)>,
-    /// Not a strict maximum of its level, only within `LEVEL_TOLERANCE` of one: only the
+    /// Not a strict maximum of its level, only within `RIDGE_TOLERANCE` of one: only the
     /// maxima inside its block count (no ring, no climb).
     near: bool,
     x: usize,
@@ -253,6 +254,8 @@ pub struct BlobDetector {
     /// Approximate responses, one plane per sigma, on the sigma's level.
     responses: Vec<Vec<f32>>,
     tmp: [Vec<f32>; 2],
+    /// See [`RIDGE_TOLERANCE`].
+    ridge_tolerance: f64,
 }
 
 impl BlobDetector {
@@ -271,7 +274,21 @@ impl BlobDetector {
             levels: Vec::new(),
             responses: vec![Vec::new(); n],
             tmp: Default::default(),
+            ridge_tolerance: RIDGE_TOLERANCE,
         }
+    }
+
+    /// The detector with candidates on decimated levels taken within `tolerance` (a fraction,
+    /// clamped to [0, 0.5]) of a strict maximum; 0 takes strict maxima only: faster, and on
+    /// random scenes with ridges it misses about 0.35% of the reference's blobs (none on
+    /// rendered balls and markers, tested).
+    pub fn with_ridge_tolerance(mut self, tolerance: f64) -> Self {
+        self.ridge_tolerance = if tolerance.is_finite() {
+            tolerance.clamp(0.0, 0.5)
+        } else {
+            RIDGE_TOLERANCE
+        };
+        self
     }
 
     /// The spec this detector was built with.
@@ -481,7 +498,7 @@ impl BlobDetector {
                         let v = row[x];
                         let (ya, yb) = (y.saturating_sub(1), (y + 1).min(lh - 1));
                         let (xa, xb) = (x.saturating_sub(1), (x + 1).min(lw - 1));
-                        let lt = LEVEL_TOLERANCE[l.min(LEVEL_TOLERANCE.len() - 1)];
+                        let lt = if l == 0 { 0.0 } else { self.ridge_tolerance };
                         let top = v + (lt * f64::from(v.abs())) as f32;
                         if (ya..=yb)
                             .any(|yy| r[yy * lw + xa..=yy * lw + xb].iter().any(|&u| u > top))

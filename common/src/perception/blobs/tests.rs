@@ -549,12 +549,15 @@ fn on_rendered_balls_fast_equals_reference() {
         .log
         .validate()
         .expect("valid");
+    // With the ridge tolerance (the default) and with strict maxima (the pipeline's).
     let mut det = BlobDetector::new(spec.clone());
+    let mut strict = BlobDetector::new(spec.clone()).with_ridge_tolerance(0.0);
     for seed in 0..3 {
         let img = ball_scene(seed);
         let reference = reference_blob_log(&spec, &img);
         assert!(reference.len() >= 8, "{reference:?}");
         assert_eq!(det.detect(&img), reference, "seed {seed}");
+        assert_eq!(strict.detect(&img), reference, "seed {seed}, strict maxima");
     }
 }
 
