@@ -98,6 +98,25 @@ fn processes_match_inproc_bit_for_bit() {
     assert_no_leftovers(&rc);
 }
 
+/// Relative actions (`turntable-relative`): the simulated actuator turns from the pose it
+/// reached, in the process set as in one process, so both give the same run; the pose the
+/// trace reports moves by the turn taken, and the trace is evaluated against the truth.
+#[test]
+fn relative_turntable_processes_match_inproc() {
+    let tmp = TempDir::new("rel");
+    let (a, b) = (tmp.path().join("inproc"), tmp.path().join("p"));
+    let world = ["--world", "turntable-relative"];
+    run_for("40", "inproc", 3, &a, &run_name("rel0"), &world);
+    let rb = run_name("rel1");
+    run_for("40", "processes", 3, &b, &rb, &world);
+    assert_same_run(&a, &b);
+    let trace = read(&a.join("trace.csv"));
+    let header: Vec<&str> = trace.lines().next().unwrap().split(',').collect();
+    assert!(header.contains(&"tv_max"), "{header:?}");
+    assert_eq!(summary(&a)["world"], "turntable-relative");
+    assert_no_leftovers(&rb);
+}
+
 /// Kills `service` with SIGKILL once the run is under way and checks the result is unchanged.
 ///
 /// The run is long enough (about 2 s on a fast machine) that the kill, sent as soon as the learner

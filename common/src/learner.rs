@@ -71,6 +71,8 @@ pub struct LearnerParams {
     pub threshold: f64,
     /// Most actions to take, or no limit. Default none.
     pub max_actions: Option<u64>,
+    /// The `lookahead` strategy's planning horizon (steps), in `1..=MAX_HORIZON`. Default 3.
+    pub horizon: u32,
 }
 
 impl Default for LearnerParams {
@@ -84,6 +86,7 @@ impl Default for LearnerParams {
             belief_cut: 0.05,
             threshold: 0.001,
             max_actions: None,
+            horizon: strategy::DEFAULT_HORIZON,
         }
     }
 }
@@ -128,7 +131,15 @@ impl LearnerParams {
                 expected: "a number in [0, 0.5)",
             });
         }
+        if !(1..=strategy::MAX_HORIZON).contains(&self.horizon) {
+            return Err(ParamError {
+                field: "horizon",
+                value: self.horizon.to_string(),
+                expected: "a number of steps in 1..=50",
+            });
+        }
         let config = LearnerConfig {
+            horizon: self.horizon,
             window: positive("window", self.window)?,
             initial_reward: positive("initial_reward", self.initial_reward)?,
             initial_exit: self.initial_exit,
@@ -162,6 +173,7 @@ pub struct LearnerConfig {
     belief_cut: f64,
     threshold: f64,
     max_actions: Option<u64>,
+    horizon: u32,
 }
 
 impl LearnerConfig {
@@ -215,6 +227,7 @@ impl LearnerConfig {
     pub fn strategy_options(&self) -> strategy::StrategyOptions {
         strategy::StrategyOptions {
             weight_floor: self.weight_floor,
+            horizon: self.horizon,
         }
     }
     pub fn threshold(&self) -> f64 {
@@ -222,6 +235,10 @@ impl LearnerConfig {
     }
     pub fn max_actions(&self) -> Option<u64> {
         self.max_actions
+    }
+    /// The `lookahead` strategy's planning horizon.
+    pub fn horizon(&self) -> u32 {
+        self.horizon
     }
 }
 
@@ -255,6 +272,7 @@ impl From<LearnerConfig> for LearnerParams {
             belief_cut: c.belief_cut,
             threshold: c.threshold,
             max_actions: c.max_actions,
+            horizon: c.horizon,
         }
     }
 }

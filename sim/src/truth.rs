@@ -23,13 +23,29 @@
 //! wraps a turntable angle. So `Pr(s'|s,a) = p_stuck [s' = s] + (1 - p_stuck) P(aspect(limit(
 //! theta_a + e)) = s')`, integrated exactly over the aspect intervals with [`erfc`].
 //!
+//! Relative actions (`[actuator] mode = "relative"`): the pose reached is `limit(theta + d_a +
+//! e)` from the pose `theta` the platform stands at, so the outcome depends on where within an
+//! aspect it stands, and an aspect-level `Pr(s'|s,a)` needs a distribution of `theta` within
+//! `s`. The truth takes the stationary distribution of the pose: with `noise_std > 0`, uniform
+//! over the aspect's intervals (for a turntable this is exact: every relative action, stuck or
+//! not, is a translation of the circle convolved with a Gaussian, which keeps the uniform
+//! distribution, so the long-run pose is uniform whatever the strategy; for a pan head, where
+//! clamping piles mass at the limits, it is an approximation); with `noise_std = 0`, uniform
+//! over the finitely many poses the actions reach from the initial pose (`theta_0 + sum of
+//! turns`, wrapped or clamped), within the aspect, which for a turntable is again exact. The
+//! uniform case integrates in closed form: for `theta` uniform on `[lo, hi)` and a target
+//! interval `[A, B)`, `P = (H(B - d - lo) - H(B - d - hi) - H(A - d - lo) + H(A - d - hi)) /
+//! (hi - lo)` with `H(x) = x Phi(x / sigma) + sigma phi(x / sigma)`, the antiderivative of the
+//! normal CDF ([`Truth::transition`] is what a learner's counts converge to when the pose is in
+//! its stationary regime; a run's first actions, from the initial pose, are not).
+//!
 //! Boundary poses: a feature exactly `border_px` from an edge (or a face exactly at the view
 //! angle) counts as in view, so [`Truth::aspect_of`] is defined everywhere; under Gaussian
 //! noise such poses have probability zero and do not affect the matrix. With `noise_std = 0`
 //! the commanded pose itself decides, by the same convention.
 
 use crate::geom::{CameraModel, Vec3, rotate_z, unit_or_zero};
-use crate::world::{Motion, Scene, World};
+use crate::world::{ActuatorMode, Motion, Scene, World};
 use std::collections::HashMap;
 use std::f64::consts::{SQRT_2, TAU};
 
@@ -42,6 +58,8 @@ pub const OCCLUSION_RAYS: usize = 256;
 /// Number of full turns added on each side when integrating wrapped turntable noise
 /// (`noise_std <= 1` rad, so the mass beyond is below 1e-30).
 const WRAPS: i32 = 3;
+/// Most distinct poses noise-free relative actions may reach before they count as dense.
+const MAX_REACHABLE: usize = 100_000;
 
 /// The complementary error function, `erfc(x) = 1 - erf(x)`, with relative error below
 /// 1.2e-7 for every `x` (the Chebyshev fit of Numerical Recipes, section 6.2).
@@ -167,6 +185,10 @@ impl Truth {
             moves: Vec::new(),
             matrix: Vec::new(),
         };
+        if truth.world.actuator().mode == ActuatorMode::Relative {
+            truth.relative_rows();
+            return truth;
+        }
         truth.moves = (0..truth.world.actions().len())
             .map(|a| truth.move_row(a))
             .collect();
@@ -221,6 +243,143 @@ impl Truth {
             }
         }
         row
+    }
+
+    /// Relative actions: `matrix` from the stationary pose distribution within each aspect (see
+    /// the module comment) and `moves[a]` the moving row averaged over the whole pose range.
+    fn relative_rows(&mut self) {
+        let act = self.world.actuator().clone();
+        let n = self.aspects.len();
+        let n_actions = act.actions.len();
+        // moving[s][a][s'] and the weight of each aspect under the stationary distribution.
+        let mut moving = vec![vec![vec![0.0; n]; n_actions]; n];
+        let mut weight = vec![0.0; n];
+        if act.noise_std == 0.0 {
+            for theta in self.reachable_poses() {
+                let Some(s) = self.segment_aspect(theta) else {
+                    continue;
+                };
+                weight[s] += 1.0;
+                for (a, &d) in act.actions.iter().enumerate() {
+                    if let Some(t) = self.segment_aspect(act.limit(theta + d)) {
+                        moving[s][a][t] += 1.0;
+                    }
+                }
+            }
+        } else {
+            for g in &self.segments {
+                weight[g.aspect] += g.hi - g.lo;
+                for (a, &d) in act.actions.iter().enumerate() {
+                    let row = &mut moving[g.aspect][a];
+                    self.uniform_move(g.lo, g.hi, d, act.noise_std, row);
+                }
+            }
+        }
+        for s in 0..n {
+            if weight[s] > 0.0 {
+                moving[s].iter_mut().flatten().for_each(|p| *p /= weight[s]);
+            }
+        }
+        let total: f64 = weight.iter().sum();
+        self.moves = (0..n_actions)
+            .map(|a| {
+                (0..n)
+                    .map(|t| (0..n).map(|s| weight[s] / total * moving[s][a][t]).sum())
+                    .collect()
+            })
+            .collect();
+        let p_stuck = act.p_stuck;
+        self.matrix = moving
+            .into_iter()
+            .enumerate()
+            .map(|(s, rows)| {
+                rows.into_iter()
+                    .map(|row| {
+                        // Cancellation in the closed form leaves |p| < 1e-14 where no mass
+                        // lands; such entries are zero.
+                        let mut r: Vec<f64> =
+                            row.iter().map(|p| (1.0 - p_stuck) * p.max(0.0)).collect();
+                        r[s] += p_stuck;
+                        r
+                    })
+                    .collect()
+            })
+            .collect();
+    }
+
+    /// Adds to `row` the mass, times `hi - lo`, of `limit(theta + d + e)` per aspect for
+    /// `theta` uniform on `[lo, hi)` and `e ~ N(0, sigma^2)`, `sigma > 0`.
+    fn uniform_move(&self, lo: f64, hi: f64, d: f64, sigma: f64, row: &mut [f64]) {
+        let h = |x: f64| {
+            let z = x / sigma;
+            x * normal_cdf(z) + sigma * (-0.5 * z * z).exp() / (TAU.sqrt())
+        };
+        // The mass of the target interval [a, b) (either end may be infinite).
+        let mass = |a: f64, b: f64| {
+            let upper = if b == f64::INFINITY {
+                hi - lo
+            } else {
+                h(b - d - lo) - h(b - d - hi)
+            };
+            let lower = if a == f64::NEG_INFINITY {
+                0.0
+            } else {
+                h(a - d - lo) - h(a - d - hi)
+            };
+            upper - lower
+        };
+        match self.world.actuator().motion {
+            Motion::Pan { .. } => {
+                let last = self.segments.len() - 1;
+                for (i, g) in self.segments.iter().enumerate() {
+                    let a = if i == 0 { f64::NEG_INFINITY } else { g.lo };
+                    let b = if i == last { f64::INFINITY } else { g.hi };
+                    row[g.aspect] += mass(a, b);
+                }
+            }
+            Motion::Rotation => {
+                for k in -WRAPS..=WRAPS {
+                    let shift = f64::from(k) * TAU;
+                    for g in &self.segments {
+                        row[g.aspect] += mass(g.lo + shift, g.hi + shift);
+                    }
+                }
+            }
+        }
+    }
+
+    /// The poses noise-free relative actions reach from the initial pose (wrapped or clamped),
+    /// found breadth first and told apart to 1e-9 rad; at most [`MAX_REACHABLE`] of them
+    /// (beyond that the turns are taken as incommensurate, and the poses as dense: a uniform
+    /// grid of that many poses over the range stands for them).
+    fn reachable_poses(&self) -> Vec<f64> {
+        let act = self.world.actuator();
+        let key = |t: f64| (t * 1e9).round() as i64;
+        let mut seen: HashMap<i64, ()> = HashMap::new();
+        let mut poses = vec![act.initial];
+        seen.insert(key(act.initial), ());
+        let mut i = 0;
+        while i < poses.len() {
+            if poses.len() > MAX_REACHABLE {
+                let (lo, hi) = match act.motion {
+                    Motion::Pan { min, max } => (min, max),
+                    Motion::Rotation => (0.0, TAU),
+                };
+                let step = (hi - lo) / MAX_REACHABLE as f64;
+                return (0..MAX_REACHABLE)
+                    .map(|j| lo + (j as f64 + 0.5) * step)
+                    .collect();
+            }
+            let theta = poses[i];
+            for &d in &act.actions {
+                let next = act.limit(theta + d);
+                if seen.insert(key(next), ()).is_none() {
+                    poses.push(next);
+                }
+            }
+            i += 1;
+        }
+        poses
     }
 
     /// The true aspects, in order of first appearance along the pose range.
@@ -956,6 +1115,92 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Relative actions: a long run of the simulated actuator under uniformly random actions
+    /// (its pose in the stationary regime) counts true aspect transitions, which must match
+    /// the truth's pose-averaged rows; the outcome of a turn depends on where in the aspect
+    /// the cube stands, so rows are stochastic even where an absolute action's are not.
+    #[test]
+    fn relative_turntable_matrix_matches_a_long_random_walk() {
+        let world = World::from_arg("turntable-relative").unwrap();
+        let truth = Truth::new(&world);
+        assert_eq!(truth.aspects().len(), 8);
+        let counts = random_walk_counts(&world, &truth, 400_000, 5);
+        let mut worst = 0.0f64;
+        for (s, rows) in counts.iter().enumerate() {
+            for (a, c) in rows.iter().enumerate() {
+                let total: u64 = c.iter().sum();
+                assert!(total > 5_000, "({s}, {a}) seen {total} times");
+                let row = truth.transition(s, a);
+                assert!((row.iter().sum::<f64>() - 1.0).abs() < 1e-9);
+                for t in 0..c.len() {
+                    let est = c[t] as f64 / total as f64;
+                    worst = worst.max((est - row[t]).abs());
+                }
+            }
+        }
+        // At most ~16 000 samples a row: one standard deviation is at most 0.008 at 5 000.
+        assert!(worst < 0.03, "largest error {worst}");
+        // An eighth turn from a face-on aspect (1.03 rad wide) lands on the face pair beside it
+        // (0.54 rad wide) or beyond it on either face, depending on where within the face-on
+        // aspect the cube stands.
+        let s = truth.aspect_of(0.0).unwrap();
+        let row = truth.transition(s, 2);
+        assert_eq!(row.iter().filter(|&&p| p > 0.2).count(), 3, "{row:?}");
+        assert!(
+            row[s] > 0.2,
+            "the turn may stay in the face-on aspect: {row:?}"
+        );
+        // The marginal move rows are distributions.
+        for a in 0..truth.n_actions() {
+            assert!((truth.move_distribution(a).iter().sum::<f64>() - 1.0).abs() < 1e-9);
+        }
+    }
+
+    /// Noise-free relative turns of pi/4 multiples from 0 stay on the aspect centres: the
+    /// truth's rows are one-hot and the walk never leaves them.
+    #[test]
+    fn noise_free_relative_turns_stay_on_their_poses() {
+        let text = crate::world::TURNTABLE_RELATIVE_TOML
+            .replacen("noise_std = 0.05", "noise_std = 0.0", 1)
+            .replacen("p_stuck = 0.05", "p_stuck = 0.0", 1);
+        let world = World::from_toml_str(&text).unwrap();
+        let truth = Truth::new(&world);
+        let counts = random_walk_counts(&world, &truth, 20_000, 1);
+        for (s, rows) in counts.iter().enumerate() {
+            for (a, c) in rows.iter().enumerate() {
+                let row = truth.transition(s, a);
+                let t = row.iter().position(|&p| p == 1.0).expect("one-hot");
+                let total: u64 = c.iter().sum();
+                assert!(total > 0 && c[t] == total, "({s}, {a}): {c:?} vs {row:?}");
+            }
+        }
+    }
+
+    /// `[s][a][s']` counts of true-aspect transitions along a walk of `steps` uniformly random
+    /// actions of the simulated actuator.
+    fn random_walk_counts(
+        world: &World,
+        truth: &Truth,
+        steps: u64,
+        seed: u64,
+    ) -> Vec<Vec<Vec<u64>>> {
+        use rand::RngExt;
+        let n = truth.aspects().len();
+        let na = truth.n_actions();
+        let mut counts = vec![vec![vec![0u64; n]; na]; n];
+        let mut act = SimActuator::new(world, seed);
+        let mut rng = imsl_common::rng::stream_rng(seed, imsl_common::rng::Stream::Learner, 0);
+        let mut s = truth.segment_aspect(act.pose()).unwrap();
+        for k in 0..steps {
+            let a = rng.random_range(0..na);
+            let theta = act.execute(k, a as u32, world.actions()[a]).unwrap();
+            let t = truth.segment_aspect(theta).unwrap();
+            counts[s][a][t] += 1;
+            s = t;
+        }
+        counts
     }
 
     #[test]

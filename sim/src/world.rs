@@ -20,15 +20,20 @@ pub const ROOM_NOISY_TOML: &str = include_str!("../../worlds/room-noisy.toml");
 /// The built-in turntable world (the paper's real experiment, Fig. 4).
 pub const TURNTABLE_TOML: &str = include_str!("../../worlds/turntable.toml");
 
+/// The built-in turntable whose actions turn the cube from where it stands (`[actuator] mode =
+/// "relative"`), so opposite faces are two or more actions apart.
+pub const TURNTABLE_RELATIVE_TOML: &str = include_str!("../../worlds/turntable-relative.toml");
+
 /// The built-in worlds: name and TOML text.
-pub const BUILT_IN: [(&str, &str); 3] = [
+pub const BUILT_IN: [(&str, &str); 4] = [
     ("room", ROOM_TOML),
     ("room-noisy", ROOM_NOISY_TOML),
     ("turntable", TURNTABLE_TOML),
+    ("turntable-relative", TURNTABLE_RELATIVE_TOML),
 ];
 
-/// The names of the built-in worlds, for messages (`room, room-noisy, turntable`).
-pub const BUILT_IN_NAMES: &str = "room, room-noisy, turntable";
+/// The names of the built-in worlds, for messages.
+pub const BUILT_IN_NAMES: &str = "room, room-noisy, turntable, turntable-relative";
 
 /// The TOML text of the built-in world called `name`, if there is one.
 pub fn built_in(name: &str) -> Option<&'static str> {
@@ -146,6 +151,20 @@ pub struct ActuatorModel {
     /// Probability that a command does not move the actuator at all.
     pub p_stuck: f64,
     pub motion: Motion,
+    /// Whether an action's value is the pose to take or a turn from the pose it stands at.
+    pub mode: ActuatorMode,
+}
+
+/// What an action's value means (`[actuator] mode`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ActuatorMode {
+    /// The value is the pose to take (the paper's worlds).
+    #[default]
+    Absolute,
+    /// The value is a turn from the current pose: clamped at a pan head's limits, wrapped for a
+    /// turntable.
+    Relative,
 }
 
 impl ActuatorModel {
@@ -163,12 +182,22 @@ impl ActuatorModel {
     }
 
     /// The pose reached from `previous` for `command`: unchanged when `stuck`, otherwise
-    /// `limit(command + noise_std * normal)` where `normal` is a standard normal draw.
+    /// `limit(target + noise_std * normal)` where `normal` is a standard normal draw and the
+    /// target is [`ActuatorModel::target`].
     pub fn settle(&self, previous: f64, command: f64, stuck: bool, normal: f64) -> f64 {
         if stuck {
             previous
         } else {
-            self.limit(command + self.noise_std * normal)
+            self.limit(self.target(previous, command) + self.noise_std * normal)
+        }
+    }
+
+    /// The pose a command aims at from `previous`: `command` itself in absolute mode,
+    /// `previous + command` in relative mode (before noise and limits).
+    pub fn target(&self, previous: f64, command: f64) -> f64 {
+        match self.mode {
+            ActuatorMode::Absolute => command,
+            ActuatorMode::Relative => previous + command,
         }
     }
 }
@@ -674,6 +703,8 @@ struct ActuatorFile {
     #[serde(default = "d_p_stuck")]
     p_stuck: f64,
     limits: Option<[f64; 2]>,
+    #[serde(default)]
+    mode: ActuatorMode,
 }
 
 #[derive(Deserialize)]
@@ -1090,7 +1121,10 @@ impl Validator<'_> {
             "a std (radians)",
         )?;
         let p_stuck = self.range("actuator.p_stuck", a.p_stuck, 0.0, 0.99, "a probability")?;
-        let initial = a.initial.unwrap_or(a.actions[0]);
+        let initial = a.initial.unwrap_or(match a.mode {
+            ActuatorMode::Absolute => a.actions[0],
+            ActuatorMode::Relative => 0.0,
+        });
         let motion = match kind {
             WorldKind::Room => {
                 let Some(lim) = a.limits else {
@@ -1108,14 +1142,17 @@ impl Validator<'_> {
                     ));
                 }
                 let within = format!("a pan within actuator.limits {}", Arr(&lim));
+                let span = lim[1] - lim[0];
+                let (a_lo, a_hi, a_what) = match a.mode {
+                    ActuatorMode::Absolute => (lim[0], lim[1], within.clone()),
+                    ActuatorMode::Relative => (
+                        -span,
+                        span,
+                        format!("a relative pan within the span {span} of actuator.limits"),
+                    ),
+                };
                 for (i, &x) in a.actions.iter().enumerate() {
-                    self.range(
-                        &format!("actuator.actions[{i}]"),
-                        x,
-                        lim[0],
-                        lim[1],
-                        &within,
-                    )?;
+                    self.range(&format!("actuator.actions[{i}]"), x, a_lo, a_hi, &a_what)?;
                 }
                 self.range("actuator.initial", initial, lim[0], lim[1], &within)?;
                 Motion::Pan {
@@ -1131,9 +1168,16 @@ impl Validator<'_> {
                         "no limits: a turntable turns freely",
                     ));
                 }
-                let what = "an absolute turntable angle in [0, 2 pi)";
+                let (what, range) = match a.mode {
+                    ActuatorMode::Absolute => {
+                        ("an absolute turntable angle in [0, 2 pi)", 0.0..TAU)
+                    }
+                    ActuatorMode::Relative => {
+                        ("a relative turn in (-2 pi, 2 pi)", -TAU + f64::EPSILON..TAU)
+                    }
+                };
                 for (i, &x) in a.actions.iter().enumerate() {
-                    if !(0.0..TAU).contains(&x) {
+                    if !range.contains(&x) {
                         return Err(self.bad(format!("actuator.actions[{i}]"), x, what));
                     }
                 }
@@ -1149,6 +1193,7 @@ impl Validator<'_> {
             noise_std,
             p_stuck,
             motion,
+            mode: a.mode,
         })
     }
 
@@ -1654,6 +1699,58 @@ mod tests {
         assert!(TURNTABLE_TOML.contains(&p));
         let e = err_of(&TURNTABLE_TOML.replacen(&p, "p_visible = 1.5\n", 1));
         assert_eq!(e.key(), "noise.distractors.p_visible", "{e}");
+    }
+
+    /// `[actuator] mode`: absolute by default (every other built-in world), relative turns
+    /// from the pose the platform stands at, wrapped for a turntable and clamped for a pan head;
+    /// relative turns are validated as turns.
+    #[test]
+    fn relative_actuators_turn_from_where_they_stand() {
+        use std::f64::consts::PI;
+        for (name, _) in BUILT_IN {
+            let w = World::from_arg(name).unwrap();
+            let want = if name == "turntable-relative" {
+                ActuatorMode::Relative
+            } else {
+                ActuatorMode::Absolute
+            };
+            assert_eq!(w.actuator().mode, want, "{name}");
+        }
+        let tt = World::from_arg("turntable-relative").unwrap();
+        let a = tt.actuator();
+        assert_eq!(a.actions.len(), 5);
+        assert_eq!((a.initial, a.motion), (0.0, Motion::Rotation));
+        assert!((a.settle(3.0 * PI / 2.0, PI, false, 0.0) - PI / 2.0).abs() < 1e-12);
+        assert!((a.settle(0.1, -PI / 2.0, false, 0.0) - (0.1 + 1.5 * PI)).abs() < 1e-12);
+        assert!(
+            (a.settle(1.0, PI / 4.0, false, 1.0) - (1.0 + PI / 4.0 + a.noise_std)).abs() < 1e-12
+        );
+        assert_eq!(a.settle(1.0, PI / 4.0, true, 1.0), 1.0);
+        // A relative pan head clamps at its limits.
+        let text = paper_room_with("[actuator]", "[actuator]\nmode = \"relative\"");
+        let room = World::from_toml_str(&text).unwrap();
+        let p = room.actuator();
+        let Motion::Pan { min, max } = p.motion else {
+            panic!("a pan head")
+        };
+        assert_eq!(p.settle(max - 0.05, 0.3, false, 0.0), max);
+        assert_eq!(p.settle(min + 0.05, -0.3, false, 0.0), min);
+        // Turns out of range and unknown modes name the key.
+        let e = err_of(&TURNTABLE_RELATIVE_TOML.replacen("3.141592653589793,", "7.0,", 1));
+        assert_eq!(e.key(), "actuator.actions[4]", "{e}");
+        assert!(e.to_string().contains("relative turn"), "{e}");
+        let e = err_of(&TURNTABLE_RELATIVE_TOML.replacen(
+            "mode = \"relative\"\n",
+            "mode = \"sideways\"\n",
+            1,
+        ));
+        assert_eq!(e.key(), "actuator.mode", "{e}");
+        let e = err_of(&TURNTABLE_TOML.replacen("0.0,\n    0.78", "-0.5,\n    0.78", 1));
+        assert_eq!(
+            e.key(),
+            "actuator.actions[0]",
+            "absolute angles stay checked: {e}"
+        );
     }
 
     /// The camera turns about the pan axis through `camera.position`: its optical centre

@@ -232,7 +232,8 @@ pub struct DevsimArgs {
 /// learning loop); its defaults are `LoopArgs::default()`'s.
 #[derive(Clone, Debug, Args)]
 struct LoopArgsCli {
-    /// World: `room` (the paper's), `room-noisy`, `turntable`, or a world file (TOML).
+    /// World: `room` (the paper's), `room-noisy`, `turntable`, `turntable-relative`, or a world
+    /// file (TOML).
     #[arg(long, default_value_t = LoopArgs::default().world)]
     world: String,
     /// Habituation threshold on the largest residual reward (M1).
@@ -271,6 +272,9 @@ struct LoopArgsCli {
     /// against the novelty hypothesis, summing below 1) or known (normalized over them).
     #[arg(long, default_value_t = LoopArgs::default().pending_belief)]
     pending_belief: String,
+    /// The lookahead strategy's planning horizon (steps, 1 to 50).
+    #[arg(long, default_value_t = LoopArgs::default().horizon)]
+    horizon: u32,
 }
 
 impl From<LoopArgsCli> for LoopArgs {
@@ -287,6 +291,7 @@ impl From<LoopArgsCli> for LoopArgs {
             belief_cut: c.belief_cut,
             confirm_views: c.confirm_views,
             pending_belief: c.pending_belief,
+            horizon: c.horizon,
         }
     }
 }
@@ -305,6 +310,7 @@ impl From<LoopArgs> for LoopArgsCli {
             belief_cut: a.belief_cut,
             confirm_views: a.confirm_views,
             pending_belief: a.pending_belief,
+            horizon: a.horizon,
         }
     }
 }
@@ -337,7 +343,7 @@ impl Args for LoopArgs {
 pub struct RunArgs {
     #[command(flatten)]
     pub common: LoopArgs,
-    /// Exploration strategy: im, random or greedy.
+    /// Exploration strategy: im, random, greedy, pig, count or lookahead.
     #[arg(long, default_value = DEFAULT_STRATEGY)]
     pub strategy: String,
     /// Seed of every random stream of the run.

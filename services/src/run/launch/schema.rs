@@ -37,6 +37,7 @@ pub struct RunToml {
     pub belief_cut: Option<f64>,
     pub confirm_views: Option<u32>,
     pub pending_belief: Option<String>,
+    pub horizon: Option<u32>,
     pub out: Option<PathBuf>,
     pub clock: Option<ClockToml>,
     pub fps: Option<f64>,

@@ -150,8 +150,13 @@ impl Validator<'_> {
         let (world, world_toml, world_confirm_views) =
             self.world(run.world.as_deref().unwrap_or("room"))?;
         let strategy = run.strategy.unwrap_or_else(|| DEFAULT_STRATEGY.to_string());
-        imsl_common::strategy::by_name(&strategy, &Default::default())
-            .map_err(|_| self.invalid("run.strategy", &strategy, "im, random or greedy"))?;
+        imsl_common::strategy::by_name(&strategy, &Default::default()).map_err(|_| {
+            self.invalid(
+                "run.strategy",
+                &strategy,
+                "im, random, greedy, pig, count or lookahead",
+            )
+        })?;
         let reading_text = run.reading.unwrap_or(defaults.reading);
         let reading: Reading = reading_text.parse().map_err(|_| {
             self.invalid(
@@ -172,6 +177,10 @@ impl Validator<'_> {
         if !(belief_cut.is_finite() && (0.0..0.5).contains(&belief_cut)) {
             return Err(self.invalid("run.belief_cut", belief_cut, "a number in [0, 0.5)"));
         }
+        let horizon = run.horizon.unwrap_or(defaults.horizon);
+        if !(1..=imsl_common::strategy::MAX_HORIZON).contains(&horizon) {
+            return Err(self.invalid("run.horizon", horizon, "1 to 50 steps"));
+        }
         let max_actions = run.max_actions.unwrap_or(defaults.max_actions);
         if max_actions == 0 {
             return Err(self.invalid("run.max_actions", 0, "at least 1"));
@@ -189,6 +198,7 @@ impl Validator<'_> {
             threshold: self
                 .positive("run.threshold", run.threshold.unwrap_or(defaults.threshold))?,
             max_actions: Some(max_actions),
+            horizon,
         };
         let confirm_views = run
             .confirm_views
