@@ -4,7 +4,7 @@
 
 use crate::cli::{BlobsArgs, Command, Deploy, Experiment, Import, RenderArgs};
 use crate::cli::{deploy, run, tools};
-use crate::experiment::config::{AlphaConfig, Table1Config, Table2Config};
+use crate::experiment::config::{AlphaConfig, StrategiesConfig, Table1Config, Table2Config};
 use crate::node::setup::NodeOptions;
 use crate::report::overlay::{self, Mark};
 use anyhow::{Context, Result};
@@ -40,6 +40,15 @@ pub fn dispatch(command: Command) -> Result<ExitCode> {
             println!(
                 "wrote {} (and table2.png)",
                 args.out.join("table2.csv").display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Experiment(Experiment::Strategies(args)) => {
+            let args = StrategiesConfig::from(args);
+            print!("{}", crate::experiment::strategies(&args)?);
+            println!(
+                "wrote {} (and strategies.png)",
+                args.out.join("strategies.csv").display()
             );
             Ok(ExitCode::SUCCESS)
         }

@@ -8,7 +8,7 @@ pub mod memory;
 pub mod run;
 pub mod tools;
 
-use crate::experiment::config::{AlphaConfig, Table1Config, Table2Config};
+use crate::experiment::config::{AlphaConfig, StrategiesConfig, Table1Config, Table2Config};
 use crate::experiment::timing::ComputeScope;
 use crate::run::clock::ClockArg;
 use crate::run::config::{DEFAULT_FPS, DEFAULT_OUT, DEFAULT_SEED, DEFAULT_STRATEGY, LoopArgs};
@@ -391,6 +391,45 @@ pub enum Experiment {
     /// The paper's Fig. 6: measured compute per decision against execution time per action;
     /// log M1 against wall time for a sweep of alpha = execute / (compute + execute).
     Alpha(AlphaArgs),
+    /// Exploration strategies compared by model error against ground truth: actions until
+    /// max TV <= 0.1, mean TV <= 0.05 and habituation, aspects, compute per decision.
+    Strategies(StrategiesArgs),
+}
+
+#[derive(Clone, Debug, Args)]
+#[command(mut_arg("world", |a| a.default_value("turntable-relative")))]
+#[command(mut_arg("max_actions", |a| a.default_value("2000")))]
+pub struct StrategiesArgs {
+    #[command(flatten)]
+    pub common: LoopArgs,
+    /// Strategies, comma-separated.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "im,random,greedy,pig,count,lookahead"
+    )]
+    pub strategies: Vec<String>,
+    /// Number of seeds (0..N) per strategy.
+    #[arg(long, default_value_t = 20)]
+    pub seeds: u64,
+    /// Runs at a time (each run's compute per decision is measured while the others run).
+    #[arg(long, default_value_t = 2)]
+    pub jobs: usize,
+    /// Output folder for strategies.csv and strategies.png.
+    #[arg(long, default_value = "imsl-out/strategies")]
+    pub out: PathBuf,
+}
+
+impl From<StrategiesArgs> for StrategiesConfig {
+    fn from(a: StrategiesArgs) -> StrategiesConfig {
+        StrategiesConfig {
+            common: a.common,
+            strategies: a.strategies,
+            seeds: a.seeds,
+            jobs: a.jobs,
+            out: a.out,
+        }
+    }
 }
 
 #[derive(Clone, Debug, Args)]

@@ -30,6 +30,19 @@ pub struct Table2Config {
     pub out: PathBuf,
 }
 
+/// `imsl experiment strategies`: exploration strategies compared by model error.
+#[derive(Clone, Debug)]
+pub struct StrategiesConfig {
+    pub common: LoopArgs,
+    pub strategies: Vec<String>,
+    /// Number of seeds (0..N) per strategy.
+    pub seeds: u64,
+    /// Runs at a time.
+    pub jobs: usize,
+    /// Output folder for strategies.csv and strategies.png.
+    pub out: PathBuf,
+}
+
 /// `imsl experiment alpha`: Fig. 6.
 #[derive(Clone, Debug)]
 pub struct AlphaConfig {

@@ -4,11 +4,13 @@
 
 pub mod alpha;
 pub mod config;
+pub mod strategies;
 pub mod table1;
 pub mod table2;
 pub mod timing;
 
 pub use alpha::alpha;
+pub use strategies::strategies;
 pub use table1::table1;
 pub use table2::table2;
 
