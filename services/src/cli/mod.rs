@@ -472,9 +472,13 @@ pub struct Table2Args {
 pub struct AlphaArgs {
     #[command(flatten)]
     pub common: LoopArgs,
-    /// Number of seeds (0..N); one timed run per strategy (im, random) and seed.
+    /// Number of seeds (0..N); one timed run per strategy and seed.
     #[arg(long, default_value_t = 1)]
     pub seeds: u64,
+    /// Strategies, comma-separated: im and random (whose crossover alpha is reported) and any
+    /// others (each at its measured compute per decision).
+    #[arg(long, value_delimiter = ',', default_value = "im,random")]
+    pub strategies: Vec<String>,
     /// Execution time of one action, milliseconds. Default from the world's actuator: 300 for
     /// the room's pan head (a PTU slews the mean random move of ~19 degrees in ~0.15 s, then
     /// settles ~0.1 s and takes one 30 Hz frame), 2000 for the turntable (a quarter turn at a
@@ -687,6 +691,7 @@ impl From<AlphaArgs> for AlphaConfig {
         AlphaConfig {
             common: a.common,
             seeds: a.seeds,
+            strategies: a.strategies,
             execute_ms: a.execute_ms,
             alphas: a.alphas,
             compute: a.compute,

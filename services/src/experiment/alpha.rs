@@ -144,7 +144,13 @@ pub fn run_alpha(args: &AlphaConfig) -> Result<Vec<AlphaRun>> {
     if args.seeds == 0 || args.jobs == 0 {
         bail!("alpha needs at least one seed and one job");
     }
-    let runs = seed_runs("alpha", &args.common, &STRATEGIES, args.seeds)?;
+    for s in STRATEGIES {
+        if !args.strategies.iter().any(|x| x == s) {
+            bail!("--strategies must include {s} (the crossover compares im with random)");
+        }
+    }
+    let names: Vec<&str> = args.strategies.iter().map(String::as_str).collect();
+    let runs = seed_runs("alpha", &args.common, &names, args.seeds)?;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(args.jobs)
         .build()
@@ -205,10 +211,11 @@ pub fn alpha_csv(runs: &[AlphaRun], report: &AlphaReport, alphas: &[f64]) -> Str
         .chain(std::iter::once((report.measured, "measured")));
     for (alpha, source) in points {
         for run in runs {
-            let per_action = if run.strategy == "random" {
-                report.random.compute_s + e
-            } else {
-                im_seconds_per_action(alpha, e)
+            // The sweep's alpha is IM's; every other strategy runs at its measured compute.
+            let per_action = match run.strategy.as_str() {
+                "im" => im_seconds_per_action(alpha, e),
+                "random" => report.random.compute_s + e,
+                other => cost(runs, other, report.scope).compute_s + e,
             };
             let n = run.actions.map_or(f64::INFINITY, |n| n as f64);
             let _ = writeln!(
@@ -270,6 +277,13 @@ const IM_COLOURS: [RGBColor; 8] = [
     RGBColor(227, 119, 194),
 ];
 const RANDOM_COLOUR: RGBColor = RGBColor(44, 160, 44);
+/// Colours of the other strategies' curves.
+const OTHER_COLOURS: [RGBColor; 4] = [
+    RGBColor(0, 0, 0),
+    RGBColor(188, 189, 34),
+    RGBColor(127, 127, 127),
+    RGBColor(23, 190, 207),
+];
 
 /// Milliseconds of `s` seconds, with three decimals below 1 ms.
 fn fmt_ms(s: f64) -> String {
@@ -338,6 +352,25 @@ pub fn alpha_panel(
             });
         }
     }
+    // Every other strategy once, at its measured compute.
+    let mut k = 0;
+    for r in runs.iter().filter(|r| r.seed == 0) {
+        if STRATEGIES.contains(&r.strategy.as_str()) {
+            continue;
+        }
+        let c = cost(runs, &r.strategy, report.scope);
+        series.push(Series {
+            label: format!(
+                "{}: {} ms compute + {:.0} ms execute per action",
+                r.strategy,
+                fmt_ms(c.compute_s),
+                e * 1e3
+            ),
+            colour: OTHER_COLOURS[k % OTHER_COLOURS.len()],
+            points: curve(&r.trace, c.compute_s + e),
+        });
+        k += 1;
+    }
     Panel {
         title: format!(
             "M1 against wall time, {world} seed 0: {:.0} ms/action, crossover alpha {:.4}",
@@ -387,6 +420,16 @@ pub fn format_report(
     );
     let _ = writeln!(out, "{}", describe_cost("im", runs, &report.im));
     let _ = writeln!(out, "{}", describe_cost("random", runs, &report.random));
+    let mut others: Vec<&str> = Vec::new();
+    for r in runs {
+        if !STRATEGIES.contains(&r.strategy.as_str()) && !others.contains(&r.strategy.as_str()) {
+            others.push(&r.strategy);
+        }
+    }
+    for s in others {
+        let c = cost(runs, s, report.scope);
+        let _ = writeln!(out, "{}", describe_cost(s, runs, &c));
+    }
     let _ = writeln!(
         out,
         "compute per decision: {} (median over decisions); execute per action: {:.0} ms ({execute_note})",
@@ -661,6 +704,7 @@ mod tests {
                 ..LoopArgs::default()
             },
             seeds: 1,
+            strategies: ["im", "random", "lookahead"].map(String::from).to_vec(),
             execute_ms: None,
             alphas: vec![0.5, 0.05],
             compute: ComputeScope::Chain,
@@ -670,13 +714,17 @@ mod tests {
         let text = alpha(&args).expect("alpha experiment");
         assert!(text.contains("crossover alpha: "), "{text}");
         assert!(text.contains("default for a pan head"), "{text}");
+        assert!(
+            text.contains("lookahead"),
+            "the planner's compute is reported: {text}"
+        );
         let csv = std::fs::read_to_string(out.join("alpha.csv")).expect("alpha.csv");
         let rows: Vec<Vec<String>> = csv
             .lines()
             .skip(1)
             .map(|l| l.split(',').map(String::from).collect())
             .collect();
-        assert_eq!(rows.len(), 3 * 2);
+        assert_eq!(rows.len(), 3 * 3);
         for r in &rows {
             assert_eq!(r[6], "300");
             let per: f64 = r[7].parse().expect("seconds per action");
@@ -690,7 +738,13 @@ mod tests {
         // IM visits every pair within the cap on this world.
         assert!(rows.iter().any(|r| r[1] == "im" && r[4] != "inf"), "{csv}");
         let compute = std::fs::read_to_string(out.join("compute.csv")).expect("compute.csv");
-        assert_eq!(compute.lines().count(), 3);
+        assert_eq!(compute.lines().count(), 4);
+        let bad = AlphaConfig {
+            strategies: vec!["im".into(), "pig".into()],
+            ..args.clone()
+        };
+        let e = run_alpha(&bad).err().expect("random is required");
+        assert!(e.to_string().contains("must include random"), "{e}");
         let png = std::fs::read(out.join("alpha.png")).expect("alpha.png");
         assert_eq!(&png[1..4], b"PNG");
         let _ = std::fs::remove_dir_all(&out);

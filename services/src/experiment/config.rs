@@ -49,6 +49,8 @@ pub struct AlphaConfig {
     pub common: LoopArgs,
     /// Number of seeds (0..N); one timed run per strategy and seed.
     pub seeds: u64,
+    /// The strategies timed: im and random (the crossover's pair) and any others.
+    pub strategies: Vec<String>,
     /// Execution time of one action, milliseconds; `None`: the world actuator's default.
     pub execute_ms: Option<f64>,
     /// The alphas of the sweep, each in (0, 1].
