@@ -4,7 +4,8 @@
 //! Every run goes to `--max-actions` with a threshold that never stops it: the threshold only
 //! decides when a run stops, never which action is taken (see `table1`), so the actions until
 //! habituation at `--threshold` are read off the same trace as the actions until the model's
-//! total-variation error from the truth falls to 0.1 (max over pairs) and 0.05 (mean). The
+//! total-variation error from the truth falls to 0.1 (max over pairs) and 0.05 (mean), counted
+//! only once the model has evidence for every true (aspect, action) pair. The
 //! compute per decision is the learner stage's wall time (model update and the strategy's
 //! choice; `ComputeScope::Decision`), median over the run's decisions, so a planner's cost
 //! shows beside the others'.
@@ -46,16 +47,22 @@ pub struct StrategyRow {
 pub struct StrategyRun {
     pub row: StrategyRow,
     pub trace: Vec<TraceRow>,
+    /// Per row, the fraction of the true pairs the model had evidence for.
+    pub coverage: Vec<f64>,
 }
 
-/// Actions before the first row where `value <= limit`.
+/// Actions before the first row whose model has evidence for every true pair (full coverage)
+/// and `value <= limit`. The trace's TV is over the pairs the model has data for, so
+/// without the coverage a model that has seen one transition would count as exact.
 pub fn actions_to_tv(
     rows: &[TraceRow],
+    coverage: &[f64],
     value: impl Fn(&TraceRow) -> f64,
     limit: f64,
 ) -> Option<u64> {
     rows.iter()
-        .position(|r| value(r) <= limit)
+        .zip(coverage)
+        .position(|(r, &c)| c >= 1.0 && value(r) <= limit)
         .map(|i| i as u64)
 }
 
@@ -83,17 +90,23 @@ pub fn run_strategies(args: &StrategiesConfig) -> Result<Vec<StrategyRun>> {
         fan_out(&runs, |run| {
             let timed = run_timed(run)?;
             let trace = timed.result.monitor.rows().to_vec();
+            let coverage = timed.result.monitor.coverage();
             let mut compute: Vec<f64> = timed.times.compute(ComputeScope::Decision);
             let row = StrategyRow {
                 strategy: run.spec.strategy.clone(),
                 seed: run.spec.seed,
-                to_max_tv: actions_to_tv(&trace, |r| r.tv_max, MAX_TV),
-                to_mean_tv: actions_to_tv(&trace, |r| r.tv_mean, MEAN_TV),
+                to_max_tv: actions_to_tv(&trace, coverage, |r| r.tv_max, MAX_TV),
+                to_mean_tv: actions_to_tv(&trace, coverage, |r| r.tv_mean, MEAN_TV),
                 to_habituate: actions_to_threshold(&trace, threshold, false),
                 aspects: timed.result.bank.len() as u32,
                 compute_ms: 1e3 * median(&mut compute),
             };
-            Ok(StrategyRun { row, trace })
+            let coverage = coverage.to_vec();
+            Ok(StrategyRun {
+                row,
+                trace,
+                coverage,
+            })
         })
     })
 }
@@ -320,6 +333,7 @@ mod tests {
             let r = &run.row;
             if let Some(n) = r.to_max_tv {
                 assert!(run.trace[n as usize].tv_max <= MAX_TV);
+                assert_eq!(run.coverage[n as usize], 1.0);
                 assert!(
                     run.trace[..n as usize]
                         .iter()
@@ -340,7 +354,11 @@ mod tests {
         for (i, r) in t.iter_mut().enumerate() {
             r.tv_max = [0.5, 0.2, 0.1, 0.3, 0.05][i];
         }
-        assert_eq!(actions_to_tv(&t, |r| r.tv_max, 0.1), Some(2));
-        assert_eq!(actions_to_tv(&t, |r| r.tv_max, 0.01), None);
+        let full = [1.0; 5];
+        assert_eq!(actions_to_tv(&t, &full, |r| r.tv_max, 0.1), Some(2));
+        assert_eq!(actions_to_tv(&t, &full, |r| r.tv_max, 0.01), None);
+        // A model without evidence for every true pair does not count, however close.
+        let partial = [1.0, 1.0, 0.9, 1.0, 1.0];
+        assert_eq!(actions_to_tv(&t, &partial, |r| r.tv_max, 0.1), Some(4));
     }
 }

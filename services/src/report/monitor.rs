@@ -70,6 +70,8 @@ pub struct Monitor {
     /// A faulted cycle came since the last row.
     faulted: bool,
     rows: Vec<TraceRow>,
+    /// [`Monitor::coverage`] of each row.
+    coverage: Vec<f64>,
     progress: Progress,
 }
 
@@ -86,6 +88,7 @@ impl Monitor {
             pending: None,
             faulted: false,
             rows: Vec::new(),
+            coverage: Vec::new(),
             progress: Progress::default(),
         }
     }
@@ -133,6 +136,10 @@ impl Monitor {
             return;
         }
         self.progress.actions += 1;
+        if let Some(truth) = &self.truth {
+            let c = self.coverage_of(truth);
+            self.coverage.push(c);
+        }
         self.rows.push(TraceRow {
             k: command.stamp.k,
             action: command.action,
@@ -161,6 +168,29 @@ impl Monitor {
             &self.map,
             truth,
         )
+    }
+
+    /// The fraction of the true `(aspect, action)` pairs that some learned row with data maps
+    /// onto: 1 once the model has evidence for every true transition row.
+    fn coverage_of(&self, truth: &Truth) -> f64 {
+        let atg = &self.shadow;
+        let (n_true, n_actions) = (truth.aspects().len(), atg.n_actions());
+        let mut seen = vec![false; n_true * n_actions];
+        for s in 0..atg.n_aspects() {
+            let Some(ts) = self.map.map(s) else { continue };
+            for a in 0..n_actions {
+                if atg.total(s, a) > 0.0 {
+                    seen[ts * n_actions + a] = true;
+                }
+            }
+        }
+        seen.iter().filter(|&&x| x).count() as f64 / seen.len().max(1) as f64
+    }
+
+    /// Per row (with ground truth; empty without), the fraction of the true pairs the model
+    /// had evidence for (kept beside the rows, not in `trace.csv`).
+    pub fn coverage(&self) -> &[f64] {
+        &self.coverage
     }
 
     /// The rows so far, one per action taken.
