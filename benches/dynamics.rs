@@ -149,6 +149,7 @@ fn run(
         reading: setup.reading,
         threshold: thresholds.iter().copied().fold(f64::INFINITY, f64::min),
         max_actions: Some(max_actions),
+        watch: false,
     };
     let config = params.validate().expect("valid learner parameters");
     let mut learner = Learner::new(world.actions().len(), config, strategy).expect("learner");

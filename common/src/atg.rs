@@ -496,6 +496,29 @@ impl Atg {
         &self.row(s, a).smoother
     }
 
+    /// Makes row `(s, a)` a row to learn again (the watch's re-activation,
+    /// [`crate::watch`]): its counts become `counts` (zero-padded or cut to the known aspects)
+    /// and its reward the initial reward of a new pair, as Algorithm 1 starts every pair whose
+    /// outcome is unknown.
+    ///
+    /// # Panics
+    /// If `s >= n_aspects()` or `a >= n_actions()`.
+    pub fn relearn_row(&mut self, s: usize, a: usize, counts: &[f64]) {
+        let _ = self.row(s, a);
+        let (n, window, initial, exit) = (
+            self.n_aspects,
+            self.window,
+            self.initial_reward,
+            self.initial_exit,
+        );
+        let row = &mut self.rows[s * self.n_actions + a];
+        row.counts = (0..n)
+            .map(|j| counts.get(j).copied().unwrap_or(0.0))
+            .collect();
+        row.refresh();
+        row.smoother = Smoother::new(window, initial, exit);
+    }
+
     /// Algorithm 1: counts the transition from `prev_belief` under `action` to `belief` and
     /// updates the rewards of the action's rows according to the graph's [`Reading`].
     ///

@@ -36,6 +36,7 @@ pub use crate::atg::{InitialExit, Reading};
 use crate::metrics::M2Stats;
 use crate::snapshot::{self, SnapshotError};
 use crate::strategy::{self, Strategy, UnknownStrategy};
+use crate::watch::Watch;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -71,6 +72,9 @@ pub struct LearnerParams {
     pub threshold: f64,
     /// Most actions to take, or no limit. Default none.
     pub max_actions: Option<u64>,
+    /// Keep acting after habituation and watch the model (see [`crate::watch`]): the learner
+    /// re-activates when outcomes disagree with it. Default false (stop at habituation).
+    pub watch: bool,
 }
 
 impl Default for LearnerParams {
@@ -84,6 +88,7 @@ impl Default for LearnerParams {
             belief_cut: 0.05,
             threshold: 0.001,
             max_actions: None,
+            watch: false,
         }
     }
 }
@@ -137,6 +142,7 @@ impl LearnerParams {
             belief_cut: self.belief_cut,
             threshold: positive("threshold", self.threshold)?,
             max_actions: self.max_actions,
+            watch: self.watch,
         };
         if self.max_actions == Some(0) {
             return Err(ParamError {
@@ -162,6 +168,7 @@ pub struct LearnerConfig {
     belief_cut: f64,
     threshold: f64,
     max_actions: Option<u64>,
+    watch: bool,
 }
 
 impl LearnerConfig {
@@ -223,6 +230,10 @@ impl LearnerConfig {
     pub fn max_actions(&self) -> Option<u64> {
         self.max_actions
     }
+    /// Whether the learner watches its model after habituation ([`crate::watch`]).
+    pub fn watch(&self) -> bool {
+        self.watch
+    }
 }
 
 impl From<&LearnerConfig> for AtgConfig {
@@ -255,6 +266,7 @@ impl From<LearnerConfig> for LearnerParams {
             belief_cut: c.belief_cut,
             threshold: c.threshold,
             max_actions: c.max_actions,
+            watch: c.watch,
         }
     }
 }
@@ -320,6 +332,8 @@ struct LearnerState {
     updates: u64,
     faults: u64,
     habituated: bool,
+    /// The watch of a learner with [`LearnerConfig::watch`].
+    watch: Option<Watch>,
 }
 
 /// [`LearnerState`] as read back, before its checks (same fields, same order). Checking
@@ -336,6 +350,7 @@ struct LearnerData {
     updates: u64,
     faults: u64,
     habituated: bool,
+    watch: Option<Watch>,
 }
 
 impl LearnerData {
@@ -380,6 +395,7 @@ impl LearnerData {
                 updates: self.updates,
                 faults: self.faults,
                 habituated: self.habituated,
+                watch: self.watch,
             },
             strategy,
         })
@@ -434,6 +450,7 @@ impl Learner {
                 updates: 0,
                 faults: 0,
                 habituated: false,
+                watch: config.watch.then(Watch::new),
             },
             strategy,
         })
@@ -482,7 +499,14 @@ impl Learner {
         if fault {
             st.faults += 1;
         } else if let (Some(prev), Some(action)) = (&st.prev_belief, st.last_action) {
-            st.atg.update(prev, action, belief);
+            match st.watch.as_mut() {
+                Some(w) => {
+                    w.update(k, &mut st.atg, prev, action, belief, st.config.threshold);
+                }
+                None => {
+                    st.atg.update(prev, action, belief);
+                }
+            }
             st.updates += 1;
             updated = true;
         }
@@ -490,8 +514,12 @@ impl Learner {
         st.last_k = Some(k);
         let m1 = st.atg.m1();
         let habituated = st.atg.n_aspects() > 0 && m1 < st.config.threshold;
+        if let Some(w) = st.watch.as_mut() {
+            w.after(&st.atg, habituated);
+        }
         let budget_exhausted = st.config.max_actions.is_some_and(|m| st.actions_taken >= m);
-        let action = if habituated || budget_exhausted {
+        // A watching learner keeps acting after habituation, with the same strategy.
+        let action = if (habituated && st.watch.is_none()) || budget_exhausted {
             None
         } else {
             st.actions_taken += 1;
@@ -509,6 +537,11 @@ impl Learner {
             m2: M2Stats::of(&st.atg.m2()),
             aspects: st.atg.n_aspects(),
         })
+    }
+
+    /// The watch, if the learner has one ([`LearnerConfig::watch`]).
+    pub fn watch(&self) -> Option<&Watch> {
+        self.state.watch.as_ref()
     }
 
     /// The learned graph.

@@ -16,3 +16,4 @@ pub mod simd;
 pub mod snapshot;
 pub mod strategy;
 pub mod toml_keys;
+pub mod watch;

@@ -1,6 +1,7 @@
 //! The simulated camera and actuator behind the `imsl_common::driver` traits.
 //!
-//! [`SimCamera`] renders the world at the pose the actuator reported for cycle `k`;
+//! [`SimCamera`] renders the world at the pose the actuator reported for cycle `k`, with the
+//! scene in force at `k` (a world's `[[events]]`: one renderer per scene);
 //! [`SimActuator`] holds the current pose and moves it with the world's noise model, drawing
 //! from `stream_rng(seed, Stream::Actuator, k)`, so a restarted actuator given the same pose
 //! (see [`SimActuator::set_pose`]) reproduces its predecessor exactly.
@@ -16,21 +17,35 @@ use rand::RngExt;
 #[derive(Clone, Debug)]
 pub struct SimCamera {
     renderer: Renderer,
+    /// The renderers of the scenes after events: `(first cycle, renderer)`, by cycle.
+    later: Vec<(u64, Renderer)>,
     seed: u64,
 }
 
 impl SimCamera {
     /// A camera rendering `world`, with sensor and scene noise drawn for run `seed`.
     pub fn new(world: &World, seed: u64) -> SimCamera {
+        let mut epochs = world.epochs().into_iter();
+        let first = epochs.next().map_or_else(|| world.clone(), |(_, w)| w);
         SimCamera {
-            renderer: Renderer::new(world),
+            renderer: Renderer::new(&first),
+            later: epochs.map(|(at, w)| (at, Renderer::new(&w))).collect(),
             seed,
         }
     }
 
-    /// The renderer behind this camera.
+    /// The renderer behind this camera (of the world's first scene).
     pub fn renderer(&self) -> &Renderer {
         &self.renderer
+    }
+
+    /// The renderer of the scene in force at cycle `k`.
+    pub fn renderer_at(&self, k: u64) -> &Renderer {
+        let i = self.later.partition_point(|(at, _)| *at <= k);
+        match i {
+            0 => &self.renderer,
+            i => &self.later[i - 1].1,
+        }
     }
 }
 
@@ -58,7 +73,8 @@ impl CameraDriver for SimCamera {
         header: &mut FrameHeader,
         payload: &mut [u8],
     ) -> Result<(), DriverFault> {
-        let need = self.renderer.layout().len();
+        let renderer = self.renderer_at(k);
+        let need = renderer.layout().len();
         if payload.len() < need {
             return Err(DriverFault::new(
                 Fault::Device,
@@ -74,8 +90,7 @@ impl CameraDriver for SimCamera {
                 format!("pose {theta} is not finite"),
             ));
         }
-        self.renderer
-            .render_into(theta, self.seed, k, header, payload);
+        renderer.render_into(theta, self.seed, k, header, payload);
         header.stamp.k = k;
         Ok(())
     }

@@ -103,13 +103,24 @@ pub struct Truth {
 impl Truth {
     /// The ground truth of `world`.
     pub fn new(world: &World) -> Truth {
+        Truth::with_known(world, &[])
+    }
+
+    /// The ground truth of `world` whose aspects start with `known` (in that order, whether or
+    /// not this world shows them), then those it shows that `known` lacks: the truths of a
+    /// world's scenes before and after an event share their aspect numbers this way.
+    pub fn with_known(world: &World, known: &[TrueAspect]) -> Truth {
         let world = world.clone();
         let (lo, hi) = match world.actuator().motion {
             Motion::Pan { min, max } => (min, max),
             Motion::Rotation => (0.0, TAU),
         };
-        let mut aspects = Vec::new();
-        let mut index: HashMap<Vec<usize>, usize> = HashMap::new();
+        let mut aspects = known.to_vec();
+        let mut index: HashMap<Vec<usize>, usize> = known
+            .iter()
+            .enumerate()
+            .map(|(i, a)| (a.features.clone(), i))
+            .collect();
         let mut intern = |set: Vec<usize>, aspects: &mut Vec<TrueAspect>| -> usize {
             *index.entry(set.clone()).or_insert_with(|| {
                 aspects.push(TrueAspect {
@@ -122,20 +133,20 @@ impl Truth {
         let mut segments: Vec<Segment> = Vec::new();
         let steps = ((hi - lo) / SCAN_STEP).ceil() as usize;
         let mut start = lo;
-        let mut current = features_in_view(&world, lo);
+        let mut current = view_ids(&world, lo);
         for n in 1..=steps {
             let theta = if n == steps {
                 hi
             } else {
                 lo + n as f64 * SCAN_STEP
             };
-            let set = features_in_view(&world, theta);
+            let set = view_ids(&world, theta);
             if set != current {
                 // Bisect between the previous scan pose and this one.
                 let (mut a, mut b) = (lo + (n - 1) as f64 * SCAN_STEP, theta);
                 while b - a > 1e-12 {
                     let m = 0.5 * (a + b);
-                    if features_in_view(&world, m) == current {
+                    if view_ids(&world, m) == current {
                         a = m
                     } else {
                         b = m
@@ -243,9 +254,7 @@ impl Truth {
             Motion::Pan { .. } => theta,
             Motion::Rotation => self.world.actuator().limit(theta),
         };
-        self.index
-            .get(&features_in_view(&self.world, theta))
-            .copied()
+        self.index.get(&view_ids(&self.world, theta)).copied()
     }
 
     /// The aspect of the segment holding pose `theta` (clamped to the pan limits, or wrapped
@@ -280,6 +289,15 @@ impl Truth {
     pub fn n_actions(&self) -> usize {
         self.moves.len()
     }
+}
+
+/// The base-world indices ([`World::feature_id`]) of the features in view at `theta`.
+fn view_ids(world: &World, theta: f64) -> Vec<usize> {
+    let mut set = features_in_view(world, theta);
+    for i in &mut set {
+        *i = world.feature_id(*i);
+    }
+    set
 }
 
 /// The feature indices in view at actuator pose `theta`, ascending.
@@ -404,13 +422,13 @@ fn label_of(world: &World, set: &[usize]) -> String {
         Scene::Turntable { cube, .. } => {
             let mut faces: Vec<usize> = cube
                 .markers()
-                .filter(|(i, _, _)| set.contains(i))
+                .filter(|(i, _, _)| set.contains(&world.feature_id(*i)))
                 .map(|(_, f, _)| f)
                 .collect();
             faces.dedup();
             let complete = cube
                 .markers()
-                .all(|(i, f, _)| !faces.contains(&f) || set.contains(&i));
+                .all(|(i, f, _)| !faces.contains(&f) || set.contains(&world.feature_id(i)));
             let word = if faces.len() == 1 { "face" } else { "faces" };
             let mut label = format!("{word} {}", list(&faces, "+"));
             if !complete {

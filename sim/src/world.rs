@@ -12,6 +12,9 @@ use std::f64::consts::{FRAC_PI_2, PI, TAU};
 use std::fmt::{self, Display};
 use std::path::{Path, PathBuf};
 
+mod events;
+pub use events::{EventChange, EventTarget, WorldEvent, scene_at};
+
 /// The built-in room world (the paper's simulated experiment, Fig. 2: field of view and
 /// occlusion, minimal noise).
 pub const ROOM_TOML: &str = include_str!("../../worlds/room.toml");
@@ -359,6 +362,11 @@ pub struct World {
     scene: Scene,
     noise: SceneNoise,
     confirm_views: Option<u32>,
+    /// `[[events]]`, ordered by `at` (see [`World::at_cycle`]).
+    events: Vec<WorldEvent>,
+    /// Base-world indices of the scene's features after an event removed some (`None`: the
+    /// identity).
+    feature_ids: Option<Vec<usize>>,
 }
 
 impl World {
@@ -607,6 +615,8 @@ struct WorldFile {
     noise: Option<NoiseFile>,
     #[serde(default)]
     perception: Option<PerceptionFile>,
+    #[serde(default)]
+    events: Option<Vec<events::EventFile>>,
 }
 
 /// `[perception]`: how this world is meant to be perceived (a run's options override it).
@@ -932,6 +942,13 @@ impl Validator<'_> {
             }
             None => None,
         };
+        let events = events::validate(
+            f.events.as_deref().unwrap_or_default(),
+            self.origin,
+            &scene,
+            &room,
+            (camera.position, camera.min_range + camera.offset.norm()),
+        )?;
         Ok(World {
             name: f.name,
             camera,
@@ -941,6 +958,8 @@ impl Validator<'_> {
             scene,
             noise,
             confirm_views,
+            events,
+            feature_ids: None,
         })
     }
 

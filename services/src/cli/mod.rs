@@ -271,6 +271,12 @@ struct LoopArgsCli {
     /// against the novelty hypothesis, summing below 1) or known (normalized over them).
     #[arg(long, default_value_t = LoopArgs::default().pending_belief)]
     pending_belief: String,
+    /// Keep running after habituation and watch the model: the robot keeps acting with its
+    /// strategy, tests the outcomes of each row against the learned Pr(s'|s,a) (a G-test), and
+    /// re-activates (learns the disagreeing rows again) when they differ. The run ends at
+    /// --max-actions or a signal.
+    #[arg(long)]
+    watch: bool,
 }
 
 impl From<LoopArgsCli> for LoopArgs {
@@ -287,6 +293,7 @@ impl From<LoopArgsCli> for LoopArgs {
             belief_cut: c.belief_cut,
             confirm_views: c.confirm_views,
             pending_belief: c.pending_belief,
+            watch: c.watch,
         }
     }
 }
@@ -305,6 +312,7 @@ impl From<LoopArgs> for LoopArgsCli {
             belief_cut: a.belief_cut,
             confirm_views: a.confirm_views,
             pending_belief: a.pending_belief,
+            watch: a.watch,
         }
     }
 }

@@ -60,6 +60,9 @@ pub fn write_outputs_from(
         belief_cut: run.learner.belief_cut(),
         pending_belief: run.spec.aspects.pending_belief.to_string(),
         restarts,
+        habituations: learner.watch().map(|w| w.habituations()),
+        reactivations: learner.watch().map(|w| w.reactivations()),
+        reactivated_at: learner.watch().map(|w| w.reactivated_at().to_vec()),
     };
     write_json(&out.join("summary.json"), &summary)?;
     write_trace(&out.join("trace.csv"), rows)?;

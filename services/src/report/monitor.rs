@@ -8,7 +8,9 @@
 use imsl_common::atg::Atg;
 use imsl_common::learner::LearnerConfig;
 use imsl_common::msg::{Belief, Command, NO_ACTION, flags};
+use imsl_common::watch::Watch;
 use imsl_sim::eval::{AspectMap, TvStats, tv_stats};
+use imsl_sim::timeline::TruthTimeline;
 use imsl_sim::truth::Truth;
 use serde::Serialize;
 
@@ -59,9 +61,13 @@ pub struct Progress {
 
 /// Builds trace rows from a run's beliefs and commands.
 pub struct Monitor {
-    truth: Option<Truth>,
+    /// The truth in force at each cycle (a world's `[[events]]` change it).
+    truth: Option<TruthTimeline>,
     map: AspectMap,
     shadow: Atg,
+    /// The learner's watch, mirrored on the shadow (`--watch`), so the shadow re-learns the
+    /// rows the learner re-learns.
+    watch: Option<Watch>,
     /// The learner's parameters: the shadow reads beliefs as the learner does.
     config: LearnerConfig,
     prev_belief: Option<Vec<f64>>,
@@ -75,12 +81,13 @@ pub struct Monitor {
 
 impl Monitor {
     /// A monitor for a world with `n_actions` actions, evaluating against `truth` if given.
-    pub fn new(n_actions: usize, config: &LearnerConfig, truth: Option<Truth>) -> Self {
-        let n_true = truth.as_ref().map_or(0, |t| t.aspects().len());
+    pub fn new(n_actions: usize, config: &LearnerConfig, truth: Option<TruthTimeline>) -> Self {
+        let n_true = truth.as_ref().map_or(0, TruthTimeline::n_aspects);
         Monitor {
             truth,
             map: AspectMap::new(n_true),
             shadow: Atg::new(n_actions, config),
+            watch: config.watch().then(Watch::new),
             config: *config,
             prev_belief: None,
             pending: None,
@@ -108,17 +115,38 @@ impl Monitor {
         if let (Some(prev), Some(action)) = (&self.prev_belief, self.pending)
             && action != NO_ACTION
         {
-            self.shadow.update(prev, action as usize, &cleaned);
+            match self.watch.as_mut() {
+                Some(w) => {
+                    let threshold = self.config.threshold();
+                    w.update(
+                        belief.stamp.k,
+                        &mut self.shadow,
+                        prev,
+                        action as usize,
+                        &cleaned,
+                        threshold,
+                    );
+                }
+                None => {
+                    self.shadow.update(prev, action as usize, &cleaned);
+                }
+            }
+        }
+        if let Some(w) = self.watch.as_mut() {
+            let habituated =
+                self.shadow.n_aspects() > 0 && self.shadow.m1() < self.config.threshold();
+            w.after(&self.shadow, habituated);
         }
         self.prev_belief = Some(cleaned.into_owned());
         self.pending = Some(command.action);
         let fault = std::mem::take(&mut self.faulted);
         let argmax = argmax(probs);
-        let true_aspect = self.truth.as_ref().and_then(|t| t.aspect_of(belief.theta));
+        let truth = self.truth.as_ref().map(|t| t.at(belief.stamp.k));
+        let true_aspect = truth.and_then(|t| t.aspect_of(belief.theta));
         if let Some(t) = true_aspect {
             self.map.observe(argmax, t);
         }
-        let tv = match &self.truth {
+        let tv = match truth {
             Some(truth) => self.tv(truth),
             None => TvStats {
                 mean: f64::NAN,
@@ -171,6 +199,11 @@ impl Monitor {
     /// Actions, aspects, M1 and whether the learner has finished.
     pub fn progress(&self) -> &Progress {
         &self.progress
+    }
+
+    /// The shadow's watch (`--watch` runs): its re-activations are the learner's.
+    pub fn watch(&self) -> Option<&Watch> {
+        self.watch.as_ref()
     }
 
     /// The learned-to-true aspect map built so far.

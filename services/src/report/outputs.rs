@@ -37,6 +37,14 @@ pub struct Summary {
     pub pending_belief: String,
     /// Restarts of crashed or killed services during the run.
     pub restarts: u64,
+    /// `--watch` runs only: times the learner habituated, and the cycles at which the watch's
+    /// test re-activated it (their count is `reactivations`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub habituations: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reactivations: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reactivated_at: Option<Vec<u64>>,
 }
 
 /// Writes `value` as pretty JSON to `path`, atomically.

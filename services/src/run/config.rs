@@ -52,6 +52,8 @@ pub struct LoopArgs {
     pub confirm_views: Option<u32>,
     /// How a pending sighting's belief is published: discounted or known.
     pub pending_belief: String,
+    /// Keep the run going after habituation and watch the model (`--watch`).
+    pub watch: bool,
 }
 
 impl Default for LoopArgs {
@@ -71,6 +73,7 @@ impl Default for LoopArgs {
             belief_cut: learner.belief_cut,
             confirm_views: None,
             pending_belief: AspectParams::default().pending_belief.to_string(),
+            watch: false,
         }
     }
 }
@@ -166,6 +169,7 @@ impl RunSpec {
             belief_cut: args.belief_cut,
             threshold: args.threshold,
             max_actions: Some(args.max_actions),
+            watch: args.watch,
         };
         let world_toml = world_text(&args.world)?;
         // The world's own confirm_views, when no option gives one (a world that does not load

@@ -20,7 +20,7 @@ use imsl_hw::actuator::{RefusalPolicy, Refusals};
 use imsl_hw::camera::freenect::FreenectCamera;
 use imsl_hw::replay::{Pace, ReplayActuator, ReplaySource};
 use imsl_sim::drivers::{SimActuator, SimCamera};
-use imsl_sim::truth::Truth;
+use imsl_sim::timeline::TruthTimeline;
 
 /// Checks, before any service starts, what a service would otherwise find only when it opens
 /// its driver, and would find again on every restart: that a replay recording can be read
@@ -152,6 +152,9 @@ pub fn actuator_stage(
 
 /// A monitor for a run (with ground truth where the world has it).
 pub fn monitor(run: &Run) -> Monitor {
-    let truth = run.world.has_ground_truth().then(|| Truth::new(&run.world));
+    let truth = run
+        .world
+        .has_ground_truth()
+        .then(|| TruthTimeline::new(&run.world));
     Monitor::new(run.world.actions().len(), &run.learner, truth)
 }

@@ -189,6 +189,7 @@ impl Validator<'_> {
             threshold: self
                 .positive("run.threshold", run.threshold.unwrap_or(defaults.threshold))?,
             max_actions: Some(max_actions),
+            watch: defaults.watch,
         };
         let confirm_views = run
             .confirm_views

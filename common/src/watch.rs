@@ -1,0 +1,391 @@
+//! The watch of `imsl run --watch`: after habituation the learner's model is held fixed and
+//! checked against what the robot keeps seeing; when the outcomes of a row disagree with it, the
+//! row is learned again (re-activation).
+//!
+//! While habituated, the transitions the learner observes are not counted into its [`Atg`] but
+//! into a window of counts per row (the same belief-weighted counts as Algorithm 1). After each
+//! observation the rows it touched are tested: a two-sample G-test (likelihood-ratio test of
+//! homogeneity) between the model's counts of the row and the window's, with its chi-square
+//! critical value at a false-alarm rate of about 1e-6 per test ([`WATCH_Z`]), once the window
+//! holds at least [`MIN_WINDOW`] of belief mass. A row that fails re-activates the learner: its
+//! counts become the window's (the evidence of the world as it is now) and its reward the
+//! initial reward of a new pair ([`Atg::relearn_row`]), so `M1` rises and the learner explores
+//! again until it habituates anew. While it re-learns, the rows not re-learned yet keep their
+//! windows and their tests against the counts of the last habituation, so the other rows the
+//! change touched are found and re-learned too (a change in the world seldom touches one row).
+//! A new aspect re-activates the learner as before, through its initial reward.
+//!
+//! Everything here is a pure function of the observations: the learner and the run monitor's
+//! shadow of it run the same watch and stay bit-identical.
+
+use crate::atg::Atg;
+use crate::math;
+use serde::{Deserialize, Serialize};
+
+/// The standard normal quantile of the test's false-alarm rate (1e-6, one-sided).
+pub const WATCH_Z: f64 = 4.753;
+/// Least belief mass a row's window needs before it is tested.
+pub const MIN_WINDOW: f64 = 3.0;
+
+/// The two-sample G statistic of two count vectors (zero-padded to the longer) and its degrees
+/// of freedom (outcomes seen in either, minus one). 0 with 0 degrees when either is empty.
+pub fn g_test(model: &[f64], window: &[f64]) -> (f64, usize) {
+    let n = model.len().max(window.len());
+    let at = |v: &[f64], j: usize| v.get(j).copied().filter(|x| *x > 0.0).unwrap_or(0.0);
+    let (tm, tw): (f64, f64) = (0..n).fold((0.0, 0.0), |(a, b), j| {
+        (a + at(model, j), b + at(window, j))
+    });
+    if !(tm > 0.0 && tw > 0.0) {
+        return (0.0, 0);
+    }
+    let total = tm + tw;
+    let mut g = 0.0;
+    let mut outcomes = 0usize;
+    for j in 0..n {
+        let (om, ow) = (at(model, j), at(window, j));
+        let col = om + ow;
+        if col <= 0.0 {
+            continue;
+        }
+        outcomes += 1;
+        for (o, t) in [(om, tm), (ow, tw)] {
+            if o > 0.0 {
+                g += o * math::ln(o * total / (t * col));
+            }
+        }
+    }
+    ((2.0 * g).max(0.0), outcomes.saturating_sub(1))
+}
+
+/// The chi-square quantile with `df` degrees of freedom at normal quantile `z`
+/// (Wilson-Hilferty: `df (1 - 2/(9 df) + z sqrt(2/(9 df)))^3`); infinite for `df = 0`.
+pub fn chi2_quantile(df: usize, z: f64) -> f64 {
+    if df == 0 {
+        return f64::INFINITY;
+    }
+    let d = df as f64;
+    let c = 2.0 / (9.0 * d);
+    d * (1.0 - c + z * c.sqrt()).powi(3)
+}
+
+/// Whether the window's outcomes disagree with the model's row at the watch's level.
+pub fn disagrees(model: &[f64], window: &[f64]) -> bool {
+    let mass: f64 = window.iter().filter(|x| **x > 0.0).sum();
+    if mass < MIN_WINDOW {
+        return false;
+    }
+    let (g, df) = g_test(model, window);
+    g > chi2_quantile(df, WATCH_Z)
+}
+
+/// What one watched observation did.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct WatchStep {
+    /// The rows `(s, a)` re-learned because of this observation (empty if none).
+    pub relearned: Vec<(usize, usize)>,
+    /// Whether this observation re-activated a habituated learner.
+    pub reactivated: bool,
+}
+
+/// Since the last habituation: the counts the model had then, what was seen since, and which
+/// rows were found to disagree.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct Since {
+    /// The graph's counts at habituation, `[s * n_actions + a][s']`.
+    baseline: Vec<Vec<f64>>,
+    /// The counts of the transitions observed since, per row.
+    windows: Vec<Vec<f64>>,
+    /// Rows re-learned since.
+    relearned: Vec<bool>,
+    /// Whether the learner is learning again (after a re-activation) rather than watching.
+    relearning: bool,
+}
+
+/// The watch's state and what it has done.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Watch {
+    /// From the first habituation until a new aspect: the evidence since the last habituation;
+    /// `None` while learning before habituation (or after a new aspect).
+    since: Option<Since>,
+    /// Re-activations so far (by the test; a new aspect's are not counted here).
+    reactivations: u64,
+    /// Times the learner became habituated.
+    habituations: u64,
+    /// The cycle of each re-activation.
+    reactivated_at: Vec<u64>,
+    /// Rows re-learned so far (each time a row was found to disagree).
+    relearned_rows: u64,
+}
+
+impl Watch {
+    /// A watch of a learner that has not habituated yet.
+    pub fn new() -> Watch {
+        Watch::default()
+    }
+
+    /// Whether the model is being watched (habituated and held fixed) rather than learned.
+    pub fn watching(&self) -> bool {
+        self.since.as_ref().is_some_and(|s| !s.relearning)
+    }
+
+    /// Re-activations by the test so far.
+    pub fn reactivations(&self) -> u64 {
+        self.reactivations
+    }
+
+    /// Times the learner habituated so far.
+    pub fn habituations(&self) -> u64 {
+        self.habituations
+    }
+
+    /// The cycles at which the test re-activated the learner.
+    pub fn reactivated_at(&self) -> &[u64] {
+        &self.reactivated_at
+    }
+
+    /// Rows re-learned so far.
+    pub fn relearned_rows(&self) -> u64 {
+        self.relearned_rows
+    }
+
+    /// Counts the transition of cycle `k` from `prev` under `action` to `belief`.
+    ///
+    /// While watching, the graph is held fixed: the transition goes into the windows only, and
+    /// the rows it touched are tested against the graph's counts at habituation. A row that
+    /// disagrees is re-learned ([`Atg::relearn_row`] with its window's counts) and the learner
+    /// re-activates. While re-learning, transitions are counted into the graph as usual
+    /// ([`Atg::update`]) and still into the windows of the rows not re-learned yet, which are
+    /// still tested, so every row the change touched is found. The graph must already know
+    /// every aspect of both beliefs; a graph whose `M1` is at least `threshold` while watching
+    /// (a new aspect) ends the watch until the next habituation.
+    pub fn update(
+        &mut self,
+        k: u64,
+        atg: &mut Atg,
+        prev: &[f64],
+        action: usize,
+        belief: &[f64],
+        threshold: f64,
+    ) -> WatchStep {
+        if self.watching() && atg.m1() >= threshold {
+            self.since = None;
+        }
+        let Some(since) = self.since.as_mut() else {
+            atg.update(prev, action, belief);
+            return WatchStep::default();
+        };
+        let was_watching = !since.relearning;
+        if since.relearning {
+            atg.update(prev, action, belief);
+        }
+        let (n, na) = (atg.n_aspects(), atg.n_actions());
+        let mut flagged = Vec::new();
+        for (i, &p) in prev.iter().enumerate() {
+            let row = i * na + action;
+            if p <= 0.0 || row >= since.windows.len() || since.relearned[row] {
+                continue;
+            }
+            let w = &mut since.windows[row];
+            w.resize(n, 0.0);
+            for (j, &q) in belief.iter().enumerate() {
+                w[j] += p * q;
+            }
+            if disagrees(&since.baseline[row], w) {
+                flagged.push((i, action));
+            }
+        }
+        if flagged.is_empty() {
+            return WatchStep::default();
+        }
+        for &(s, a) in &flagged {
+            let row = s * na + a;
+            atg.relearn_row(s, a, &since.windows[row]);
+            since.relearned[row] = true;
+        }
+        self.relearned_rows += flagged.len() as u64;
+        since.relearning = true;
+        if was_watching {
+            self.reactivations += 1;
+            self.reactivated_at.push(k);
+        }
+        WatchStep {
+            relearned: flagged,
+            reactivated: was_watching,
+        }
+    }
+
+    /// After the habituation test of a cycle: a learner that has just habituated (first, or
+    /// again after re-learning) starts being watched, against its counts now.
+    pub fn after(&mut self, atg: &Atg, habituated: bool) {
+        if habituated && !self.watching() {
+            let (n, na) = (atg.n_aspects(), atg.n_actions());
+            self.since = Some(Since {
+                baseline: (0..n * na)
+                    .map(|r| atg.counts(r / na, r % na).to_vec())
+                    .collect(),
+                windows: vec![Vec::new(); n * na],
+                relearned: vec![false; n * na],
+                relearning: false,
+            });
+            self.habituations += 1;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::learner::LearnerParams;
+    use proptest::prelude::*;
+
+    fn atg() -> Atg {
+        Atg::new(2, &LearnerParams::default().validate().unwrap())
+    }
+
+    #[test]
+    fn the_g_statistic_of_known_tables() {
+        // Same proportions: no evidence of a difference.
+        assert_eq!(g_test(&[10.0, 30.0], &[1.0, 3.0]).0, 0.0);
+        // 100 of outcome 0 against 5 of outcome 1: 2 (100 ln(105/100) + 5 ln(105/5)).
+        let (g, df) = g_test(&[100.0, 0.0], &[0.0, 5.0]);
+        let want = 2.0 * (100.0 * (105.0f64 / 100.0).ln() + 5.0 * (105.0f64 / 5.0).ln());
+        assert!((g - want).abs() < 1e-9, "{g} {want}");
+        assert_eq!(df, 1);
+        assert_eq!(g_test(&[], &[1.0]), (0.0, 0));
+        // Wilson-Hilferty is within 15% of the exact chi-square quantiles at 1e-6.
+        for (df, exact) in [(1, 23.93), (2, 27.63), (5, 35.89), (10, 46.86)] {
+            let q = chi2_quantile(df, WATCH_Z);
+            assert!((q / exact - 1.0).abs() < 0.15, "df {df}: {q} vs {exact}");
+        }
+    }
+
+    #[test]
+    fn a_deterministic_row_that_flips_is_found_in_a_few_samples_and_relearned() {
+        let mut g = atg();
+        let (s0, s1) = ([1.0, 0.0], [0.0, 1.0]);
+        for _ in 0..30 {
+            for s in [&s0, &s1] {
+                g.update(s, 0, &s0);
+                g.update(s, 1, &s1);
+            }
+        }
+        let thr = 0.001;
+        assert!(g.m1() < thr);
+        let mut w = Watch::new();
+        w.after(&g, true);
+        assert!(w.watching());
+        // Outcomes that agree are never flagged, and the model stays fixed.
+        let before = g.clone();
+        for k in 0..200 {
+            assert_eq!(w.update(k, &mut g, &s0, 1, &s1, thr), WatchStep::default());
+        }
+        assert_eq!(g, before);
+        // Action 0 now leads to aspect 1.
+        let mut found = None;
+        for k in 200..220 {
+            let step = w.update(k, &mut g, &s0, 0, &s1, thr);
+            if step.reactivated {
+                assert_eq!(step.relearned, [(0, 0)]);
+                found = Some(k);
+                break;
+            }
+        }
+        let k = found.expect("the flip is found");
+        assert!(k - 200 < 6, "found after {} samples", k - 199);
+        assert_eq!(w.reactivations(), 1);
+        assert_eq!(w.reactivated_at(), &[k]);
+        assert_eq!(w.relearned_rows(), 1);
+        assert!(!w.watching());
+        assert_eq!(g.counts(0, 0), &[0.0, (k - 199) as f64]);
+        assert_eq!(g.reward(0, 0), 1.0, "the initial reward of a new pair");
+        assert!(g.m1() >= thr);
+        // Learning again: updates go into the graph.
+        w.update(k + 1, &mut g, &s0, 0, &s1, thr);
+        assert_eq!(g.counts(0, 0)[1], (k - 198) as f64);
+        w.after(&g, true);
+        assert_eq!(w.habituations(), 2);
+    }
+
+    #[test]
+    fn rows_found_while_relearning_are_relearned_without_a_second_reactivation() {
+        let mut g = atg();
+        let (s0, s1) = ([1.0, 0.0], [0.0, 1.0]);
+        for _ in 0..30 {
+            for s in [&s0, &s1] {
+                g.update(s, 0, &s0);
+                g.update(s, 1, &s1);
+            }
+        }
+        let thr = 0.001;
+        let mut w = Watch::new();
+        w.after(&g, true);
+        let mut k = 0;
+        while !w.update(k, &mut g, &s0, 0, &s1, thr).reactivated {
+            k += 1;
+        }
+        assert!(!w.watching());
+        // Row (1, 0) changed too: it is counted into the graph and found.
+        let mut found = false;
+        for k in k + 1..k + 40 {
+            let step = w.update(k, &mut g, &s1, 0, &s1, thr);
+            assert!(!step.reactivated);
+            if step.relearned == [(1, 0)] {
+                found = true;
+                break;
+            }
+        }
+        assert!(found);
+        assert_eq!((w.reactivations(), w.relearned_rows()), (1, 2));
+        assert_eq!(g.counts(1, 0)[0], 0.0, "the stale counts are gone");
+    }
+
+    #[test]
+    fn a_new_aspect_ends_the_watch_through_its_initial_reward() {
+        let mut g = atg();
+        let s0 = [1.0];
+        for _ in 0..30 {
+            g.update(&s0, 0, &s0);
+            g.update(&s0, 1, &s0);
+        }
+        let mut w = Watch::new();
+        w.after(&g, true);
+        g.ensure_aspects(2);
+        w.update(0, &mut g, &[1.0, 0.0], 0, &[0.0, 1.0], 0.001);
+        assert!(!w.watching());
+        assert_eq!(w.reactivations(), 0);
+        assert_eq!(g.counts(0, 0), &[30.0, 1.0]);
+    }
+
+    proptest! {
+        #[test]
+        fn g_is_non_negative_symmetric_and_scale_free(
+            a in prop::collection::vec(0.0f64..50.0, 1..6),
+            b in prop::collection::vec(0.0f64..50.0, 1..6),
+            c in 0.5f64..4.0,
+        ) {
+            let (g, df) = g_test(&a, &b);
+            prop_assert!(g >= 0.0 && g.is_finite());
+            let (h, dh) = g_test(&b, &a);
+            prop_assert!((g - h).abs() <= 1e-9 * (1.0 + g));
+            prop_assert_eq!(df, dh);
+            // The same proportions in the window give no evidence.
+            let scaled: Vec<f64> = a.iter().map(|x| x * c).collect();
+            prop_assert!(g_test(&a, &scaled).0 <= 1e-9 * (1.0 + a.iter().sum::<f64>()));
+        }
+
+        #[test]
+        fn a_window_drawn_like_the_model_is_rarely_flagged(
+            p in 0.05f64..0.95, n in 3usize..200, seed in 0u64..1000,
+        ) {
+            // Model: 100 draws; window: n draws of the same Bernoulli(p) from a fixed stream.
+            use rand::{RngExt, SeedableRng};
+            let mut rng = crate::rng::ChaCha8Rng::seed_from_u64(seed);
+            let mut draw = |m: usize| {
+                let ones = (0..m).filter(|_| rng.random::<f64>() < p).count() as f64;
+                vec![m as f64 - ones, ones]
+            };
+            let (model, window) = (draw(100), draw(n));
+            prop_assert!(!disagrees(&model, &window), "{model:?} {window:?}");
+        }
+    }
+}
