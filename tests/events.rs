@@ -24,8 +24,13 @@ fn moved_world(dir: &Path, at: u64) -> std::path::PathBuf {
 }
 
 fn run(world: &Path, mode: &str, out: &Path, run: &str, extra: &[&str]) {
+    run_seed(world, mode, out, run, 3, extra)
+}
+
+fn run_seed(world: &Path, mode: &str, out: &Path, run: &str, seed: u64, extra: &[&str]) {
     let mut cmd = imsl();
-    cmd.args(["run", "--quiet", "--mode", mode, "--seed", "3", "--world"])
+    let seed = seed.to_string();
+    cmd.args(["run", "--quiet", "--mode", mode, "--seed", &seed, "--world"])
         .arg(world)
         .args(["--run", run, "--out"])
         .arg(out)
@@ -60,8 +65,8 @@ fn a_run_with_an_event_is_the_same_in_both_modes_and_follows_the_moved_ball() {
         "atg.json differs"
     );
     assert!(leftover_files(&rb).unwrap().is_empty());
-    // Poses near bin -0.7 show balls 0 1 2 (true aspect 0) before cycle 40 in most moves and
-    // balls 0 1 (true aspect 1) in every move from cycle 40 on.
+    // Poses near bin -0.4 show balls 0 3 (true aspect 3) before cycle 40 and balls 0 3 4
+    // (true aspect 4) from cycle 40 on.
     let header: Vec<&str> = trace.lines().next().unwrap().split(',').collect();
     let idx = |name: &str| header.iter().position(|c| *c == name).unwrap();
     let (k_col, pose_col, true_col) = (idx("k"), idx("pose"), idx("true_aspect"));
@@ -70,10 +75,123 @@ fn a_run_with_an_event_is_the_same_in_both_modes_and_follows_the_moved_ball() {
         let f: Vec<&str> = line.split(',').collect();
         let k: u64 = f[k_col].parse().unwrap();
         let pose: f64 = f[pose_col].parse().unwrap();
-        if (pose + 0.7).abs() < 0.02 && k >= 40 {
-            assert_eq!(f[true_col], "1", "cycle {k} at pose {pose}: {line}");
-            after += 1;
+        if (pose + 0.4).abs() < 0.02 {
+            let want = if k >= 40 { "4" } else { "3" };
+            assert_eq!(f[true_col], want, "cycle {k} at pose {pose}: {line}");
+            after += usize::from(k >= 40);
         }
     }
-    assert!(after > 0, "no move to bin -0.7 after the event");
+    assert!(after > 0, "no move to bin -0.4 after the event");
+}
+
+fn summary(out: &Path) -> serde_json::Value {
+    serde_json::from_str(&read(&out.join("summary.json"))).expect("summary.json is json")
+}
+
+/// A watching run is the same in both modes: the learner and the monitor's shadow of it (whose
+/// model error the trace reports) run the same watch.
+#[test]
+fn a_watching_run_is_the_same_in_both_modes() {
+    let tmp = TempDir::new("watch");
+    let world = moved_world(tmp.path(), 150);
+    let (a, b) = (tmp.path().join("inproc"), tmp.path().join("processes"));
+    let rb = run_name("watch1");
+    let extra = ["--watch", "--threshold", "0.02", "--max-actions", "400"];
+    run(&world, "inproc", &a, &run_name("watch0"), &extra);
+    run(&world, "processes", &b, &rb, &extra);
+    assert_eq!(read(&a.join("trace.csv")), read(&b.join("trace.csv")));
+    assert_eq!(read(&a.join("atg.json")), read(&b.join("atg.json")));
+    let (sa, sb) = (summary(&a), summary(&b));
+    assert_eq!(sa["actions"].as_u64(), Some(400), "{sa}");
+    assert!(sa["habituations"].as_u64().unwrap() >= 1, "{sa}");
+    for key in ["habituations", "reactivations", "reactivated_at"] {
+        assert_eq!(sa[key], sb[key], "{key}");
+    }
+    assert!(leftover_files(&rb).unwrap().is_empty());
+    // A run without --watch reports none of the watch's keys.
+    let c = tmp.path().join("plain");
+    run(
+        &world,
+        "inproc",
+        &c,
+        &run_name("watch2"),
+        &["--max-actions", "50"],
+    );
+    assert!(summary(&c).get("reactivations").is_none());
+}
+
+/// The goal of re-activation (issue 16): on `worlds/room-moved.toml` (ball 4 moved at cycle
+/// 2000 so that bin -0.4 shows another aspect, no aspect created), the watching learner
+/// re-activates within 2000 actions of the event and re-habituates with a model within 0.05
+/// (mean TV) of the new truth.
+///
+/// Ignored: the goal is not met yet (docs/experiments.md, "Re-activation": the re-activation
+/// comes 221-466 actions after the event, but IM's thin model, 2-7 visits per row, leaves rows
+/// the change touched that the second-stage test cannot reject, so the first re-habituation has
+/// `tv_mean` 0.08). Run it with `--ignored`.
+#[test]
+#[ignore = "goal not met: tv_mean 0.08 at the first re-habituation (docs/experiments.md)"]
+fn the_watch_reactivates_after_the_ball_moves_and_relearns_the_new_truth() {
+    let tmp = TempDir::new("goal");
+    let world = Path::new(env!("CARGO_MANIFEST_DIR")).join("../worlds/room-moved.toml");
+    let out = tmp.path().join("out");
+    // Seed 0 habituates at cycle 790, before the event (a run still learning at the event has
+    // nothing to watch yet).
+    run_seed(
+        &world,
+        "inproc",
+        &out,
+        &run_name("goal"),
+        0,
+        &["--watch", "--max-actions", "4500"],
+    );
+    let s = summary(&out);
+    let trace = read(&out.join("trace.csv"));
+    let header: Vec<&str> = trace.lines().next().unwrap().split(',').collect();
+    let idx = |name: &str| header.iter().position(|c| *c == name).unwrap();
+    let rows: Vec<Vec<f64>> = trace
+        .lines()
+        .skip(1)
+        .map(|l| {
+            l.split(',')
+                .map(|x| x.parse().unwrap_or(f64::NAN))
+                .collect()
+        })
+        .collect();
+    let (k, m1, tv) = (idx("k"), idx("m1"), idx("tv_mean"));
+    // Habituated before the event.
+    assert!(
+        rows.iter().any(|r| r[k] < 2000.0 && r[m1] < 0.001),
+        "no habituation before the event: {s}"
+    );
+    let at: Vec<u64> = s["reactivated_at"]
+        .as_array()
+        .expect("reactivated_at")
+        .iter()
+        .map(|v| v.as_u64().unwrap())
+        .collect();
+    let first = *at
+        .iter()
+        .find(|&&c| c >= 2000)
+        .expect("a re-activation after the event");
+    assert!(
+        at.iter().all(|&c| c >= 2000),
+        "a false alarm before the event: {at:?}"
+    );
+    assert!(
+        first - 2000 <= 2000,
+        "re-activated {} actions after the event",
+        first - 2000
+    );
+    let back = rows
+        .iter()
+        .find(|r| r[k] > first as f64 && r[m1] < 0.001)
+        .unwrap_or_else(|| panic!("never re-habituated after cycle {first}: {s}"));
+    eprintln!(
+        "re-activated at {first} ({} after the event), re-habituated at {} with tv_mean {}",
+        first - 2000,
+        back[k],
+        back[tv]
+    );
+    assert!(back[tv] <= 0.05, "tv_mean {} at re-habituation", back[tv]);
 }

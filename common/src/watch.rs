@@ -3,14 +3,15 @@
 //! row is learned again (re-activation).
 //!
 //! While habituated, the transitions the learner observes are not counted into its [`Atg`] but
-//! into a window of counts per row (the same belief-weighted counts as Algorithm 1). After each
+//! into a window per row: its last [`WINDOW_SAMPLES`] observations (the same belief-weighted
+//! counts as Algorithm 1). After each
 //! observation the rows it touched are tested: a two-sample G-test (likelihood-ratio test of
 //! homogeneity) between the model's counts of the row and the window's, with its chi-square
 //! critical value at a false-alarm rate of about 1e-6 per test ([`WATCH_Z`]), once the window
-//! holds at least [`MIN_WINDOW`] of belief mass. A row that fails re-activates the learner: its
-//! counts become the window's (the evidence of the world as it is now) and its reward the
-//! initial reward of a new pair ([`Atg::relearn_row`]), so `M1` rises and the learner explores
-//! again until it habituates anew. While it re-learns, the rows not re-learned yet keep their
+//! holds at least [`MIN_WINDOW`] of belief mass. A row that fails re-activates the learner: it
+//! becomes a new pair again, without counts and with the initial reward ([`Atg::relearn_row`];
+//! the window may still hold observations from before the change, so none of it is kept), so
+//! `M1` rises and the learner explores again until it habituates anew. While it re-learns, the rows not re-learned yet keep their
 //! windows and their tests against the counts of the last habituation, so the other rows the
 //! change touched are found and re-learned too (a change in the world seldom touches one row).
 //! A new aspect re-activates the learner as before, through its initial reward.
@@ -21,11 +22,18 @@
 use crate::atg::Atg;
 use crate::math;
 use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
 
 /// The standard normal quantile of the test's false-alarm rate (1e-6, one-sided).
 pub const WATCH_Z: f64 = 4.753;
 /// Least belief mass a row's window needs before it is tested.
 pub const MIN_WINDOW: f64 = 3.0;
+/// The normal quantile of the second stage (about 1%, one-sided): once a row has shown a
+/// change, every other row whose window disagrees at this looser level is re-learned with it.
+pub const FOLLOW_Z: f64 = 2.326;
+/// Observations of a row its window keeps (the most recent): the window is the world as it is
+/// now, not a mix of before and after a change.
+pub const WINDOW_SAMPLES: usize = 20;
 
 /// The two-sample G statistic of two count vectors (zero-padded to the longer) and its degrees
 /// of freedom (outcomes seen in either, minus one). 0 with 0 degrees when either is empty.
@@ -70,12 +78,28 @@ pub fn chi2_quantile(df: usize, z: f64) -> f64 {
 
 /// Whether the window's outcomes disagree with the model's row at the watch's level.
 pub fn disagrees(model: &[f64], window: &[f64]) -> bool {
+    disagrees_at(model, window, MIN_WINDOW, WATCH_Z)
+}
+
+/// Whether the window (of at least `min_mass`) disagrees with the model at normal quantile `z`.
+pub fn disagrees_at(model: &[f64], window: &[f64], min_mass: f64, z: f64) -> bool {
     let mass: f64 = window.iter().filter(|x| **x > 0.0).sum();
-    if mass < MIN_WINDOW {
+    if mass < min_mass || mass <= 0.0 {
         return false;
     }
     let (g, df) = g_test(model, window);
-    g > chi2_quantile(df, WATCH_Z)
+    g > chi2_quantile(df, z)
+}
+
+/// The counts of a window (the sum of its observations, in order), over `n` aspects.
+fn window_counts(window: &VecDeque<Vec<f64>>, n: usize) -> Vec<f64> {
+    let mut counts = vec![0.0; n];
+    for sample in window {
+        for (c, x) in counts.iter_mut().zip(sample) {
+            *c += x;
+        }
+    }
+    counts
 }
 
 /// What one watched observation did.
@@ -93,8 +117,9 @@ pub struct WatchStep {
 struct Since {
     /// The graph's counts at habituation, `[s * n_actions + a][s']`.
     baseline: Vec<Vec<f64>>,
-    /// The counts of the transitions observed since, per row.
-    windows: Vec<Vec<f64>>,
+    /// The last [`WINDOW_SAMPLES`] observations of each row since (each its belief-weighted
+    /// counts), oldest first.
+    windows: Vec<VecDeque<Vec<f64>>>,
     /// Rows re-learned since.
     relearned: Vec<bool>,
     /// Whether the learner is learning again (after a re-activation) rather than watching.
@@ -186,20 +211,36 @@ impl Watch {
                 continue;
             }
             let w = &mut since.windows[row];
-            w.resize(n, 0.0);
+            let mut sample = vec![0.0; n];
             for (j, &q) in belief.iter().enumerate() {
-                w[j] += p * q;
+                sample[j] = p * q;
             }
-            if disagrees(&since.baseline[row], w) {
+            if w.len() == WINDOW_SAMPLES {
+                w.pop_front();
+            }
+            w.push_back(sample);
+            if disagrees(&since.baseline[row], &window_counts(w, n)) {
                 flagged.push((i, action));
             }
         }
         if flagged.is_empty() {
             return WatchStep::default();
         }
+        // A change is established: every other row whose window disagrees at the looser level
+        // is re-learned with the rows that showed it.
+        for row in 0..since.windows.len() {
+            let (s, a) = (row / na, row % na);
+            if since.relearned[row] || flagged.contains(&(s, a)) {
+                continue;
+            }
+            let w = window_counts(&since.windows[row], n);
+            if disagrees_at(&since.baseline[row], &w, 0.0, FOLLOW_Z) {
+                flagged.push((s, a));
+            }
+        }
         for &(s, a) in &flagged {
             let row = s * na + a;
-            atg.relearn_row(s, a, &since.windows[row]);
+            atg.relearn_row(s, a, &[]);
             since.relearned[row] = true;
         }
         self.relearned_rows += flagged.len() as u64;
@@ -215,20 +256,37 @@ impl Watch {
     }
 
     /// After the habituation test of a cycle: a learner that has just habituated (first, or
-    /// again after re-learning) starts being watched, against its counts now.
+    /// again after re-learning) starts being watched. The rows re-learned since the last
+    /// habituation are watched against their counts now, with empty windows; the others keep
+    /// their windows and the counts of the last habituation, so evidence of a change they have
+    /// gathered is not lost.
     pub fn after(&mut self, atg: &Atg, habituated: bool) {
-        if habituated && !self.watching() {
-            let (n, na) = (atg.n_aspects(), atg.n_actions());
-            self.since = Some(Since {
-                baseline: (0..n * na)
-                    .map(|r| atg.counts(r / na, r % na).to_vec())
-                    .collect(),
-                windows: vec![Vec::new(); n * na],
-                relearned: vec![false; n * na],
-                relearning: false,
-            });
-            self.habituations += 1;
+        if !habituated || self.watching() {
+            return;
         }
+        let (n, na) = (atg.n_aspects(), atg.n_actions());
+        let counts = |r: usize| atg.counts(r / na, r % na).to_vec();
+        match self.since.as_mut() {
+            Some(since) if since.windows.len() == n * na => {
+                for r in 0..n * na {
+                    if since.relearned[r] {
+                        since.baseline[r] = counts(r);
+                        since.windows[r].clear();
+                        since.relearned[r] = false;
+                    }
+                }
+                since.relearning = false;
+            }
+            _ => {
+                self.since = Some(Since {
+                    baseline: (0..n * na).map(counts).collect(),
+                    windows: vec![VecDeque::new(); n * na],
+                    relearned: vec![false; n * na],
+                    relearning: false,
+                });
+            }
+        }
+        self.habituations += 1;
     }
 }
 
@@ -296,12 +354,12 @@ mod tests {
         assert_eq!(w.reactivated_at(), &[k]);
         assert_eq!(w.relearned_rows(), 1);
         assert!(!w.watching());
-        assert_eq!(g.counts(0, 0), &[0.0, (k - 199) as f64]);
+        assert_eq!(g.counts(0, 0), &[0.0, 0.0]);
         assert_eq!(g.reward(0, 0), 1.0, "the initial reward of a new pair");
         assert!(g.m1() >= thr);
         // Learning again: updates go into the graph.
         w.update(k + 1, &mut g, &s0, 0, &s1, thr);
-        assert_eq!(g.counts(0, 0)[1], (k - 198) as f64);
+        assert_eq!(g.counts(0, 0), &[0.0, 1.0]);
         w.after(&g, true);
         assert_eq!(w.habituations(), 2);
     }
