@@ -497,7 +497,8 @@ impl Atg {
     }
 
     /// Makes row `(s, a)` a row to learn again (the watch's re-activation,
-    /// [`crate::watch`]): its counts become `counts` (zero-padded or cut to the known aspects)
+    /// [`crate::watch`], which passes no counts): its counts become `counts` (zero-padded or
+    /// cut to the known aspects)
     /// and its reward the initial reward of a new pair, as Algorithm 1 starts every pair whose
     /// outcome is unknown.
     ///
