@@ -36,6 +36,7 @@ pub use crate::atg::{InitialExit, Reading};
 use crate::metrics::M2Stats;
 use crate::snapshot::{self, SnapshotError};
 use crate::strategy::{self, Strategy, UnknownStrategy};
+use crate::watch::Watch;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -73,6 +74,9 @@ pub struct LearnerParams {
     pub max_actions: Option<u64>,
     /// The `lookahead` strategy's planning horizon (steps), in `1..=MAX_HORIZON`. Default 3.
     pub horizon: u32,
+    /// Keep acting after habituation and watch the model (see [`crate::watch`]): the learner
+    /// re-activates when outcomes disagree with it. Default false (stop at habituation).
+    pub watch: bool,
 }
 
 impl Default for LearnerParams {
@@ -87,6 +91,7 @@ impl Default for LearnerParams {
             threshold: 0.001,
             max_actions: None,
             horizon: strategy::DEFAULT_HORIZON,
+            watch: false,
         }
     }
 }
@@ -148,6 +153,7 @@ impl LearnerParams {
             belief_cut: self.belief_cut,
             threshold: positive("threshold", self.threshold)?,
             max_actions: self.max_actions,
+            watch: self.watch,
         };
         if self.max_actions == Some(0) {
             return Err(ParamError {
@@ -174,6 +180,7 @@ pub struct LearnerConfig {
     threshold: f64,
     max_actions: Option<u64>,
     horizon: u32,
+    watch: bool,
 }
 
 impl LearnerConfig {
@@ -240,6 +247,10 @@ impl LearnerConfig {
     pub fn horizon(&self) -> u32 {
         self.horizon
     }
+    /// Whether the learner watches its model after habituation ([`crate::watch`]).
+    pub fn watch(&self) -> bool {
+        self.watch
+    }
 }
 
 impl From<&LearnerConfig> for AtgConfig {
@@ -273,6 +284,7 @@ impl From<LearnerConfig> for LearnerParams {
             threshold: c.threshold,
             max_actions: c.max_actions,
             horizon: c.horizon,
+            watch: c.watch,
         }
     }
 }
@@ -338,6 +350,8 @@ struct LearnerState {
     updates: u64,
     faults: u64,
     habituated: bool,
+    /// The watch of a learner with [`LearnerConfig::watch`].
+    watch: Option<Watch>,
 }
 
 /// [`LearnerState`] as read back, before its checks (same fields, same order). Checking
@@ -354,6 +368,7 @@ struct LearnerData {
     updates: u64,
     faults: u64,
     habituated: bool,
+    watch: Option<Watch>,
 }
 
 impl LearnerData {
@@ -398,6 +413,7 @@ impl LearnerData {
                 updates: self.updates,
                 faults: self.faults,
                 habituated: self.habituated,
+                watch: self.watch,
             },
             strategy,
         })
@@ -452,6 +468,7 @@ impl Learner {
                 updates: 0,
                 faults: 0,
                 habituated: false,
+                watch: config.watch.then(Watch::new),
             },
             strategy,
         })
@@ -500,7 +517,14 @@ impl Learner {
         if fault {
             st.faults += 1;
         } else if let (Some(prev), Some(action)) = (&st.prev_belief, st.last_action) {
-            st.atg.update(prev, action, belief);
+            match st.watch.as_mut() {
+                Some(w) => {
+                    w.update(k, &mut st.atg, prev, action, belief, st.config.threshold);
+                }
+                None => {
+                    st.atg.update(prev, action, belief);
+                }
+            }
             st.updates += 1;
             updated = true;
         }
@@ -508,8 +532,12 @@ impl Learner {
         st.last_k = Some(k);
         let m1 = st.atg.m1();
         let habituated = st.atg.n_aspects() > 0 && m1 < st.config.threshold;
+        if let Some(w) = st.watch.as_mut() {
+            w.after(&st.atg, habituated);
+        }
         let budget_exhausted = st.config.max_actions.is_some_and(|m| st.actions_taken >= m);
-        let action = if habituated || budget_exhausted {
+        // A watching learner keeps acting after habituation, with the same strategy.
+        let action = if (habituated && st.watch.is_none()) || budget_exhausted {
             None
         } else {
             st.actions_taken += 1;
@@ -527,6 +555,11 @@ impl Learner {
             m2: M2Stats::of(&st.atg.m2()),
             aspects: st.atg.n_aspects(),
         })
+    }
+
+    /// The watch, if the learner has one ([`LearnerConfig::watch`]).
+    pub fn watch(&self) -> Option<&Watch> {
+        self.state.watch.as_ref()
     }
 
     /// The learned graph.

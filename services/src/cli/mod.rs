@@ -275,6 +275,12 @@ struct LoopArgsCli {
     /// The lookahead strategy's planning horizon (steps, 1 to 50).
     #[arg(long, default_value_t = LoopArgs::default().horizon)]
     horizon: u32,
+    /// Keep running after habituation and watch the model: the robot keeps acting with its
+    /// strategy, tests the outcomes of each row against the learned Pr(s'|s,a) (a G-test), and
+    /// re-activates (learns the disagreeing rows again) when they differ. The run ends at
+    /// --max-actions or a signal.
+    #[arg(long)]
+    watch: bool,
 }
 
 impl From<LoopArgsCli> for LoopArgs {
@@ -292,6 +298,7 @@ impl From<LoopArgsCli> for LoopArgs {
             confirm_views: c.confirm_views,
             pending_belief: c.pending_belief,
             horizon: c.horizon,
+            watch: c.watch,
         }
     }
 }
@@ -311,6 +318,7 @@ impl From<LoopArgs> for LoopArgsCli {
             confirm_views: a.confirm_views,
             pending_belief: a.pending_belief,
             horizon: a.horizon,
+            watch: a.watch,
         }
     }
 }

@@ -54,6 +54,8 @@ pub struct LoopArgs {
     pub pending_belief: String,
     /// The lookahead strategy's planning horizon (steps).
     pub horizon: u32,
+    /// Keep the run going after habituation and watch the model (`--watch`).
+    pub watch: bool,
 }
 
 impl Default for LoopArgs {
@@ -74,6 +76,7 @@ impl Default for LoopArgs {
             confirm_views: None,
             pending_belief: AspectParams::default().pending_belief.to_string(),
             horizon: learner.horizon,
+            watch: false,
         }
     }
 }
@@ -170,6 +173,7 @@ impl RunSpec {
             threshold: args.threshold,
             max_actions: Some(args.max_actions),
             horizon: args.horizon,
+            watch: args.watch,
         };
         let world_toml = world_text(&args.world)?;
         // The world's own confirm_views, when no option gives one (a world that does not load

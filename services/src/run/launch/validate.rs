@@ -199,6 +199,7 @@ impl Validator<'_> {
                 .positive("run.threshold", run.threshold.unwrap_or(defaults.threshold))?,
             max_actions: Some(max_actions),
             horizon,
+            watch: defaults.watch,
         };
         let confirm_views = run
             .confirm_views
