@@ -25,6 +25,9 @@ use packet::{ERROR_ALERT, PacketError, error_text, inst};
 use std::f64::consts::TAU;
 use std::time::{Duration, Instant};
 
+/// How long a servo must stand still away from its goal before the move is a fault.
+const STALL_GRACE: Duration = Duration::from_millis(150);
+
 /// Control-table addresses of the X series.
 pub mod reg {
     pub const MODEL_NUMBER: u16 = 0;
@@ -575,6 +578,7 @@ impl DynamixelDriver {
             + Duration::from_secs_f64(2.0 * travel);
         let tolerance = i64::from(self.opts.tolerance);
         let mut stopped_away = 0;
+        let mut stopped_since = None;
         loop {
             let (moving, ticks) = self.present()?;
             let off = (i64::from(ticks) - i64::from(goal)).abs();
@@ -583,7 +587,10 @@ impl DynamixelDriver {
             }
             if !moving {
                 stopped_away += 1;
-                if stopped_away >= 5 {
+                let since = *stopped_since.get_or_insert_with(Instant::now);
+                // Five polls and a grace period: a servo stalled against an obstruction raises
+                // its overload shortly after it stops, and that error says more than "stopped".
+                if stopped_away >= 5 && since.elapsed() >= STALL_GRACE {
                     return Err(self.fault(
                         Fault::Device,
                         format!("the servo stopped at tick {ticks}, {off} ticks from the goal {goal} (tolerance {tolerance})"),
@@ -591,6 +598,7 @@ impl DynamixelDriver {
                 }
             } else {
                 stopped_away = 0;
+                stopped_since = None;
             }
             if Instant::now() >= until {
                 return Err(self.fault(

@@ -1141,7 +1141,14 @@ mod tests {
     /// the cube stands, so rows are stochastic even where an absolute action's are not.
     #[test]
     fn relative_turntable_matrix_matches_a_long_random_walk() {
-        let world = World::from_arg("turntable-relative").unwrap();
+        // A turntable whose turns err by 0.05 rad (the built-in one turns exactly).
+        let text = crate::world::TURNTABLE_RELATIVE_TOML.replacen(
+            "noise_std = 0.0\n",
+            "noise_std = 0.05\n",
+            1,
+        );
+        assert_ne!(text, crate::world::TURNTABLE_RELATIVE_TOML);
+        let world = World::from_toml_str(&text).unwrap();
         let truth = Truth::new(&world);
         assert_eq!(truth.aspects().len(), 8);
         let counts = random_walk_counts(&world, &truth, 400_000, 5);
@@ -1176,14 +1183,15 @@ mod tests {
         }
     }
 
-    /// Noise-free relative turns of pi/4 multiples from 0 stay on the aspect centres: the
-    /// truth's rows are one-hot and the walk never leaves them.
+    /// Noise-free relative turns of pi/4 multiples from 0 (the built-in world's) stay on the
+    /// aspect centres: the truth's rows are one-hot and the walk never leaves them.
     #[test]
     fn noise_free_relative_turns_stay_on_their_poses() {
-        let text = crate::world::TURNTABLE_RELATIVE_TOML
-            .replacen("noise_std = 0.05", "noise_std = 0.0", 1)
-            .replacen("p_stuck = 0.05", "p_stuck = 0.0", 1);
-        let world = World::from_toml_str(&text).unwrap();
+        let world = World::from_arg("turntable-relative").unwrap();
+        assert_eq!(
+            (world.actuator().noise_std, world.actuator().p_stuck),
+            (0.0, 0.0)
+        );
         let truth = Truth::new(&world);
         let counts = random_walk_counts(&world, &truth, 20_000, 1);
         for (s, rows) in counts.iter().enumerate() {
