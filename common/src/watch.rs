@@ -317,8 +317,9 @@ mod tests {
         }
     }
 
-    #[test]
-    fn a_deterministic_row_that_flips_is_found_in_a_few_samples_and_relearned() {
+    /// A graph of two aspects that has learned, 30 times each, that action 0 leads to aspect 0
+    /// and action 1 to aspect 1, and the two one-hot beliefs.
+    fn learned_two_aspects() -> (Atg, [f64; 2], [f64; 2]) {
         let mut g = atg();
         let (s0, s1) = ([1.0, 0.0], [0.0, 1.0]);
         for _ in 0..30 {
@@ -327,6 +328,12 @@ mod tests {
                 g.update(s, 1, &s1);
             }
         }
+        (g, s0, s1)
+    }
+
+    #[test]
+    fn a_deterministic_row_that_flips_is_found_in_a_few_samples_and_relearned() {
+        let (mut g, s0, s1) = learned_two_aspects();
         let thr = 0.001;
         assert!(g.m1() < thr);
         let mut w = Watch::new();
@@ -366,14 +373,7 @@ mod tests {
 
     #[test]
     fn rows_found_while_relearning_are_relearned_without_a_second_reactivation() {
-        let mut g = atg();
-        let (s0, s1) = ([1.0, 0.0], [0.0, 1.0]);
-        for _ in 0..30 {
-            for s in [&s0, &s1] {
-                g.update(s, 0, &s0);
-                g.update(s, 1, &s1);
-            }
-        }
+        let (mut g, s0, s1) = learned_two_aspects();
         let thr = 0.001;
         let mut w = Watch::new();
         w.after(&g, true);
