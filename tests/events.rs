@@ -36,11 +36,7 @@ fn run_seed(world: &Path, mode: &str, out: &Path, run: &str, seed: u64, extra: &
         .arg(out)
         .args(extra);
     let output = run_to_end(&mut cmd, WATCHDOG);
-    assert!(
-        output.status.success(),
-        "imsl run --mode {mode} failed: {}",
-        String::from_utf8_lossy(&output.stderr)
-    );
+    assert_ok(&output, &format!("imsl run --mode {mode}"));
 }
 
 #[test]

@@ -37,11 +37,7 @@ fn run_for(
     .arg(out)
     .args(extra);
     let output = run_to_end(&mut cmd, WATCHDOG);
-    assert!(
-        output.status.success(),
-        "imsl run --mode {mode} failed: {}",
-        String::from_utf8_lossy(&output.stderr)
-    );
+    assert_ok(&output, &format!("imsl run --mode {mode}"));
     output
 }
 

@@ -25,14 +25,6 @@ fn imsl_run(args: &[&str], out: &Path, extra: &[String]) -> std::process::Output
     run_to_end(&mut cmd, WATCHDOG)
 }
 
-fn ok(output: &std::process::Output, what: &str) {
-    assert!(
-        output.status.success(),
-        "{what} failed: {}",
-        String::from_utf8_lossy(&output.stderr)
-    );
-}
-
 fn assert_same_run(a: &Path, b: &Path) {
     for f in ["trace.csv", "atg.json"] {
         assert_eq!(read(&a.join(f)), read(&b.join(f)), "{f} differs");
@@ -50,7 +42,7 @@ fn inproc_recording_replays_identically_and_divergence_is_reported() {
     let file = tmp.path().join("run.mcap");
     let (rec, rep) = (tmp.path().join("rec"), tmp.path().join("rep"));
     let record = vec!["--record".to_string(), file.display().to_string()];
-    ok(
+    assert_ok(
         &imsl_run(&["--mode", "inproc", "--seed", "3"], &rec, &record),
         "recording",
     );
@@ -70,7 +62,7 @@ fn inproc_recording_replays_identically_and_divergence_is_reported() {
     assert_eq!(info.metadata["world"], "room");
     assert!(info.metadata["run_spec"].contains("\"world_toml\""));
 
-    ok(
+    assert_ok(
         &imsl_run(
             &["--mode", "inproc", "--seed", "3"],
             &rep,
@@ -83,7 +75,7 @@ fn inproc_recording_replays_identically_and_divergence_is_reported() {
     // Each replay driver alone, with the simulator for the other one, also reproduces the run.
     let cam_only = tmp.path().join("cam");
     let spec = format!("replay:{}", file.display());
-    ok(
+    assert_ok(
         &imsl_run(
             &["--mode", "inproc", "--seed", "3", "--camera", &spec],
             &cam_only,
@@ -207,7 +199,7 @@ fn processes_recording_replays_identically_in_both_modes() {
     );
     let (r1, r2) = (run_name("rec1"), run_name("rec2"));
     let record = vec!["--record".to_string(), file.display().to_string()];
-    ok(
+    assert_ok(
         &imsl_run(
             &["--mode", "processes", "--seed", "2", "--run", &r1],
             &rec,
@@ -225,7 +217,7 @@ fn processes_recording_replays_identically_in_both_modes() {
     ] {
         assert_eq!(info.count(topic), cycles, "{topic}");
     }
-    ok(
+    assert_ok(
         &imsl_run(
             &["--mode", "inproc", "--seed", "2"],
             &rep_in,
@@ -234,7 +226,7 @@ fn processes_recording_replays_identically_in_both_modes() {
         "inproc replay of a processes recording",
     );
     assert_same_run(&rec, &rep_in);
-    ok(
+    assert_ok(
         &imsl_run(
             &["--mode", "processes", "--seed", "2", "--run", &r2],
             &rep_proc,
@@ -276,7 +268,7 @@ fn processes_divergence_and_paced_end_stop_the_run_at_once() {
     let tmp = TempDir::new("replay-stop");
     let file = tmp.path().join("run.mcap");
     let record = vec!["--record".to_string(), file.display().to_string()];
-    ok(
+    assert_ok(
         &imsl_run(
             &["--mode", "inproc", "--seed", "3", "--max-actions", "20"],
             &tmp.path().join("rec"),

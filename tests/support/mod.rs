@@ -82,6 +82,15 @@ pub fn run_to_end(cmd: &mut Command, limit: Duration) -> Output {
     }
 }
 
+/// Asserts that `output` is of a command that succeeded, showing its stderr if not.
+pub fn assert_ok(output: &Output, what: &str) {
+    assert!(
+        output.status.success(),
+        "{what} failed: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+}
+
 fn read_all(mut r: impl std::io::Read) -> Vec<u8> {
     let mut v = Vec::new();
     let _ = r.read_to_end(&mut v);
