@@ -36,7 +36,7 @@ pub use crate::atg::{InitialExit, Reading};
 use crate::metrics::M2Stats;
 use crate::snapshot::{self, SnapshotError};
 use crate::strategy::{self, Strategy, UnknownStrategy};
-use crate::watch::Watch;
+use crate::watch::{self, Watch};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -517,21 +517,23 @@ impl Learner {
         if fault {
             st.faults += 1;
         } else if let (Some(prev), Some(action)) = (&st.prev_belief, st.last_action) {
-            match st.watch.as_mut() {
-                Some(w) => {
-                    w.update(k, &mut st.atg, prev, action, belief, st.config.threshold);
-                }
-                None => {
-                    st.atg.update(prev, action, belief);
-                }
-            }
+            let threshold = st.config.threshold;
+            watch::count(
+                st.watch.as_mut(),
+                k,
+                &mut st.atg,
+                prev,
+                action,
+                belief,
+                threshold,
+            );
             st.updates += 1;
             updated = true;
         }
         st.prev_belief = Some(belief.to_vec());
         st.last_k = Some(k);
         let m1 = st.atg.m1();
-        let habituated = st.atg.n_aspects() > 0 && m1 < st.config.threshold;
+        let habituated = watch::is_habituated(&st.atg, st.config.threshold);
         if let Some(w) = st.watch.as_mut() {
             w.after(&st.atg, habituated);
         }

@@ -142,6 +142,33 @@ pub struct Watch {
     relearned_rows: u64,
 }
 
+/// Counts the transition of cycle `k` into `atg`, through `watch` when the learner has one
+/// ([`Watch::update`]), else directly. The learner and the monitor's shadow of it both count
+/// through here, so the shadow stays the learner's graph bit for bit.
+pub fn count(
+    watch: Option<&mut Watch>,
+    k: u64,
+    atg: &mut Atg,
+    prev: &[f64],
+    action: usize,
+    belief: &[f64],
+    threshold: f64,
+) {
+    match watch {
+        Some(w) => {
+            w.update(k, atg, prev, action, belief, threshold);
+        }
+        None => {
+            atg.update(prev, action, belief);
+        }
+    }
+}
+
+/// Algorithm 3's habituation test: the graph knows an aspect and its `M1` is below `threshold`.
+pub fn is_habituated(atg: &Atg, threshold: f64) -> bool {
+    atg.n_aspects() > 0 && atg.m1() < threshold
+}
+
 impl Watch {
     /// A watch of a learner that has not habituated yet.
     pub fn new() -> Watch {

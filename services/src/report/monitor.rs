@@ -8,7 +8,7 @@
 use imsl_common::atg::Atg;
 use imsl_common::learner::LearnerConfig;
 use imsl_common::msg::{Belief, Command, NO_ACTION, flags};
-use imsl_common::watch::Watch;
+use imsl_common::watch::{self, Watch};
 use imsl_sim::eval::{AspectMap, TvStats, tv_stats};
 use imsl_sim::timeline::TruthTimeline;
 use imsl_sim::truth::Truth;
@@ -118,27 +118,21 @@ impl Monitor {
         if let (Some(prev), Some(action)) = (&self.prev_belief, self.pending)
             && action != NO_ACTION
         {
-            match self.watch.as_mut() {
-                Some(w) => {
-                    let threshold = self.config.threshold();
-                    w.update(
-                        belief.stamp.k,
-                        &mut self.shadow,
-                        prev,
-                        action as usize,
-                        &cleaned,
-                        threshold,
-                    );
-                }
-                None => {
-                    self.shadow.update(prev, action as usize, &cleaned);
-                }
-            }
+            watch::count(
+                self.watch.as_mut(),
+                belief.stamp.k,
+                &mut self.shadow,
+                prev,
+                action as usize,
+                &cleaned,
+                self.config.threshold(),
+            );
         }
         if let Some(w) = self.watch.as_mut() {
-            let habituated =
-                self.shadow.n_aspects() > 0 && self.shadow.m1() < self.config.threshold();
-            w.after(&self.shadow, habituated);
+            w.after(
+                &self.shadow,
+                watch::is_habituated(&self.shadow, self.config.threshold()),
+            );
         }
         self.prev_belief = Some(cleaned.into_owned());
         self.pending = Some(command.action);
