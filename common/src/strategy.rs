@@ -219,12 +219,12 @@ pub fn predicted_information_gain(atg: &Atg, s: usize, a: usize) -> f64 {
     let counts = atg.counts(s, a);
     let n = counts.len() as f64;
     let total = atg.total(s, a) + n * DIRICHLET_ALPHA;
+    // KL(theta^{+t} || theta): every outcome but t scales by total / (total + 1); t's becomes
+    // (c_t + alpha + 1) / (total + 1).
+    let shrink = total / (total + 1.0);
     let mut gain = 0.0;
     for (t, &ct) in counts.iter().enumerate() {
         let theta_t = (ct + DIRICHLET_ALPHA) / total;
-        // KL(theta^{+t} || theta): every outcome but t scales by total / (total + 1); t's
-        // becomes (c_t + alpha + 1) / (total + 1).
-        let shrink = total / (total + 1.0);
         let mut kl = 0.0;
         for (u, &cu) in counts.iter().enumerate() {
             let theta_u = (cu + DIRICHLET_ALPHA) / total;
