@@ -132,10 +132,16 @@ fn latency_ends_when_the_observed_run_is_stopped_and_leaves_nothing_behind() {
     let tmp = TempDir::new("latstop");
     let out = tmp.path().join("p");
     let name = run_name("latstop");
+    // A run that cannot end on its own within the test: the room habituates after about 800
+    // actions, half a second on a quiet machine; the noisy room needs thousands even at 0.001.
     let mut run = imsl()
         .args([
             "run",
             "--quiet",
+            "--world",
+            "room-noisy",
+            "--threshold",
+            "1e-9",
             "--max-actions",
             "100000",
             "--run",
