@@ -36,6 +36,7 @@ pub use crate::atg::{InitialExit, Reading};
 use crate::metrics::M2Stats;
 use crate::snapshot::{self, SnapshotError};
 use crate::strategy::{self, Strategy, UnknownStrategy};
+use crate::watch::{self, Watch};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -71,6 +72,11 @@ pub struct LearnerParams {
     pub threshold: f64,
     /// Most actions to take, or no limit. Default none.
     pub max_actions: Option<u64>,
+    /// The `lookahead` strategy's planning horizon (steps), in `1..=MAX_HORIZON`. Default 3.
+    pub horizon: u32,
+    /// Keep acting after habituation and watch the model (see [`crate::watch`]): the learner
+    /// re-activates when outcomes disagree with it. Default false (stop at habituation).
+    pub watch: bool,
 }
 
 impl Default for LearnerParams {
@@ -84,6 +90,8 @@ impl Default for LearnerParams {
             belief_cut: 0.05,
             threshold: 0.001,
             max_actions: None,
+            horizon: strategy::DEFAULT_HORIZON,
+            watch: false,
         }
     }
 }
@@ -128,7 +136,15 @@ impl LearnerParams {
                 expected: "a number in [0, 0.5)",
             });
         }
+        if !(1..=strategy::MAX_HORIZON).contains(&self.horizon) {
+            return Err(ParamError {
+                field: "horizon",
+                value: self.horizon.to_string(),
+                expected: "a number of steps in 1..=50",
+            });
+        }
         let config = LearnerConfig {
+            horizon: self.horizon,
             window: positive("window", self.window)?,
             initial_reward: positive("initial_reward", self.initial_reward)?,
             initial_exit: self.initial_exit,
@@ -137,6 +153,7 @@ impl LearnerParams {
             belief_cut: self.belief_cut,
             threshold: positive("threshold", self.threshold)?,
             max_actions: self.max_actions,
+            watch: self.watch,
         };
         if self.max_actions == Some(0) {
             return Err(ParamError {
@@ -162,6 +179,8 @@ pub struct LearnerConfig {
     belief_cut: f64,
     threshold: f64,
     max_actions: Option<u64>,
+    horizon: u32,
+    watch: bool,
 }
 
 impl LearnerConfig {
@@ -215,6 +234,7 @@ impl LearnerConfig {
     pub fn strategy_options(&self) -> strategy::StrategyOptions {
         strategy::StrategyOptions {
             weight_floor: self.weight_floor,
+            horizon: self.horizon,
         }
     }
     pub fn threshold(&self) -> f64 {
@@ -222,6 +242,14 @@ impl LearnerConfig {
     }
     pub fn max_actions(&self) -> Option<u64> {
         self.max_actions
+    }
+    /// The `lookahead` strategy's planning horizon.
+    pub fn horizon(&self) -> u32 {
+        self.horizon
+    }
+    /// Whether the learner watches its model after habituation ([`crate::watch`]).
+    pub fn watch(&self) -> bool {
+        self.watch
     }
 }
 
@@ -255,6 +283,8 @@ impl From<LearnerConfig> for LearnerParams {
             belief_cut: c.belief_cut,
             threshold: c.threshold,
             max_actions: c.max_actions,
+            horizon: c.horizon,
+            watch: c.watch,
         }
     }
 }
@@ -320,6 +350,8 @@ struct LearnerState {
     updates: u64,
     faults: u64,
     habituated: bool,
+    /// The watch of a learner with [`LearnerConfig::watch`].
+    watch: Option<Watch>,
 }
 
 /// [`LearnerState`] as read back, before its checks (same fields, same order). Checking
@@ -336,6 +368,7 @@ struct LearnerData {
     updates: u64,
     faults: u64,
     habituated: bool,
+    watch: Option<Watch>,
 }
 
 impl LearnerData {
@@ -380,6 +413,7 @@ impl LearnerData {
                 updates: self.updates,
                 faults: self.faults,
                 habituated: self.habituated,
+                watch: self.watch,
             },
             strategy,
         })
@@ -434,6 +468,7 @@ impl Learner {
                 updates: 0,
                 faults: 0,
                 habituated: false,
+                watch: config.watch.then(Watch::new),
             },
             strategy,
         })
@@ -482,16 +517,29 @@ impl Learner {
         if fault {
             st.faults += 1;
         } else if let (Some(prev), Some(action)) = (&st.prev_belief, st.last_action) {
-            st.atg.update(prev, action, belief);
+            let threshold = st.config.threshold;
+            watch::count(
+                st.watch.as_mut(),
+                k,
+                &mut st.atg,
+                prev,
+                action,
+                belief,
+                threshold,
+            );
             st.updates += 1;
             updated = true;
         }
         st.prev_belief = Some(belief.to_vec());
         st.last_k = Some(k);
         let m1 = st.atg.m1();
-        let habituated = st.atg.n_aspects() > 0 && m1 < st.config.threshold;
+        let habituated = watch::is_habituated(&st.atg, st.config.threshold);
+        if let Some(w) = st.watch.as_mut() {
+            w.after(&st.atg, habituated);
+        }
         let budget_exhausted = st.config.max_actions.is_some_and(|m| st.actions_taken >= m);
-        let action = if habituated || budget_exhausted {
+        // A watching learner keeps acting after habituation, with the same strategy.
+        let action = if (habituated && st.watch.is_none()) || budget_exhausted {
             None
         } else {
             st.actions_taken += 1;
@@ -509,6 +557,11 @@ impl Learner {
             m2: M2Stats::of(&st.atg.m2()),
             aspects: st.atg.n_aspects(),
         })
+    }
+
+    /// The watch, if the learner has one ([`LearnerConfig::watch`]).
+    pub fn watch(&self) -> Option<&Watch> {
+        self.state.watch.as_ref()
     }
 
     /// The learned graph.

@@ -8,7 +8,7 @@ pub mod memory;
 pub mod run;
 pub mod tools;
 
-use crate::experiment::config::{AlphaConfig, Table1Config, Table2Config};
+use crate::experiment::config::{AlphaConfig, StrategiesConfig, Table1Config, Table2Config};
 use crate::experiment::timing::ComputeScope;
 use crate::run::clock::ClockArg;
 use crate::run::config::{DEFAULT_FPS, DEFAULT_OUT, DEFAULT_SEED, DEFAULT_STRATEGY, LoopArgs};
@@ -253,7 +253,8 @@ pub struct DevsimArgs {
 /// learning loop); its defaults are `LoopArgs::default()`'s.
 #[derive(Clone, Debug, Args)]
 struct LoopArgsCli {
-    /// World: `room` (the paper's), `room-noisy`, `turntable`, or a world file (TOML).
+    /// World: `room` (the paper's), `room-noisy`, `turntable`, `turntable-relative`, or a world
+    /// file (TOML).
     #[arg(long, default_value_t = LoopArgs::default().world)]
     world: String,
     /// Habituation threshold on the largest residual reward (M1).
@@ -292,6 +293,15 @@ struct LoopArgsCli {
     /// against the novelty hypothesis, summing below 1) or known (normalized over them).
     #[arg(long, default_value_t = LoopArgs::default().pending_belief)]
     pending_belief: String,
+    /// The lookahead strategy's planning horizon (steps, 1 to 50).
+    #[arg(long, default_value_t = LoopArgs::default().horizon)]
+    horizon: u32,
+    /// Keep running after habituation and watch the model: the robot keeps acting with its
+    /// strategy, tests the outcomes of each row against the learned Pr(s'|s,a) (a G-test), and
+    /// re-activates (learns the disagreeing rows again) when they differ. The run ends at
+    /// --max-actions or a signal.
+    #[arg(long)]
+    watch: bool,
 }
 
 impl From<LoopArgsCli> for LoopArgs {
@@ -308,6 +318,8 @@ impl From<LoopArgsCli> for LoopArgs {
             belief_cut: c.belief_cut,
             confirm_views: c.confirm_views,
             pending_belief: c.pending_belief,
+            horizon: c.horizon,
+            watch: c.watch,
         }
     }
 }
@@ -326,6 +338,8 @@ impl From<LoopArgs> for LoopArgsCli {
             belief_cut: a.belief_cut,
             confirm_views: a.confirm_views,
             pending_belief: a.pending_belief,
+            horizon: a.horizon,
+            watch: a.watch,
         }
     }
 }
@@ -358,7 +372,7 @@ impl Args for LoopArgs {
 pub struct RunArgs {
     #[command(flatten)]
     pub common: LoopArgs,
-    /// Exploration strategy: im, random or greedy.
+    /// Exploration strategy: im, random, greedy, pig, count or lookahead.
     #[arg(long, default_value = DEFAULT_STRATEGY)]
     pub strategy: String,
     /// Seed of every random stream of the run.
@@ -406,6 +420,45 @@ pub enum Experiment {
     /// The paper's Fig. 6: measured compute per decision against execution time per action;
     /// log M1 against wall time for a sweep of alpha = execute / (compute + execute).
     Alpha(AlphaArgs),
+    /// Exploration strategies compared by model error against ground truth: actions until
+    /// max TV <= 0.1, mean TV <= 0.05 and habituation, aspects, compute per decision.
+    Strategies(StrategiesArgs),
+}
+
+#[derive(Clone, Debug, Args)]
+#[command(mut_arg("world", |a| a.default_value("turntable-relative")))]
+#[command(mut_arg("max_actions", |a| a.default_value("2000")))]
+pub struct StrategiesArgs {
+    #[command(flatten)]
+    pub common: LoopArgs,
+    /// Strategies, comma-separated.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "im,random,greedy,pig,count,lookahead"
+    )]
+    pub strategies: Vec<String>,
+    /// Number of seeds (0..N) per strategy.
+    #[arg(long, default_value_t = 20)]
+    pub seeds: u64,
+    /// Runs at a time (each run's compute per decision is measured while the others run).
+    #[arg(long, default_value_t = 2)]
+    pub jobs: usize,
+    /// Output folder for strategies.csv and strategies.png.
+    #[arg(long, default_value = "imsl-out/strategies")]
+    pub out: PathBuf,
+}
+
+impl From<StrategiesArgs> for StrategiesConfig {
+    fn from(a: StrategiesArgs) -> StrategiesConfig {
+        StrategiesConfig {
+            common: a.common,
+            strategies: a.strategies,
+            seeds: a.seeds,
+            jobs: a.jobs,
+            out: a.out,
+        }
+    }
 }
 
 #[derive(Clone, Debug, Args)]
@@ -448,9 +501,13 @@ pub struct Table2Args {
 pub struct AlphaArgs {
     #[command(flatten)]
     pub common: LoopArgs,
-    /// Number of seeds (0..N); one timed run per strategy (im, random) and seed.
+    /// Number of seeds (0..N); one timed run per strategy and seed.
     #[arg(long, default_value_t = 1)]
     pub seeds: u64,
+    /// Strategies, comma-separated: im and random (whose crossover alpha is reported) and any
+    /// others (each at its measured compute per decision).
+    #[arg(long, value_delimiter = ',', default_value = "im,random")]
+    pub strategies: Vec<String>,
     /// Execution time of one action, milliseconds. Default from the world's actuator: 300 for
     /// the room's pan head (a PTU slews the mean random move of ~19 degrees in ~0.15 s, then
     /// settles ~0.1 s and takes one 30 Hz frame), 2000 for the turntable (a quarter turn at a
@@ -666,6 +723,7 @@ impl From<AlphaArgs> for AlphaConfig {
         AlphaConfig {
             common: a.common,
             seeds: a.seeds,
+            strategies: a.strategies,
             execute_ms: a.execute_ms,
             alphas: a.alphas,
             compute: a.compute,

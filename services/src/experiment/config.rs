@@ -30,12 +30,27 @@ pub struct Table2Config {
     pub out: PathBuf,
 }
 
+/// `imsl experiment strategies`: exploration strategies compared by model error.
+#[derive(Clone, Debug)]
+pub struct StrategiesConfig {
+    pub common: LoopArgs,
+    pub strategies: Vec<String>,
+    /// Number of seeds (0..N) per strategy.
+    pub seeds: u64,
+    /// Runs at a time.
+    pub jobs: usize,
+    /// Output folder for strategies.csv and strategies.png.
+    pub out: PathBuf,
+}
+
 /// `imsl experiment alpha`: Fig. 6.
 #[derive(Clone, Debug)]
 pub struct AlphaConfig {
     pub common: LoopArgs,
     /// Number of seeds (0..N); one timed run per strategy and seed.
     pub seeds: u64,
+    /// The strategies timed: im and random (the crossover's pair) and any others.
+    pub strategies: Vec<String>,
     /// Execution time of one action, milliseconds; `None`: the world actuator's default.
     pub execute_ms: Option<f64>,
     /// The alphas of the sweep, each in (0, 1].

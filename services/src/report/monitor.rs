@@ -8,7 +8,9 @@
 use imsl_common::atg::Atg;
 use imsl_common::learner::LearnerConfig;
 use imsl_common::msg::{Belief, Command, NO_ACTION, flags};
+use imsl_common::watch::{self, Watch};
 use imsl_sim::eval::{AspectMap, TvStats, tv_stats};
+use imsl_sim::timeline::TruthTimeline;
 use imsl_sim::truth::Truth;
 use serde::Serialize;
 
@@ -59,9 +61,13 @@ pub struct Progress {
 
 /// Builds trace rows from a run's beliefs and commands.
 pub struct Monitor {
-    truth: Option<Truth>,
+    /// The truth in force at each cycle (a world's `[[events]]` change it).
+    truth: Option<TruthTimeline>,
     map: AspectMap,
     shadow: Atg,
+    /// The learner's watch, mirrored on the shadow (`--watch`), so the shadow re-learns the
+    /// rows the learner re-learns.
+    watch: Option<Watch>,
     /// The learner's parameters: the shadow reads beliefs as the learner does.
     config: LearnerConfig,
     prev_belief: Option<Vec<f64>>,
@@ -70,22 +76,26 @@ pub struct Monitor {
     /// A faulted cycle came since the last row.
     faulted: bool,
     rows: Vec<TraceRow>,
+    /// [`Monitor::coverage`] of each row.
+    coverage: Vec<f64>,
     progress: Progress,
 }
 
 impl Monitor {
     /// A monitor for a world with `n_actions` actions, evaluating against `truth` if given.
-    pub fn new(n_actions: usize, config: &LearnerConfig, truth: Option<Truth>) -> Self {
-        let n_true = truth.as_ref().map_or(0, |t| t.aspects().len());
+    pub fn new(n_actions: usize, config: &LearnerConfig, truth: Option<TruthTimeline>) -> Self {
+        let n_true = truth.as_ref().map_or(0, TruthTimeline::n_aspects);
         Monitor {
             truth,
             map: AspectMap::new(n_true),
             shadow: Atg::new(n_actions, config),
+            watch: config.watch().then(Watch::new),
             config: *config,
             prev_belief: None,
             pending: None,
             faulted: false,
             rows: Vec::new(),
+            coverage: Vec::new(),
             progress: Progress::default(),
         }
     }
@@ -108,17 +118,32 @@ impl Monitor {
         if let (Some(prev), Some(action)) = (&self.prev_belief, self.pending)
             && action != NO_ACTION
         {
-            self.shadow.update(prev, action as usize, &cleaned);
+            watch::count(
+                self.watch.as_mut(),
+                belief.stamp.k,
+                &mut self.shadow,
+                prev,
+                action as usize,
+                &cleaned,
+                self.config.threshold(),
+            );
+        }
+        if let Some(w) = self.watch.as_mut() {
+            w.after(
+                &self.shadow,
+                watch::is_habituated(&self.shadow, self.config.threshold()),
+            );
         }
         self.prev_belief = Some(cleaned.into_owned());
         self.pending = Some(command.action);
         let fault = std::mem::take(&mut self.faulted);
         let argmax = argmax(probs);
-        let true_aspect = self.truth.as_ref().and_then(|t| t.aspect_of(belief.theta));
+        let truth = self.truth.as_ref().map(|t| t.at(belief.stamp.k));
+        let true_aspect = truth.and_then(|t| t.aspect_of(belief.theta));
         if let Some(t) = true_aspect {
             self.map.observe(argmax, t);
         }
-        let tv = match &self.truth {
+        let tv = match truth {
             Some(truth) => self.tv(truth),
             None => TvStats {
                 mean: f64::NAN,
@@ -133,6 +158,10 @@ impl Monitor {
             return;
         }
         self.progress.actions += 1;
+        if let Some(truth) = truth {
+            let c = self.coverage_of(truth);
+            self.coverage.push(c);
+        }
         self.rows.push(TraceRow {
             k: command.stamp.k,
             action: command.action,
@@ -163,6 +192,29 @@ impl Monitor {
         )
     }
 
+    /// The fraction of the true `(aspect, action)` pairs that some learned row with data maps
+    /// onto: 1 once the model has evidence for every true transition row.
+    fn coverage_of(&self, truth: &Truth) -> f64 {
+        let atg = &self.shadow;
+        let (n_true, n_actions) = (truth.aspects().len(), atg.n_actions());
+        let mut seen = vec![false; n_true * n_actions];
+        for s in 0..atg.n_aspects() {
+            let Some(ts) = self.map.map(s) else { continue };
+            for a in 0..n_actions {
+                if atg.total(s, a) > 0.0 {
+                    seen[ts * n_actions + a] = true;
+                }
+            }
+        }
+        seen.iter().filter(|&&x| x).count() as f64 / seen.len().max(1) as f64
+    }
+
+    /// Per row (with ground truth; empty without), the fraction of the true pairs the model
+    /// had evidence for (kept beside the rows, not in `trace.csv`).
+    pub fn coverage(&self) -> &[f64] {
+        &self.coverage
+    }
+
     /// The rows so far, one per action taken.
     pub fn rows(&self) -> &[TraceRow] {
         &self.rows
@@ -171,6 +223,11 @@ impl Monitor {
     /// Actions, aspects, M1 and whether the learner has finished.
     pub fn progress(&self) -> &Progress {
         &self.progress
+    }
+
+    /// The shadow's watch (`--watch` runs): its re-activations are the learner's.
+    pub fn watch(&self) -> Option<&Watch> {
+        self.watch.as_ref()
     }
 
     /// The learned-to-true aspect map built so far.
