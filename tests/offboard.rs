@@ -24,11 +24,23 @@ fn free_port() -> u16 {
 /// Writes the two-host launch file of run `name` into `dir`: camera and actuator on `robot`
 /// (listening on `port`), the rest on `workstation`; `extra` is appended (more keys).
 fn launch_file(dir: &Path, name: &str, port: u16, robot: &str, workstation: &str) -> PathBuf {
+    launch_file_of(dir, name, port, ACTIONS, robot, workstation)
+}
+
+/// [`launch_file`] of a run of `actions` actions.
+fn launch_file_of(
+    dir: &Path,
+    name: &str,
+    port: u16,
+    actions: u64,
+    robot: &str,
+    workstation: &str,
+) -> PathBuf {
     let text = format!(
         r#"[run]
 name = "{name}"
 world = "room"
-max_actions = {ACTIONS}
+max_actions = {actions}
 out = "out"
 
 [health]
@@ -83,11 +95,11 @@ fn finish(mut child: Child) -> (std::process::ExitStatus, String) {
 }
 
 /// The outputs of the same run in one process (`--mode inproc`).
-fn inproc(out: &Path) {
+fn inproc(out: &Path, actions: u64) {
     let o = run_to_end(
         imsl()
             .args(["run", "--quiet", "--mode", "inproc", "--world", "room"])
-            .args(["--max-actions", &ACTIONS.to_string(), "--out"])
+            .args(["--max-actions", &actions.to_string(), "--out"])
             .arg(out),
         WATCHDOG,
     );
@@ -130,7 +142,7 @@ fn assert_nothing_left(name: &str, dir: &Path) {
     }
 }
 
-fn assert_same_outputs(a: &Path, b: &Path) {
+fn assert_same_outputs(a: &Path, b: &Path, actions: u64) {
     for file in ["trace.csv", "atg.json"] {
         let (x, y) = (read(&a.join(file)), read(&b.join(file)));
         assert!(
@@ -141,18 +153,17 @@ fn assert_same_outputs(a: &Path, b: &Path) {
         );
     }
     let rows = read(&a.join("trace.csv")).lines().count();
-    assert_eq!(rows as u64, ACTIONS + 1, "one row per action");
+    assert_eq!(rows as u64, actions + 1, "one row per action");
 }
 
 /// A lockstep run split over two hosts gives the outputs of the run in one process, and leaves
 /// nothing behind.
 #[test]
-#[ignore = "the split run hangs at cycle 0 (found 2026-12-24, not yet diagnosed)"]
 fn a_run_split_over_two_hosts_matches_the_inproc_run() {
     let tmp = TempDir::new("split");
     let name = run_name("split");
     let file = launch_file(tmp.path(), &name, free_port(), "", "");
-    inproc(&tmp.path().join("inproc"));
+    inproc(&tmp.path().join("inproc"), ACTIONS);
     // The hosts may start in either order; the robot first here.
     let robot = start_host(&file, "robot");
     let workstation = start_host(&file, "workstation");
@@ -162,7 +173,7 @@ fn a_run_split_over_two_hosts_matches_the_inproc_run() {
     assert!(robot_status.success(), "robot: {robot_log}");
     assert!(ws_log.contains("link to robot up"), "{ws_log}");
     assert!(robot_log.contains("host robot of run"), "{robot_log}");
-    assert_same_outputs(&tmp.path().join("out"), &tmp.path().join("inproc"));
+    assert_same_outputs(&tmp.path().join("out"), &tmp.path().join("inproc"), ACTIONS);
     // The robot wrote no outputs of its own; each host kept its own run folder.
     assert!(tmp.path().join("out/.imsl-robot").is_dir());
     assert!(tmp.path().join("out/.imsl-workstation").is_dir());
@@ -179,18 +190,19 @@ fn status_of(dir: &Path) -> Option<serde_json::Value> {
 /// workstation logs the link down and its health check names the link; the run then resumes
 /// and ends with the outputs of the uninterrupted run.
 #[test]
-#[ignore = "depends on the split run, which hangs (not yet diagnosed)"]
 fn a_killed_bridge_is_restarted_and_the_run_resumes_identically() {
     let tmp = TempDir::new("linkfault");
     let name = run_name("linkfault");
-    let file = launch_file(tmp.path(), &name, free_port(), "", "");
+    // Long enough that the bridge dies mid-run: the room runs a few hundred cycles a second.
+    let actions = 600;
+    let file = launch_file_of(tmp.path(), &name, free_port(), actions, "", "");
     // The bridge's restart waits long enough for the workstation's deadlines to pass.
     let text = read(&file).replace(
         "[health]",
         "[defaults]\nrestart = { policy = \"on-failure\", initial_backoff_ms = 1500 }\n\n[health]",
     );
     std::fs::write(&file, text).unwrap();
-    inproc(&tmp.path().join("inproc"));
+    inproc(&tmp.path().join("inproc"), actions);
     let workstation = start_host(&file, "workstation");
     let robot = start_host(&file, "robot");
     let ws_dir = tmp.path().join("out/.imsl-workstation");
@@ -230,10 +242,10 @@ fn a_killed_bridge_is_restarted_and_the_run_resumes_identically() {
         robot_log.contains("bridge service was killed by signal 9"),
         "{robot_log}"
     );
-    assert_same_outputs(&tmp.path().join("out"), &tmp.path().join("inproc"));
+    assert_same_outputs(&tmp.path().join("out"), &tmp.path().join("inproc"), actions);
     let summary: serde_json::Value =
         serde_json::from_str(&read(&tmp.path().join("out/summary.json"))).unwrap();
-    assert_eq!(summary["actions"].as_u64(), Some(ACTIONS));
+    assert_eq!(summary["actions"].as_u64(), Some(actions));
     assert_nothing_left(&name, tmp.path());
 }
 

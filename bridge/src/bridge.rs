@@ -62,6 +62,34 @@ impl LinkState {
     }
 }
 
+impl LinkState {
+    /// Marks every peer of the bridge whose folder is `dir` down (its bridge died: the
+    /// supervisor says so for it).
+    pub fn mark_down(dir: &Path) {
+        let links = LinkState::read(dir);
+        if links.iter().all(|l| !l.up) {
+            return;
+        }
+        let now = unix_ms();
+        let text: String = links
+            .iter()
+            .map(|l| {
+                let ms = if l.up { now } else { l.changed_unix_ms };
+                format!("{} down {ms}\n", l.peer)
+            })
+            .collect();
+        write_links(dir, &text);
+    }
+}
+
+/// Replaces the link file in `dir` by `text` (atomically: readers see the old or the new).
+fn write_links(dir: &Path, text: &str) {
+    let tmp = dir.join(format!("{LINK_FILE}.tmp"));
+    if std::fs::write(&tmp, text).is_ok() {
+        let _ = std::fs::rename(&tmp, dir.join(LINK_FILE));
+    }
+}
+
 fn unix_ms() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -100,10 +128,7 @@ impl Shared {
             .iter()
             .map(|(p, (up, ms))| format!("{p} {} {ms}\n", if *up { "up" } else { "down" }))
             .collect();
-        let tmp = self.dir.join(format!("{LINK_FILE}.tmp"));
-        if std::fs::write(&tmp, text).is_ok() {
-            let _ = std::fs::rename(&tmp, self.dir.join(LINK_FILE));
-        }
+        write_links(&self.dir, &text);
     }
 
     fn any_peer_up(&self) -> bool {
@@ -141,7 +166,7 @@ pub fn run_bridge(cfg: &BridgeConfig) -> Result<(), BridgeError> {
     let zconfig = cfg.link.zenoh_config(&cfg.run, &dictionary)?;
     let session = zenoh::open(zconfig)
         .wait()
-        .map_err(|e| BridgeError::zenoh("opening the session", e))?;
+        .map_err(|e| BridgeError::Session(e.to_string()))?;
     let _ = std::fs::remove_file(&dictionary);
     let result = bridge(cfg, &shared, &transport, &session);
     let _ = session.close().wait();
@@ -232,7 +257,7 @@ fn bridge(
         std::thread::Builder::new()
             .name("bridge-in".into())
             .spawn(move || inbound_loop(&cfg, &shared, &session, rx, &stop))
-            .map_err(|e| BridgeError::Config(format!("starting the inbound thread: {e}")))?
+            .map_err(|e| BridgeError::Thread(format!("starting the inbound thread: {e}")))?
     };
     let _token = session
         .liveliness()
@@ -253,7 +278,7 @@ fn bridge(
                 return Err(imsl_transport::TransportError::Interrupted.into());
             }
             if inbound_thread.is_finished() {
-                return Err(BridgeError::Config("the inbound thread ended".into()));
+                return Err(BridgeError::Thread("the inbound thread ended".into()));
             }
             {
                 let waitables = outbound.waitables();
@@ -284,7 +309,7 @@ fn bridge(
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     let inbound = inbound_thread
         .join()
-        .unwrap_or_else(|_| Err(BridgeError::Config("the inbound thread panicked".into())));
+        .unwrap_or_else(|_| Err(BridgeError::Thread("the inbound thread panicked".into())));
     result.and(inbound)
 }
 

@@ -104,9 +104,15 @@ impl LinkConfig {
         set("scouting/gossip/enabled", "false".into())?;
         set("listen/endpoints", json(&self.listen))?;
         set("connect/endpoints", json(&self.connect))?;
-        // Keep trying a peer that is not there (yet, or any more).
-        set("connect/timeout_ms", "0".into())?;
+        // Keep trying a peer that is not there (yet, or any more) in the background: zenoh
+        // tries a `connect` endpoint once when its timeout is 0, and for ever (without
+        // blocking the session's start) when it is -1 and failure does not end the session.
+        set("connect/timeout_ms", "-1".into())?;
         set("connect/exit_on_failure", "false".into())?;
+        set(
+            "connect/retry",
+            "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}".into(),
+        )?;
         if let Some(tls) = &self.tls {
             let path = |p: &PathBuf| text(&p.display().to_string());
             set("transport/link/tls/root_ca_certificate", path(&tls.ca))?;

@@ -34,7 +34,7 @@ pub fn watch_deadlines(
     let mut services = Vec::with_capacity(5);
     let mut listeners: Vec<Listener<ipc::Service>> = Vec::with_capacity(5);
     for topic in Topic::ALL {
-        let name = topic.service_name(run);
+        let name = transport.service_name(topic);
         let events = transport.event(&name)?;
         listeners.push(
             events

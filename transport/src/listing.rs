@@ -132,8 +132,9 @@ pub fn run_topics(run: &str) -> Result<Vec<TopicInfo>, TransportError> {
         .create::<ipc::Service>()
         .map_err(|e| TransportError::ice("node creation", run, e))?;
     let mut topics = Vec::new();
+    let run_name = crate::split_domain(run)?.0;
     for topic in Topic::ALL {
-        let service = topic.service_name(run);
+        let service = topic.service_name(run_name);
         if !users.contains_key(&service) {
             continue;
         }

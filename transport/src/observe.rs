@@ -26,7 +26,7 @@ pub enum ObserveError {
 /// iceoryx2 removes it once the last port of it is gone).
 pub fn run_is_live(run: &str) -> Result<bool, TransportError> {
     let config = run_config(run)?;
-    let name = Topic::Command.service_name(run);
+    let name = Topic::Command.service_name(crate::split_domain(run)?.0);
     let service =
         ServiceName::new(&name).map_err(|e| TransportError::ice("service name", &name, e))?;
     ipc::Service::does_exist(&service, &config, MessagingPattern::PublishSubscribe)

@@ -217,6 +217,11 @@ pub fn bridge(args: &BridgeArgs) -> Result<ExitCode> {
     match imsl_bridge::run_bridge(&config) {
         Ok(()) => Ok(ExitCode::SUCCESS),
         Err(e) if e.is_interrupted() => Ok(ExitCode::SUCCESS),
+        Err(e) if e.is_config() => {
+            // The supervisor ends the run on this status instead of restarting the bridge.
+            eprintln!("imsl bridge {}: error: {e}", args.host);
+            Ok(ExitCode::from(EXIT_CONFIG))
+        }
         Err(e) => Err(e.into()),
     }
 }

@@ -203,6 +203,15 @@ impl Children {
             }
             let how = describe(status);
             slot.last_exit = Some(how.clone());
+            if slot.service.is_none() {
+                // A dead bridge carries nothing: its links are down until it is back.
+                imsl_bridge::LinkState::mark_down(&self.dir);
+                if status.code() == Some(i32::from(EXIT_CONFIG)) {
+                    bail!(
+                        "the bridge cannot run with its configuration ({how}; its error is above)"
+                    );
+                }
+            }
             if status.code() == Some(i32::from(EXIT_CONFIG))
                 && let Some(service) = slot.service
             {
@@ -628,13 +637,17 @@ fn supervise(
                 if !local_topics.contains(&topic) {
                     continue;
                 }
-                // A topic another host produces stalls on the link to that host.
+                // A topic another host produces stalls on the link to that host; so does every
+                // topic while a link is not up (the ring is broken there, and a stage blocked
+                // on a full queue towards the link is not at fault).
+                let peer =
+                    remote_producer(launch, host, topic).or_else(|| peer_not_up(launch, host, dir));
                 if let (
                     HealthEvent::Stalled {
                         silent, deadline, ..
                     },
                     Some(peer),
-                ) = (&event, remote_producer(launch, host, topic))
+                ) = (&event, peer)
                 {
                     let link = link_word(dir, peer);
                     let why = format!(
@@ -741,6 +754,18 @@ fn remote_producer<'a>(launch: &'a Launch, host: Option<&str>, topic: Topic) -> 
     let host = host?;
     let from = launch.host_of(producer(topic))?;
     (from != host).then_some(from)
+}
+
+/// A peer of `host` (a host of a split run) whose link is not up now, if any.
+fn peer_not_up<'a>(launch: &'a Launch, host: Option<&str>, dir: &Path) -> Option<&'a str> {
+    let host = host?;
+    let links = imsl_bridge::LinkState::read(dir);
+    launch
+        .hosts
+        .iter()
+        .map(|h| h.name.as_str())
+        .filter(|&peer| peer != host && !launch.services_on(peer).is_empty())
+        .find(|&peer| !links.iter().any(|l| l.peer == peer && l.up))
 }
 
 /// `up` or `down`, as this host's bridge last saw its link to `peer` (`unknown` before the
