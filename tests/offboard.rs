@@ -256,3 +256,55 @@ fn s_state(links: &serde_json::Value, peer: &str) -> Option<String> {
         .find(|l| l["peer"] == peer)
         .and_then(|l| l["state"].as_str().map(str::to_string))
 }
+
+/// The robot's whole host dies (its supervisor SIGKILLed: its services and bridge follow it);
+/// the workstation waits on the link; the robot's host started again resumes from its
+/// checkpoints and the run ends with the outputs of the uninterrupted run.
+#[test]
+fn a_host_killed_and_started_again_resumes_from_its_checkpoints() {
+    let tmp = TempDir::new("hostfault");
+    let name = run_name("hostfault");
+    let actions = 600;
+    let file = launch_file_of(tmp.path(), &name, free_port(), actions, "", "");
+    inproc(&tmp.path().join("inproc"), actions);
+    let workstation = start_host(&file, "workstation");
+    let mut robot = start_host(&file, "robot");
+    let ws_dir = tmp.path().join("out/.imsl-workstation");
+    let start = Instant::now();
+    while status_of(&ws_dir)
+        .and_then(|s| s["cycle"].as_u64())
+        .unwrap_or(0)
+        < 20
+    {
+        assert!(start.elapsed() < WATCHDOG, "the run never reached cycle 20");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    signal(robot.id(), "KILL");
+    let _ = robot.wait();
+    let robot_dir = tmp.path().join("out/.imsl-robot");
+    let start = Instant::now();
+    while !processes_with(&robot_dir.display().to_string()).is_empty() {
+        assert!(start.elapsed() < WATCHDOG, "the robot's services outlived it");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // The workstation names the link while the robot is gone.
+    let start = Instant::now();
+    loop {
+        let reason = status_of(&ws_dir).and_then(|s| s["reason"].as_str().map(str::to_string));
+        if reason.as_deref().is_some_and(|r| r.contains("link to robot down")) {
+            break;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "the workstation's status never named the link: {reason:?}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let robot = start_host(&file, "robot");
+    let (robot_status, robot_log) = finish(robot);
+    let (ws_status, ws_log) = finish(workstation);
+    assert!(ws_status.success(), "workstation: {ws_log}");
+    assert!(robot_status.success(), "robot: {robot_log}");
+    assert_same_outputs(&tmp.path().join("out"), &tmp.path().join("inproc"), actions);
+    assert_nothing_left(&name, tmp.path());
+}

@@ -132,10 +132,7 @@ impl LinkConfig {
                 text(&dictionary.display().to_string()),
             )?;
         }
-        // zenoh's access control (`access_control(run)`: only the run's own key expressions
-        // over the links) is off for now: with it on, two bridges started by hand never saw
-        // each other; without it they linked up. Not understood yet.
-        let _ = (run, access_control);
+        set("access_control", access_control(run))?;
         Ok(c)
     }
 }
@@ -226,6 +223,26 @@ mod tests {
         ] {
             assert!(!is_loopback(e), "{e}");
         }
+    }
+
+    #[test]
+    fn the_link_carries_only_the_run_s_own_key_expressions_and_never_scouts() {
+        let link = LinkConfig {
+            connect: vec!["tcp/127.0.0.1:7447".into()],
+            ..Default::default()
+        };
+        let c = link
+            .zenoh_config("r1", std::path::Path::new("/nonexistent"))
+            .unwrap();
+        let get = |key: &str| c.get_json(key).unwrap();
+        assert_eq!(get("access_control/enabled"), "true");
+        assert_eq!(get("access_control/default_permission"), "\"deny\"");
+        let rules = get("access_control/rules");
+        assert!(rules.contains("\"imsl/r1/**\""), "{rules}");
+        assert_eq!(rules.matches("key_exprs").count(), 1, "{rules}");
+        assert_eq!(get("scouting/multicast/enabled"), "false");
+        assert_eq!(get("scouting/gossip/enabled"), "false");
+        assert_eq!(get("listen/endpoints"), "[]");
     }
 
     #[test]

@@ -247,7 +247,7 @@ fn attempt(
             .timeout(Duration::from_millis(200))
             .wait()
         {
-            while let Ok(reply) = replies.recv_timeout(Duration::from_millis(250)) {
+            while let Ok(Some(reply)) = replies.recv_timeout(Duration::from_millis(250)) {
                 reach.frame |= reply.result().is_ok();
             }
         }

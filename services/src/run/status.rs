@@ -332,6 +332,8 @@ mod tests {
                 misses: 1,
                 stalled: false,
             }],
+            host: None,
+            links: Vec::new(),
         }
     }
 
