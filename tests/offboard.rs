@@ -284,14 +284,20 @@ fn a_host_killed_and_started_again_resumes_from_its_checkpoints() {
     let robot_dir = tmp.path().join("out/.imsl-robot");
     let start = Instant::now();
     while !processes_with(&robot_dir.display().to_string()).is_empty() {
-        assert!(start.elapsed() < WATCHDOG, "the robot's services outlived it");
+        assert!(
+            start.elapsed() < WATCHDOG,
+            "the robot's services outlived it"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
     // The workstation names the link while the robot is gone.
     let start = Instant::now();
     loop {
         let reason = status_of(&ws_dir).and_then(|s| s["reason"].as_str().map(str::to_string));
-        if reason.as_deref().is_some_and(|r| r.contains("link to robot down")) {
+        if reason
+            .as_deref()
+            .is_some_and(|r| r.contains("link to robot down"))
+        {
             break;
         }
         assert!(
@@ -306,5 +312,22 @@ fn a_host_killed_and_started_again_resumes_from_its_checkpoints() {
     assert!(ws_status.success(), "workstation: {ws_log}");
     assert!(robot_status.success(), "robot: {robot_log}");
     assert_same_outputs(&tmp.path().join("out"), &tmp.path().join("inproc"), actions);
+    assert_nothing_left(&name, tmp.path());
+}
+
+/// A bridge that cannot open its link (its listening port is taken) ends its host's run with
+/// one line and the configuration status instead of being restarted again and again.
+#[test]
+fn a_bridge_that_cannot_listen_ends_the_run_with_one_line() {
+    let tmp = TempDir::new("busyport");
+    let name = run_name("busyport");
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").expect("bind a port");
+    let port = taken.local_addr().expect("local address").port();
+    let file = launch_file(tmp.path(), &name, port, "", "");
+    let (status, log) = finish(start_host(&file, "robot"));
+    assert_eq!(status.code(), Some(78), "{log}");
+    assert!(log.contains("cannot open the session"), "{log}");
+    assert!(!log.contains("restart 2 of"), "restarted: {log}");
+    drop(taken);
     assert_nothing_left(&name, tmp.path());
 }

@@ -166,7 +166,7 @@ pub fn run_bridge(cfg: &BridgeConfig) -> Result<(), BridgeError> {
     let zconfig = cfg.link.zenoh_config(&cfg.run, &dictionary)?;
     let session = zenoh::open(zconfig)
         .wait()
-        .map_err(|e| BridgeError::Session(e.to_string()))?;
+        .map_err(|e| BridgeError::Session(crate::error::without_locations(&e.to_string())))?;
     let _ = std::fs::remove_file(&dictionary);
     let result = bridge(cfg, &shared, &transport, &session);
     let _ = session.close().wait();

@@ -207,9 +207,12 @@ impl Children {
                 // A dead bridge carries nothing: its links are down until it is back.
                 imsl_bridge::LinkState::mark_down(&self.dir);
                 if status.code() == Some(i32::from(EXIT_CONFIG)) {
-                    bail!(
-                        "the bridge cannot run with its configuration ({how}; its error is above)"
-                    );
+                    let message = "cannot open its zenoh link (its error is above)".to_string();
+                    self.fatal = Some(FatalStatus {
+                        service: name.to_string(),
+                        message: message.clone(),
+                    });
+                    bail!("the bridge {message}");
                 }
             }
             if status.code() == Some(i32::from(EXIT_CONFIG))
