@@ -89,6 +89,12 @@ pub fn dispatch(command: Command) -> Result<ExitCode> {
             Some(run) => crate::introspect::status(run, args.dir.as_deref(), args.json),
             None => crate::introspect::status_all(args.json),
         },
+        Command::Swap(args) => {
+            let swap =
+                crate::supervise::control::request_swap(&args.run, args.service, &args.driver)?;
+            println!("run {}: {}", args.run, swap.line());
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Clean => crate::supervise::clean::clean(),
         Command::Import(Import::Tum(args)) => tools::import_tum(&args),
         Command::Devsim(args) => tools::devsim(&args),

@@ -55,6 +55,9 @@ pub enum Command {
     /// Show a supervised run: processes, cycle, aspects, M1, restarts and topic health (without
     /// --run, every live run on this machine).
     Status(StatusArgs),
+    /// Replace the camera or actuator driver of a live supervised run at a cycle boundary
+    /// (the other services run on).
+    Swap(SwapArgs),
     /// Remove what dead runs left in shared memory (every command also does this first).
     Clean,
     /// Convert a dataset into a replayable recording (MCAP).
@@ -155,6 +158,19 @@ pub struct StatusArgs {
     /// Print the status as JSON.
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(Clone, Debug, Args)]
+pub struct SwapArgs {
+    /// The run (started by `imsl run --mode processes` or `imsl launch`).
+    #[arg(long)]
+    pub run: String,
+    /// camera or actuator.
+    #[arg(value_enum)]
+    pub service: Service,
+    /// The new driver, as --camera or --actuator take it: sim, replay:FILE.mcap, ptu:DEVICE,
+    /// freenect, ...
+    pub driver: String,
 }
 
 #[derive(Debug, Subcommand)]

@@ -200,7 +200,7 @@ fn supervise(launch: &Launch, name: &str, quiet: bool) -> Result<ExitCode> {
         eprintln!("imsl: the run failed; writing the outputs of its finished cycles");
     }
     let r = &supervised.result;
-    let summary = write_outputs(
+    let mut summary = write_outputs(
         &launch.out,
         &run,
         &r.monitor,
@@ -208,6 +208,11 @@ fn supervise(launch: &Launch, name: &str, quiet: bool) -> Result<ExitCode> {
         &r.bank,
         supervised.restarts,
     )?;
+    if !supervised.swaps.is_empty() {
+        // The driver swaps join the summary (a run without swaps keeps the summary it had).
+        summary.swaps = supervised.swaps.clone();
+        crate::report::outputs::write_json(&launch.out.join("summary.json"), &summary)?;
+    }
     print_summary(&summary, &launch.out);
     ended(supervised.error, supervised.fatal.is_some(), || {
         supervised.stopped.is_some()

@@ -548,6 +548,9 @@ pub fn status_text(s: &RunStatus, age: Duration, supervisor_alive: bool) -> Stri
             fatal.service, fatal.message
         ));
     }
+    for swap in &s.swaps {
+        t.push_str(&format!("  swapped {}\n", swap.line()));
+    }
     t.push_str(&format!(
         "  {:<20} {:>8} {:<11} {:>8}  {:<11} {:<9} {:<10} {}\n",
         "service", "pid", "state", "restarts", "policy", "cpus", "sched", "last exit"
@@ -574,6 +577,12 @@ pub fn status_text(s: &RunStatus, age: Duration, supervisor_alive: bool) -> Stri
             svc.scheduling.as_deref().unwrap_or("-"),
             svc.last_exit.as_deref().unwrap_or("-")
         ));
+    }
+    // The drivers, below the table so its columns stay as they were.
+    for svc in &s.services {
+        if let Some(driver) = &svc.driver {
+            t.push_str(&format!("  {} driver: {driver}\n", svc.service));
+        }
     }
     t.push_str(&format!(
         "  {:<20} {:>11} {:>12} {:>7}  {}\n",

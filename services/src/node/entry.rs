@@ -25,6 +25,7 @@ use crate::run::factory;
 use crate::run::replay::ReplayGuard;
 use crate::run::service::Service;
 use crate::run::status::{EXIT_CONFIG, record_clean_stop, record_start, write_fatal};
+use crate::run::swap::{StopRecord, write_stop};
 use crate::run::timebase::MonotonicClock;
 use anyhow::{Context, Result};
 use imsl_common::msg::{ActuatorState, Belief, Command, FeatureSet};
@@ -142,6 +143,14 @@ fn serve(service: Service, dir: &Path, out: Option<&Path>, run: &Run) -> Result<
         Ok(Exit::Done) | Err(NodeError::Port(PortError::Interrupted))
     ) {
         record_clean_stop(dir, service)?;
+        // A driver's supervisor reads where it stopped when it swaps the driver.
+        if matches!(service, Service::Camera | Service::Actuator) {
+            let stop = StopRecord {
+                last_k: timing.last_published(),
+                done: matches!(result, Ok(Exit::Done)),
+            };
+            write_stop(dir, service, &stop)?;
+        }
     }
     match result {
         Ok(Exit::Done) => Ok(ExitCode::SUCCESS),

@@ -159,6 +159,8 @@ pub struct Timing {
     /// The input received since the last publish: (k, its t_ns, receive time).
     input: Cell<Option<(u64, u64, u64)>>,
     last: Cell<Option<CycleTiming>>,
+    /// The cycle of the last output sent (a resend too).
+    last_k: Cell<Option<u64>>,
     log: Option<RefCell<TimingLog>>,
     log_failed: Cell<bool>,
 }
@@ -170,6 +172,7 @@ impl Timing {
             clock,
             input: Cell::new(None),
             last: Cell::new(None),
+            last_k: Cell::new(None),
             log: log.map(RefCell::new),
             log_failed: Cell::new(false),
         }
@@ -197,6 +200,7 @@ impl Timing {
     /// cycle of the pending input, if any (a resend after a restart has none). A log that
     /// cannot be written is reported once and then left alone: timing never stops a service.
     pub fn published(&self, k: u64, publish_ns: u64) {
+        self.last_k.set(Some(k));
         let Some((k_in, sent_ns, recv_ns)) = self.input.take() else {
             return;
         };
@@ -220,6 +224,11 @@ impl Timing {
     /// The last completed cycle.
     pub fn last(&self) -> Option<CycleTiming> {
         self.last.get()
+    }
+
+    /// The cycle of the last output sent, if any.
+    pub fn last_published(&self) -> Option<u64> {
+        self.last_k.get()
     }
 }
 

@@ -63,6 +63,7 @@ pub fn write_outputs_from(
         habituations: learner.watch().map(|w| w.habituations()),
         reactivations: learner.watch().map(|w| w.reactivations()),
         reactivated_at: learner.watch().map(|w| w.reactivated_at().to_vec()),
+        swaps: Vec::new(),
     };
     write_json(&out.join("summary.json"), &summary)?;
     write_trace(&out.join("trace.csv"), rows)?;

@@ -45,6 +45,9 @@ pub struct Summary {
     pub reactivations: Option<u64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub reactivated_at: Option<Vec<u64>>,
+    /// Supervised runs whose drivers `imsl swap` replaced: each swap (absent without swaps).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub swaps: Vec<crate::run::swap::SwapRecord>,
 }
 
 /// Writes `value` as pretty JSON to `path`, atomically.

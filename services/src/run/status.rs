@@ -29,6 +29,9 @@ pub struct ServiceStatus {
     pub affinity: Option<Vec<usize>>,
     /// `fifo:20` as in `--sched`.
     pub scheduling: Option<String>,
+    /// The driver of a camera or actuator now (after any `imsl swap`).
+    #[serde(default)]
+    pub driver: Option<String>,
 }
 
 /// One topic of a supervised run.
@@ -74,6 +77,9 @@ pub struct RunStatus {
     pub restarts: u64,
     pub services: Vec<ServiceStatus>,
     pub topics: Vec<TopicStatus>,
+    /// The drivers swapped so far (`imsl swap`), in order (absent in older files).
+    #[serde(default)]
+    pub swaps: Vec<crate::run::swap::SwapRecord>,
 }
 
 /// Milliseconds since the Unix epoch.
@@ -309,6 +315,7 @@ mod tests {
                 restart_policy: "on-failure".into(),
                 affinity: Some(vec![0]),
                 scheduling: None,
+                driver: Some("sim".into()),
             }],
             topics: vec![TopicStatus {
                 topic: "frame".into(),
@@ -317,6 +324,7 @@ mod tests {
                 misses: 1,
                 stalled: false,
             }],
+            swaps: Vec::new(),
         }
     }
 

@@ -18,6 +18,8 @@ use crate::run::launch::plan::{Launch, Restart, ServicePlan};
 use crate::run::service::Service;
 use crate::run::status::EXIT_CONFIG;
 use crate::run::status::{self, FatalStatus, RunStatus, ServiceStatus, TopicStatus};
+use crate::run::swap::{SwapRecord, take_stop};
+use crate::supervise::control::{Control, Pending};
 use crate::supervise::health::{HealthEvent, HealthWatch, producer};
 use anyhow::{Context, Result, bail};
 use imsl_common::msg::{Belief, Command};
@@ -51,6 +53,8 @@ pub struct Supervised {
     /// The service that ended the run with a configuration error ([`EXIT_CONFIG`]), if one
     /// did.
     pub fatal: Option<FatalStatus>,
+    /// The drivers swapped by `imsl swap`, in order.
+    pub swaps: Vec<SwapRecord>,
 }
 
 struct Slot {
@@ -66,11 +70,19 @@ struct Slot {
     /// When a scheduled restart is due.
     restart_at: Option<Instant>,
     last_exit: Option<String>,
+    /// The driver of a camera or actuator now, and the one `imsl swap` put in place (given
+    /// to every later start of the service).
+    driver: Option<String>,
+    swapped_to: Option<String>,
+    /// A swap under way: its request and when the old process was asked to stop.
+    swap: Option<(Pending, Instant)>,
 }
 
 impl Slot {
     fn state(&self) -> &'static str {
-        if self.finished {
+        if self.swap.is_some() {
+            "swapping"
+        } else if self.finished {
             "finished"
         } else if self.failed {
             "failed"
@@ -96,12 +108,15 @@ struct Children {
 }
 
 impl Children {
-    fn spawn(&self, plan: &ServicePlan) -> Result<Child> {
+    fn spawn(&self, plan: &ServicePlan, driver: Option<&str>) -> Result<Child> {
         let mut cmd = Process::new(&self.exe);
         cmd.arg("node")
             .arg(plan.service.name())
             .arg("--dir")
             .arg(&self.dir);
+        if let Some(driver) = driver {
+            cmd.arg("--driver").arg(driver);
+        }
         if let Some(cpus) = &plan.affinity {
             cmd.arg("--cpus").arg(cpus.arg());
         }
@@ -130,7 +145,8 @@ impl Children {
 
     fn start_all(&mut self) -> Result<()> {
         for i in 0..self.slots.len() {
-            let child = self.spawn(&self.slots[i].plan)?;
+            let slot = &self.slots[i];
+            let child = self.spawn(&slot.plan, slot.swapped_to.as_deref())?;
             self.slots[i].child = Some(child);
             self.slots[i].started = Instant::now();
         }
@@ -149,10 +165,15 @@ impl Children {
         let mut stop = None;
         let now = Instant::now();
         for i in 0..self.slots.len() {
+            // A service whose driver is being swapped is the swap's (`advance_swaps`).
+            if self.slots[i].swap.is_some() {
+                continue;
+            }
             if let Some(due) = self.slots[i].restart_at
                 && now >= due
             {
-                let child = self.spawn(&self.slots[i].plan)?;
+                let slot = &self.slots[i];
+                let child = self.spawn(&slot.plan, slot.swapped_to.as_deref())?;
                 let slot = &mut self.slots[i];
                 slot.child = Some(child);
                 slot.started = now;
@@ -303,8 +324,116 @@ impl Children {
                 },
                 affinity: s.plan.affinity.as_ref().map(|c| c.cores().to_vec()),
                 scheduling: s.plan.scheduling.as_ref().map(|s| s.arg()),
+                driver: s.driver.clone(),
             })
             .collect()
+    }
+}
+
+// Driver swaps (`imsl swap`): the old process is stopped at the end of its cycle (SIGTERM:
+// a driver acts only on its input, and a stopping service finishes the cycle it is in), then
+// the new driver starts in its place as a restart would, resuming the service's checkpoint.
+impl Children {
+    /// Begins the swap `request` asks for, or refuses it (`done`: the learner has finished).
+    fn begin_swap(&mut self, request: Pending, done: bool, log: &mut dyn FnMut(&str)) {
+        let dir = self.dir.clone();
+        let Some(slot) = self.slot_mut(request.service) else {
+            return request.refuse("the run has no such service".into());
+        };
+        let name = request.service.name();
+        if slot.swap.is_some() {
+            return request.refuse(format!("a swap of the {name} is under way"));
+        }
+        if done || slot.finished {
+            return request.refuse("the run is ending: the learner has finished".into());
+        }
+        if slot.failed {
+            return request.refuse(format!("the {name} service has failed"));
+        }
+        // A stop record of an earlier process would say the wrong cycle.
+        let _ = take_stop(&dir, request.service);
+        if let Some(child) = &slot.child {
+            // SAFETY: sends a signal to a child process we spawned and have not reaped.
+            unsafe {
+                libc::kill(child.id() as libc::pid_t, libc::SIGTERM);
+            }
+        }
+        slot.restart_at = None;
+        log(&format!(
+            "swapping the {name} driver: {} -> {} (its process stops at the end of its cycle)",
+            slot.driver.as_deref().unwrap_or("?"),
+            request.driver
+        ));
+        slot.swap = Some((request, Instant::now()));
+    }
+
+    /// Starts the new driver of every swap whose old process has ended; returns the swaps
+    /// made with their requests, to be answered. `next_k` (the cycles the supervisor has seen) stands in for the cycle when the
+    /// old process left no stop record (it was killed).
+    fn advance_swaps(
+        &mut self,
+        next_k: u64,
+        log: &mut dyn FnMut(&str),
+    ) -> Result<Vec<(SwapRecord, Pending)>> {
+        let mut made = Vec::new();
+        for i in 0..self.slots.len() {
+            let slot = &mut self.slots[i];
+            let Some((_, asked)) = &slot.swap else {
+                continue;
+            };
+            let asked = *asked;
+            if let Some(child) = &mut slot.child {
+                match child.try_wait().context("checking a service")? {
+                    None => {
+                        if asked.elapsed() > TERM_GRACE {
+                            let _ = child.kill();
+                        }
+                        continue;
+                    }
+                    Some(status) if !status.success() => {
+                        slot.last_exit = Some(describe(status));
+                    }
+                    Some(_) => {}
+                }
+                slot.child = None;
+            }
+            let service = slot.plan.service;
+            let Some((request, _)) = slot.swap.take() else {
+                continue;
+            };
+            let stop = take_stop(&self.dir, service);
+            if stop.is_some_and(|s| s.done) {
+                // The end of the run passed through the old driver: nothing is left to serve.
+                slot.finished = true;
+                request.refuse("the run ended before the swap".into());
+                continue;
+            }
+            let to = request.driver.to_string();
+            let record = SwapRecord {
+                service: service.name().to_string(),
+                from: slot.driver.clone().unwrap_or_default(),
+                to: to.clone(),
+                cycle: stop.and_then(|s| s.last_k).map_or(next_k, |k| k + 1),
+                unix_ms: status::unix_ms(),
+            };
+            let slot = &self.slots[i];
+            let child = match self.spawn(&slot.plan, Some(&to)) {
+                Ok(child) => child,
+                Err(e) => {
+                    request.refuse(format!("starting the new driver: {e:#}"));
+                    return Err(e);
+                }
+            };
+            let slot = &mut self.slots[i];
+            slot.child = Some(child);
+            slot.started = Instant::now();
+            slot.stalled = false;
+            slot.driver = Some(to.clone());
+            slot.swapped_to = Some(to);
+            log(&record.line());
+            made.push((record, request));
+        }
+        Ok(made)
     }
 }
 
@@ -394,6 +523,7 @@ pub fn run_processes(
             stopped: None,
             error: None,
             fatal: None,
+            swaps: Vec::new(),
         }),
         other => other,
     };
@@ -412,6 +542,8 @@ struct RunState {
     last_write: Option<Instant>,
     /// Why the run is stalled, while it is.
     stall: Option<String>,
+    /// The drivers swapped so far.
+    swaps: Vec<SwapRecord>,
 }
 
 impl RunState {
@@ -439,6 +571,7 @@ impl RunState {
             habituated_or_done: progress.done,
             restarts,
             services: children.status(),
+            swaps: self.swaps.clone(),
             topics: topics
                 .iter()
                 .map(|t| TopicStatus {
@@ -501,6 +634,13 @@ fn supervise(
                 consecutive: 0,
                 restart_at: None,
                 last_exit: None,
+                driver: match service {
+                    Service::Camera => Some(run.camera.to_string()),
+                    Service::Actuator => Some(run.actuator.to_string()),
+                    _ => None,
+                },
+                swapped_to: None,
+                swap: None,
             })
             .collect(),
         fatal: None,
@@ -515,6 +655,18 @@ fn supervise(
         started_unix_ms: status::unix_ms(),
         last_write: None,
         stall: None,
+        swaps: Vec::new(),
+    };
+    // `imsl swap` talks to this; a run whose socket cannot be bound runs on without it.
+    let control = match Control::start(&run.spec.run, crate::supervise::swap::driver_check()) {
+        Ok(control) => Some(control),
+        Err(e) => {
+            log(&format!(
+                "no driver swaps for this run: {}",
+                crate::error_line(&e)
+            ));
+            None
+        }
     };
     children.start_all()?;
     let mut restarts = 0;
@@ -535,6 +687,20 @@ fn supervise(
             on_progress(monitor.progress());
             let (made, stop) = children.check(log)?;
             restarts += made;
+            if let Some(control) = &control {
+                control.set_cycle(pairing.next_k);
+                for request in control.take() {
+                    children.begin_swap(request, monitor.progress().done, log);
+                }
+            }
+            let swapped = children.advance_swaps(pairing.next_k, log)?;
+            if !swapped.is_empty() {
+                // The status shows a swap before `imsl swap` reports it (below).
+                state.last_write = None;
+                state
+                    .swaps
+                    .extend(swapped.iter().map(|(record, _)| record.clone()));
+            }
             if let Some(why) = stop {
                 stopped = Some(why);
                 return Ok(());
@@ -586,11 +752,15 @@ fn supervise(
                     &health,
                 )?;
             }
+            for (record, request) in swapped {
+                request.swapped(record);
+            }
             if done && children.all_finished() {
                 return Ok(());
             }
         }
     })();
+    drop(control);
     children.stop();
     let (label, reason) = match (&outcome, interrupted, &stopped) {
         (Err(e), _, _) => ("failed", Some(crate::error_line(e))),
@@ -621,6 +791,7 @@ fn supervise(
         stopped,
         error,
         fatal: children.fatal.clone(),
+        swaps: state.swaps,
     })
 }
 
