@@ -1,7 +1,8 @@
 //! End-to-end tests of `imsl swap`: a live run's simulated camera swapped mid-run for a replay
 //! of a recording of the same run, and its actuator for a new simulated one, gives the
 //! uninterrupted run's trace.csv and atg.json (a replay of another run changes every cycle
-//! from the swap on and none before); `imsl status` and summary.json show the swap; a bad
+//! from the swap on and none before), and so does an actuator swapped for a new simulated one
+//! and then for a replay; `imsl status` and summary.json show the swap; a bad
 //! driver is refused with one line and the run finishes as if nothing was asked.
 //!
 //! To swap at a known point of a run that would otherwise finish in a second, the test stops
@@ -292,15 +293,17 @@ fn a_camera_swapped_for_a_replay_mid_run_changes_nothing_and_status_shows_it() {
 }
 
 #[test]
-fn an_actuator_swapped_for_a_new_simulated_one_mid_run_changes_nothing() {
+fn an_actuator_swapped_mid_run_for_a_new_simulated_one_then_a_replay_changes_nothing() {
     let tmp = TempDir::new("swapact");
     let base = tmp.path().join("base");
-    baseline(&base, 2, None);
+    let file = tmp.path().join("rec.mcap");
+    baseline(&base, 2, Some(&file));
+    let replay = format!("replay:{}", file.display());
     let mut live = Live::start("swapact", &tmp.path().join("live"));
     live.pause();
     let (before, _) = live.cmdline("actuator");
     let (camera, _) = live.cmdline("camera");
-    swapped(
+    let k = swapped(
         &live.swap("actuator", "sim"),
         &live.name,
         "actuator: sim -> sim",
@@ -308,6 +311,15 @@ fn an_actuator_swapped_for_a_new_simulated_one_mid_run_changes_nothing() {
     let (after, cmdline) = live.cmdline("actuator");
     assert_ne!(before, after);
     assert!(cmdline.contains("--driver sim"), "{cmdline}");
+    // A second swap at the same point: the replay answers from the recorded poses and checks
+    // every command against the recorded one (a divergence would stop the run).
+    let again = swapped(
+        &live.swap("actuator", &replay),
+        &live.name,
+        &format!("actuator: sim -> {replay}"),
+    );
+    assert_eq!(again, k, "nothing moved between the two swaps");
+    assert!(live.cmdline("actuator").1.contains(&replay));
     assert_eq!(
         live.cmdline("camera").0,
         camera,
@@ -315,8 +327,11 @@ fn an_actuator_swapped_for_a_new_simulated_one_mid_run_changes_nothing() {
     );
     let out = live.out.clone();
     live.finish();
-    assert_same_run(&base, &out, "actuator swapped sim -> sim");
-    assert_eq!(summary(&out)["swaps"][0]["service"], "actuator");
+    assert_same_run(&base, &out, "actuator swapped sim -> sim -> replay");
+    let s = summary(&out);
+    assert_eq!(s["swaps"].as_array().map(Vec::len), Some(2), "{s}");
+    assert_eq!(s["swaps"][1]["from"], "sim", "{s}");
+    assert_eq!(s["swaps"][1]["to"], replay.as_str(), "{s}");
 }
 
 #[test]

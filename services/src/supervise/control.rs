@@ -273,8 +273,17 @@ pub fn request_swap(run: &str, service: Service, driver: &str) -> Result<SwapRec
     let name = control_socket_name(run, pid);
     let address = SocketAddr::from_abstract_name(name.as_bytes())
         .with_context(|| format!("the control socket name @{name}"))?;
-    let stream = UnixStream::connect_addr(&address)
-        .with_context(|| format!("run {run}: connecting to its supervisor's control socket"))?;
+    let stream = match UnixStream::connect_addr(&address) {
+        Ok(stream) => stream,
+        Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused => {
+            bail!("run {run}: its supervisor (pid {pid}) takes no swaps now (the run is ending)")
+        }
+        Err(e) => {
+            return Err(e).with_context(|| {
+                format!("run {run}: connecting to its supervisor's control socket")
+            });
+        }
+    };
     match peer(&stream) {
         Some((_, p)) if p as u32 == pid => {}
         _ => {
