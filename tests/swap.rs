@@ -3,7 +3,8 @@
 //! uninterrupted run's trace.csv and atg.json (a replay of another run changes every cycle
 //! from the swap on and none before), and so does an actuator swapped for a new simulated one
 //! and then for a replay; `imsl status` and summary.json show the swap; a bad
-//! driver is refused with one line and the run finishes as if nothing was asked.
+//! driver is refused with one line and the run finishes as if nothing was asked; a PTU (its
+//! device simulator) swapped in for the simulated actuator drives the rest of the run.
 //!
 //! To swap at a known point of a run that would otherwise finish in a second, the test stops
 //! the learner (SIGSTOP) at a cycle: the ring comes to rest with the drivers waiting for their
@@ -56,12 +57,16 @@ struct Live {
 
 impl Live {
     fn start(tag: &str, out: &Path) -> Live {
+        Live::start_with(tag, out, ACTIONS)
+    }
+
+    fn start_with(tag: &str, out: &Path, actions: &str) -> Live {
         let name = run_name(tag);
         std::fs::create_dir_all(out).expect("create the output folder");
         let log = std::fs::File::create(out.with_extension("log")).expect("the run's log");
         let child = imsl()
             .args(["run", "--quiet", "--mode", "processes", "--run", &name])
-            .args(["--max-actions", ACTIONS, "--seed", "2", "--out"])
+            .args(["--max-actions", actions, "--seed", "2", "--out"])
             .arg(out)
             .stdin(Stdio::null())
             .stdout(Stdio::null())
@@ -209,7 +214,7 @@ fn swapped(out: &Output, name: &str, expected: &str) -> u64 {
     let said = String::from_utf8_lossy(&out.stdout);
     let line = said.trim();
     let prefix = format!("run {name}: {expected} at cycle ");
-    assert!(line.starts_with(&prefix), "{said}");
+    assert!(line.starts_with(&prefix), "{said} (expected {prefix})");
     let k: u64 = line[prefix.len()..].parse().expect("the cycle");
     assert!(
         k > SWAP_AT,
@@ -396,4 +401,64 @@ fn bad_drivers_are_refused_with_one_line_and_the_run_finishes_unchanged() {
     assert_same_run(&base, &out, "after refused swaps");
     let s = summary(&out);
     assert!(s.get("swaps").is_none(), "{s}");
+}
+
+/// A hardware driver swapped in: the simulated actuator replaced mid-run by a PTU (the device
+/// simulator `imsl devsim ptu` on a pseudo-terminal, as a user tries a driver without the
+/// unit); the PTU moves the rest of the run and the run completes its actions.
+#[test]
+fn a_simulated_actuator_swapped_for_a_ptu_mid_run_drives_the_rest_of_the_run() {
+    let tmp = TempDir::new("swapptu");
+    let link = tmp.path().join("ptu");
+    let mut devsim = Reaped(
+        imsl()
+            .args(["devsim", "ptu", "--link"])
+            .arg(&link)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("start imsl devsim"),
+    );
+    let stdout = devsim.0.stdout.take().expect("devsim's stdout");
+    let mut lines = BufReader::new(stdout).lines().map_while(Result::ok);
+    let driver = lines
+        .find_map(|l| l.strip_prefix("--actuator ").map(str::to_string))
+        .expect("devsim names its driver");
+    // The swap names the driver in full (with the default baud rate).
+    let named = imsl_common::driver::DriverSpec::parse(&driver)
+        .expect("a driver name")
+        .to_string();
+    let actions = 40;
+    let mut live = Live::start_with("swapptu", &tmp.path().join("live"), &actions.to_string());
+    live.pause();
+    let k = swapped(
+        &live.swap("actuator", &driver),
+        &live.name,
+        &format!("actuator: sim -> {named}"),
+    );
+    assert!(
+        live.cmdline("actuator")
+            .1
+            .contains(&format!("--driver {named}"))
+    );
+    let out = live.out.clone();
+    let log = live.finish();
+    drop(devsim);
+    let trace = read(&out.join("trace.csv"));
+    assert_eq!(trace.lines().count(), actions + 1, "{log}");
+    let s = summary(&out);
+    assert_eq!(s["actions"], actions, "{s}");
+    assert_eq!(s["swaps"][0]["to"], named.as_str(), "{s}");
+    assert_eq!(s["swaps"][0]["cycle"], k, "{s}");
+}
+
+/// A child process killed and reaped when dropped (a failed assertion included).
+struct Reaped(Child);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
 }
