@@ -377,6 +377,27 @@ fn bad_drivers_are_refused_with_one_line_and_the_run_finishes_unchanged() {
             "{service} {driver}: {err}"
         );
     }
+    // Another user may not swap the run's drivers (the socket's peer credentials); as root
+    // the test asks as `nobody`.
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } == 0 {
+        use std::os::unix::process::CommandExt as _;
+        let out = run_to_end(
+            imsl()
+                .args(["swap", "--run", &live.name, "camera", "sim"])
+                .uid(65534)
+                .gid(65534),
+            WATCHDOG,
+        );
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.trim().lines().count() == 1,
+            "{err}"
+        );
+        assert!(err.contains("user 65534 may not control this run"), "{err}");
+    } else {
+        eprintln!("not root: the refusal of another user is not tried");
+    }
     // No run of that name: one line too.
     let out = run_to_end(
         imsl().args(["swap", "--run", "no-such-run", "camera", "sim"]),

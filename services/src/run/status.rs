@@ -19,7 +19,8 @@ pub struct ServiceStatus {
     pub service: String,
     /// Process id while it runs.
     pub pid: Option<u32>,
-    /// `starting`, `running`, `restarting`, `stalled`, `finished` or `failed`.
+    /// `starting`, `running`, `restarting`, `stalled`, `swapping` (its driver is being
+    /// replaced), `finished` or `failed`.
     pub state: String,
     pub restarts: u32,
     /// How its last process ended (`exited with status 1`, `was killed by signal 9`).

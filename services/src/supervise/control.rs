@@ -147,6 +147,12 @@ fn answer(
     stop: &AtomicBool,
 ) -> SwapReply {
     let refused = |error: String| SwapReply::Refused { error };
+    let _ = stream.set_nonblocking(false);
+    let _ = stream.set_read_timeout(Some(CLIENT_IO));
+    let _ = stream.set_write_timeout(Some(CLIENT_IO));
+    // The request is read first, so that a refused client still reads the answer.
+    let mut line = String::new();
+    let read = BufReader::new(stream.take(MAX_REQUEST)).read_line(&mut line);
     // SAFETY: geteuid has no preconditions.
     let me = unsafe { libc::geteuid() };
     match peer(stream) {
@@ -158,14 +164,7 @@ fn answer(
         }
         None => return refused("the client's credentials cannot be read".into()),
     }
-    let _ = stream.set_nonblocking(false);
-    let _ = stream.set_read_timeout(Some(CLIENT_IO));
-    let _ = stream.set_write_timeout(Some(CLIENT_IO));
-    let mut line = String::new();
-    if BufReader::new(stream.take(MAX_REQUEST))
-        .read_line(&mut line)
-        .is_err()
-    {
+    if read.is_err() {
         return refused("no request line arrived".into());
     }
     let request: SwapRequest = match serde_json::from_str(line.trim()) {
@@ -298,14 +297,13 @@ pub fn request_swap(run: &str, service: Service, driver: &str) -> Result<SwapRec
     line.push('\n');
     stream.set_write_timeout(Some(CLIENT_IO))?;
     stream.set_read_timeout(Some(SWAP_WAIT))?;
-    (&stream)
-        .write_all(line.as_bytes())
-        .with_context(|| format!("run {run}: sending the request"))?;
+    let sent = (&stream).write_all(line.as_bytes());
+    // A refusal may come even when the request could not be sent whole.
     let mut answer = String::new();
-    BufReader::new(&stream)
-        .read_line(&mut answer)
-        .with_context(|| format!("run {run}: waiting for the supervisor's answer"))?;
+    let read = BufReader::new(&stream).read_line(&mut answer);
     if answer.trim().is_empty() {
+        sent.with_context(|| format!("run {run}: sending the request"))?;
+        read.with_context(|| format!("run {run}: waiting for the supervisor's answer"))?;
         bail!("run {run}: the supervisor ended without answering");
     }
     match serde_json::from_str(answer.trim())

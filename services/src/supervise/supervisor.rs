@@ -145,8 +145,7 @@ impl Children {
 
     fn start_all(&mut self) -> Result<()> {
         for i in 0..self.slots.len() {
-            let slot = &self.slots[i];
-            let child = self.spawn(&slot.plan, slot.swapped_to.as_deref())?;
+            let child = self.spawn(&self.slots[i].plan, None)?;
             self.slots[i].child = Some(child);
             self.slots[i].started = Instant::now();
         }
@@ -368,8 +367,9 @@ impl Children {
     }
 
     /// Starts the new driver of every swap whose old process has ended; returns the swaps
-    /// made with their requests, to be answered. `next_k` (the cycles the supervisor has seen) stands in for the cycle when the
-    /// old process left no stop record (it was killed).
+    /// made with their requests, to be answered. `next_k` (the cycles the supervisor has
+    /// seen) stands in for the cycle when the old process left no stop record (it was
+    /// killed).
     fn advance_swaps(
         &mut self,
         next_k: u64,
