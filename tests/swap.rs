@@ -53,6 +53,8 @@ struct Live {
     dir: PathBuf,
     child: Child,
     learner: Option<u32>,
+    /// `imsl echo command` of the run, started before it, and its lines.
+    echo: Option<(Reaped, std::sync::mpsc::Receiver<String>)>,
 }
 
 impl Live {
@@ -64,6 +66,25 @@ impl Live {
         let name = run_name(tag);
         std::fs::create_dir_all(out).expect("create the output folder");
         let log = std::fs::File::create(out.with_extension("log")).expect("the run's log");
+        // The observer waits for the run's topics, so it sees the commands from the first on.
+        let mut echo = Reaped(
+            imsl()
+                .args(["echo", "command", "--run", &name])
+                .stdin(Stdio::null())
+                .stdout(Stdio::piped())
+                .stderr(Stdio::null())
+                .spawn()
+                .expect("start imsl echo"),
+        );
+        let (tx, lines) = std::sync::mpsc::channel();
+        let stdout = echo.0.stdout.take().expect("echo's stdout");
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
         let child = imsl()
             .args(["run", "--quiet", "--mode", "processes", "--run", &name])
             .args(["--max-actions", actions, "--seed", "2", "--out"])
@@ -79,12 +100,13 @@ impl Live {
             dir: out.join(".imsl"),
             child,
             learner: None,
+            echo: Some((echo, lines)),
         }
     }
 
     /// Stops the learner (SIGSTOP) once it has published a command of cycle [`SWAP_AT`] or
-    /// later (seen by `imsl echo command`, since the run's status is rewritten only every
-    /// 250 ms), and lets the ring come to rest.
+    /// later (seen by the run's `imsl echo command`, since the run's status is rewritten only
+    /// every 250 ms), and lets the ring come to rest.
     fn pause(&mut self) {
         let start = Instant::now();
         let pid = loop {
@@ -98,22 +120,7 @@ impl Live {
             assert!(start.elapsed() < WATCHDOG, "the learner never started");
             std::thread::sleep(Duration::from_millis(1));
         };
-        let mut echo = imsl()
-            .args(["echo", "command", "--run", &self.name])
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("start imsl echo");
-        let (tx, rx) = std::sync::mpsc::channel();
-        let stdout = echo.stdout.take().expect("echo's stdout");
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-                if tx.send(line).is_err() {
-                    break;
-                }
-            }
-        });
+        let (echo, rx) = self.echo.take().expect("one pause per run");
         loop {
             match rx.recv_timeout(Duration::from_millis(20)) {
                 Ok(line) => {
@@ -139,8 +146,7 @@ impl Live {
             libc::kill(pid as libc::pid_t, libc::SIGSTOP);
         }
         self.learner = Some(pid);
-        let _ = echo.kill();
-        let _ = echo.wait();
+        drop((echo, rx));
         // What was under way reaches the learner's queue.
         std::thread::sleep(Duration::from_millis(300));
     }
@@ -216,6 +222,7 @@ fn swapped(out: &Output, name: &str, expected: &str) -> u64 {
     let prefix = format!("run {name}: {expected} at cycle ");
     assert!(line.starts_with(&prefix), "{said} (expected {prefix})");
     let k: u64 = line[prefix.len()..].parse().expect("the cycle");
+    eprintln!("{line}");
     assert!(
         k > SWAP_AT,
         "swapped at cycle {k}, after cycle {SWAP_AT} was seen"
