@@ -166,7 +166,7 @@ pub struct SwapArgs {
     #[arg(long)]
     pub run: String,
     /// camera or actuator.
-    #[arg(value_enum)]
+    #[arg(value_enum, hide_possible_values = true)]
     pub service: Service,
     /// The new driver, as --camera or --actuator take it: sim, replay:FILE.mcap, ptu:DEVICE,
     /// freenect, ...
