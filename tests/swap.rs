@@ -169,10 +169,13 @@ impl Live {
     }
 
     fn swap(&self, service: &str, driver: &str) -> Output {
-        run_to_end(
+        let start = Instant::now();
+        let out = run_to_end(
             imsl().args(["swap", "--run", &self.name, service, driver]),
             WATCHDOG,
-        )
+        );
+        eprintln!("imsl swap {service} {driver}: {:?}", start.elapsed());
+        out
     }
 
     fn status(&self, json: bool) -> String {
