@@ -244,6 +244,14 @@ fn a_camera_swapped_for_a_replay_mid_run_changes_nothing_and_status_shows_it() {
     let mut live = Live::start("swapcam", &tmp.path().join("live"));
     live.pause();
     let (before, _) = live.cmdline("camera");
+    let others = [
+        "feature-extraction",
+        "aspect-inference",
+        "learner",
+        "actuator",
+    ];
+    let pids = |live: &Live| others.map(|s| live.cmdline(s).0);
+    let others_before = pids(&live);
     let k = swapped(
         &live.swap("camera", &replay),
         &live.name,
@@ -253,6 +261,11 @@ fn a_camera_swapped_for_a_replay_mid_run_changes_nothing_and_status_shows_it() {
     let (after, cmdline) = live.cmdline("camera");
     assert_ne!(before, after);
     assert!(cmdline.contains(&format!("--driver {replay}")), "{cmdline}");
+    assert_eq!(
+        pids(&live),
+        others_before,
+        "the other four processes ran on"
+    );
     let text = live.status(false);
     assert!(
         text.contains(&format!("swapped camera: sim -> {replay} at cycle {k}"))
