@@ -275,7 +275,7 @@ fn supervise(launch: &Launch, name: &str, quiet: bool, host: Option<&str>) -> Re
         });
     }
     let r = &supervised.result;
-    let summary = write_outputs(
+    let mut summary = write_outputs(
         &launch.out,
         &run,
         &r.monitor,
@@ -283,6 +283,11 @@ fn supervise(launch: &Launch, name: &str, quiet: bool, host: Option<&str>) -> Re
         &r.bank,
         supervised.restarts,
     )?;
+    if !supervised.swaps.is_empty() {
+        // The driver swaps join the summary (a run without swaps keeps the summary it had).
+        summary.swaps = supervised.swaps.clone();
+        crate::report::outputs::write_json(&launch.out.join("summary.json"), &summary)?;
+    }
     print_summary(&summary, &launch.out);
     ended(supervised.error, supervised.fatal.is_some(), || {
         supervised.stopped.is_some()
