@@ -771,6 +771,15 @@ fn supervise(
                 Err(e) => return Err(e.into()),
             }
             drain(&mut beliefs, &mut commands, &mut pairing)?;
+            if !primary {
+                // A host without the learner sees the commands but no beliefs: it follows the
+                // cycle from the commands and keeps none of them.
+                if let Some((&k, _)) = pairing.commands.last_key_value() {
+                    pairing.next_k = k + 1;
+                }
+                pairing.commands.clear();
+                pairing.beliefs.clear();
+            }
             pairing.feed(&mut monitor);
             on_progress(monitor.progress());
             let (made, stop) = children.check(log)?;
