@@ -835,6 +835,68 @@ mod tests {
     }
 
     #[test]
+    fn bad_hosts_name_the_key() {
+        let all = "[services.camera]\nhost = \"a\"\n[services.actuator]\nhost = \"a\"\n\
+                   [services.feature-extraction]\nhost = \"a\"\n[services.aspect-inference]\n\
+                   host = \"a\"\n[services.learner]\nhost = \"a\"\n";
+        let with = |host: &str| format!("{host}\n{all}");
+        let cases = [
+            (
+                "[services.camera]\nhost = \"a\"".to_string(),
+                "services.camera.host",
+            ),
+            (with("[hosts.a]\nlisten = []"), "hosts.a.listen"),
+            (
+                with("[hosts.a]\nlisten = [\"udp/127.0.0.1:1\"]"),
+                "hosts.a.listen",
+            ),
+            (
+                with("[hosts.a]\nlisten = [\"tcp/10.0.0.1:7447\"]"),
+                "hosts.a.listen",
+            ),
+            (
+                with("[hosts.a]\nconnect = [\"tls/127.0.0.1:7447\"]"),
+                "hosts.a.connect",
+            ),
+            (
+                with("[hosts.a]\nlisten = [\"tcp/127.0.0.1:1\"]\ncompress = \"zip\""),
+                "hosts.a.compress",
+            ),
+            (
+                with("[hosts.a]\nlisten = [\"tcp/127.0.0.1:1\"]\npassword_file = \"nope\""),
+                "hosts.a.password_file",
+            ),
+            (
+                with(
+                    "[hosts.a]\nlisten = [\"tcp/127.0.0.1:1\"]\ntls = { ca = \"x\", cert = \"y\", key = \"z\" }",
+                ),
+                "hosts.a.tls.ca",
+            ),
+            (
+                with("[hosts.a]\nlisten = [\"tcp/127.0.0.1:1\"]\nport = 3"),
+                "hosts.a.port",
+            ),
+            (
+                with("[hosts.a_b]\nlisten = [\"tcp/127.0.0.1:1\"]"),
+                "hosts.a_b",
+            ),
+            (
+                "[hosts.a]\nlisten = [\"tcp/127.0.0.1:1\"]\n[services.camera]\nhost = \"b\""
+                    .to_string(),
+                "services.camera.host",
+            ),
+        ];
+        let wrong: Vec<String> = cases
+            .iter()
+            .filter_map(|(text, key)| {
+                let got = key_of(text);
+                (got != *key).then(|| format!("{text:?}: got {got}, expected {key}"))
+            })
+            .collect();
+        assert!(wrong.is_empty(), "{wrong:#?}");
+    }
+
+    #[test]
     fn clock_and_fps_mean_what_imsl_run_clock_and_fps_mean() {
         let clock = |text: &str| parse(text).unwrap().clock;
         assert_eq!(clock(""), ClockSpec::Lockstep);
