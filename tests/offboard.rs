@@ -331,3 +331,47 @@ fn a_bridge_that_cannot_listen_ends_the_run_with_one_line() {
     drop(taken);
     assert_nothing_left(&name, tmp.path());
 }
+
+/// `imsl swap` on a split run reaches the supervisor of the host that runs the service (the
+/// robot's, for the actuator) and changes nothing in the result.
+#[test]
+fn a_driver_of_a_split_run_is_swapped_on_its_host() {
+    let tmp = TempDir::new("splitswap");
+    let name = run_name("splitswap");
+    let actions = 600;
+    let file = launch_file_of(tmp.path(), &name, free_port(), actions, "", "");
+    inproc(&tmp.path().join("inproc"), actions);
+    let workstation = start_host(&file, "workstation");
+    let robot = start_host(&file, "robot");
+    let ws_dir = tmp.path().join("out/.imsl-workstation");
+    let start = Instant::now();
+    while status_of(&ws_dir)
+        .and_then(|s| s["cycle"].as_u64())
+        .unwrap_or(0)
+        < 20
+    {
+        assert!(start.elapsed() < WATCHDOG, "the run never reached cycle 20");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let o = run_to_end(
+        imsl().args(["swap", "--run", &name, "actuator", "sim"]),
+        WATCHDOG,
+    );
+    let said = String::from_utf8_lossy(&o.stdout).into_owned();
+    let (ws_status, ws_log) = finish(workstation);
+    let (robot_status, robot_log) = finish(robot);
+    assert!(
+        o.status.success(),
+        "{said}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(said.contains("actuator: sim -> sim at cycle"), "{said}");
+    assert!(ws_status.success(), "workstation: {ws_log}");
+    assert!(robot_status.success(), "robot: {robot_log}");
+    assert!(
+        robot_log.contains("actuator: sim -> sim at cycle"),
+        "{robot_log}"
+    );
+    assert_same_outputs(&tmp.path().join("out"), &tmp.path().join("inproc"), actions);
+    assert_nothing_left(&name, tmp.path());
+}

@@ -246,6 +246,16 @@ fn absolute_driver(driver: &str) -> Result<String> {
     }
 }
 
+/// The registry entry of the host of split run `run` (on this machine) whose supervisor runs
+/// `service`, by the host's status file.
+fn host_running(run: &str, service: Service) -> Option<status::Registered> {
+    status::registered_runs().into_iter().find(|r| {
+        imsl_transport::split_domain(&r.run).is_ok_and(|(name, host)| name == run && host.is_some())
+            && status::read_status(&r.dir)
+                .is_ok_and(|s| s.services.iter().any(|x| x.service == service.name()))
+    })
+}
+
 /// `imsl swap --run NAME SERVICE DRIVER`: asks the run's supervisor to swap the driver and
 /// returns the swap it made.
 pub fn request_swap(run: &str, service: Service, driver: &str) -> Result<SwapRecord> {
@@ -256,7 +266,7 @@ pub fn request_swap(run: &str, service: Service, driver: &str) -> Result<SwapRec
             service.name()
         );
     }
-    let Some(entry) = status::registered(run) else {
+    let Some(entry) = status::registered(run).or_else(|| host_running(run, service)) else {
         bail!("run {run}: no supervisor registered (swaps need a run of imsl run or imsl launch)");
     };
     let Some(pid) = entry.supervisor.or_else(|| {
