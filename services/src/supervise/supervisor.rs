@@ -38,6 +38,11 @@ const STATUS_INTERVAL: Duration = Duration::from_millis(250);
 const TERM_GRACE: Duration = Duration::from_secs(5);
 /// A service that ran this long before failing starts its backoff from the initial delay again.
 const BACKOFF_RESET: Duration = Duration::from_secs(10);
+/// How long the services may take to pass the end of the run on once the learner has sent its
+/// last command (they need milliseconds). A service still waiting then waits for an end marker that was
+/// lost with the process that sent it (a sample sent just before its publisher exited); the
+/// outputs are written, so it is stopped.
+const WIND_DOWN: Duration = Duration::from_secs(10);
 
 /// The outcome of a supervised run.
 pub struct Supervised {
@@ -760,6 +765,7 @@ fn supervise(
     let mut restarts = 0;
     let mut interrupted = false;
     let mut stopped = None;
+    let mut wound_down: Option<Instant> = None;
     let outcome: Result<()> = (|| {
         loop {
             match transport.wait_any(&[&beliefs, &commands], Some(CHECK_INTERVAL)) {
@@ -899,6 +905,24 @@ fn supervise(
             }
             if done && children.all_finished() {
                 return Ok(());
+            }
+            // The learner wrote its outputs when it sent its last command (`done`).
+            if done {
+                let since = *wound_down.get_or_insert_with(Instant::now);
+                if since.elapsed() >= WIND_DOWN {
+                    let waiting: Vec<&str> = children
+                        .slots
+                        .iter()
+                        .filter(|s| !s.finished)
+                        .map(Slot::name)
+                        .collect();
+                    log(&format!(
+                        "the run ended {} s ago and {} still wait for its end: stopping them",
+                        WIND_DOWN.as_secs(),
+                        waiting.join(", ")
+                    ));
+                    return Ok(());
+                }
             }
         }
     })();
