@@ -44,6 +44,8 @@
 //! Results are deterministic and do not depend on the number of threads.
 
 mod bounded;
+#[cfg(target_arch = "x86_64")]
+mod cube_avx512;
 mod exact;
 mod fast;
 mod filters;

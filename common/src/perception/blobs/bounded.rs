@@ -240,6 +240,11 @@ fn classify_band(
     let n = scales.len();
     let rmax = scales.iter().map(|s| s.k0.len() - 1).max().unwrap_or(0);
     let mut planes: Vec<Vec<f32>> = vec![vec![0.0; rows * w]; n];
+    #[cfg(target_arch = "x86_64")]
+    if super::cube_avx512::available() {
+        approximate_band_avx512(img, scales, ra, rows, &mut planes);
+        return classify(spec, img, scales, &planes, (ra, y0, y1));
+    }
     let mut t0 = vec![0.0f32; w];
     let mut t2 = vec![0.0f32; w];
     let mut p0 = vec![0.0f32; w + 2 * rmax];
@@ -266,6 +271,58 @@ fn classify_band(
             );
         }
     }
+    classify(spec, img, scales, &planes, (ra, y0, y1))
+}
+
+/// The approximate cube on the `rows` rows from `ra` with the AVX-512 kernels: the vertical
+/// pass of the whole band, strip by strip, then the horizontal pass row by row.
+#[cfg(target_arch = "x86_64")]
+fn approximate_band_avx512(
+    img: &GrayF32,
+    scales: &[Scale],
+    ra: usize,
+    rows: usize,
+    planes: &mut [Vec<f32>],
+) {
+    use super::cube_avx512::{horizontal_row, vertical_band};
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let rmax = scales.iter().map(|s| s.k0.len() - 1).max().unwrap_or(0);
+    let mut t0 = vec![0.0f32; rows * w];
+    let mut t2 = vec![0.0f32; rows * w];
+    let mut p0 = vec![0.0f32; w + 2 * rmax];
+    let mut p2 = vec![0.0f32; w + 2 * rmax];
+    let mut rowoff = Vec::with_capacity(rows + 2 * rmax);
+    for (s, plane) in scales.iter().zip(planes.iter_mut()) {
+        let r = s.k0.len() - 1;
+        rowoff.clear();
+        rowoff.extend((0..rows + 2 * r).map(|i| reflect((ra + i) as isize - r as isize, h) * w));
+        vertical_band(
+            img.data(),
+            w,
+            &rowoff,
+            (&s.k0, &s.k2),
+            rows,
+            (&mut t0, &mut t2),
+        );
+        for (dy, out) in plane.chunks_exact_mut(w).enumerate() {
+            pad_row(&t0[dy * w..(dy + 1) * w], r, &mut p0[..w + 2 * r]);
+            pad_row(&t2[dy * w..(dy + 1) * w], r, &mut p2[..w + 2 * r]);
+            horizontal_row(&p0, &p2, (&s.k0, &s.k2), s.factor, out);
+        }
+    }
+}
+
+/// Sorts the pixels of rows `y0..y1` into certain and undecided peaks, from the approximate
+/// cube `planes` of the rows from `ra`.
+fn classify(
+    spec: &LogSpec,
+    img: &GrayF32,
+    scales: &[Scale],
+    planes: &[Vec<f32>],
+    (ra, y0, y1): (usize, usize, usize),
+) -> BandFinds {
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let n = scales.len();
     let thr = spec.threshold() as f32;
     let mut finds = BandFinds {
         certain: vec![Vec::new(); n],
@@ -543,6 +600,50 @@ mod tests {
             );
             // The bound is not vacuous: small next to the responses that matter.
             assert!(s.bound < 1e-4, "sigma {sigma}: bound {}", s.bound);
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx512_band_values_stay_within_their_bound() {
+        if !super::super::cube_avx512::available() {
+            eprintln!("no AVX-512F and FMA here: nothing to test");
+            return;
+        }
+        let spec = LogParams::default().validate().expect("valid");
+        // Widths that leave a partial strip and a partial block; bands at the top, inside and
+        // at the bottom, of odd and even heights.
+        for (seed, w, h) in [(3u64, 150usize, 110usize), (5, 97, 61), (8, 64, 40)] {
+            let (img, _) = random_scene(seed, w as u32, h as u32, 8, (1.5, 20.0), 0.05);
+            let max_abs = img.data().iter().fold(0.0f32, |a, &v| a.max(v.abs()));
+            let kernels: Vec<ScaleKernels> = spec
+                .sigmas()
+                .iter()
+                .map(|&s| ScaleKernels::new(s))
+                .collect();
+            let scales: Vec<Scale> = kernels
+                .iter()
+                .map(|k| Scale::new(k, f64::from(max_abs)))
+                .collect();
+            let exact: Vec<Vec<f64>> = kernels.iter().map(|k| response_plane(&img, k)).collect();
+            for (ra, rows) in [(0, 7), ((h - 34) / 2, 34), (h - 33, 33), (0, h)] {
+                let mut planes = vec![vec![f32::NAN; rows * w]; scales.len()];
+                approximate_band_avx512(&img, &scales, ra, rows, &mut planes);
+                for (i, plane) in planes.iter().enumerate() {
+                    for t in 0..rows {
+                        for x in 0..w {
+                            let (a, e) = (plane[t * w + x], exact[i][(ra + t) * w + x]);
+                            assert!(
+                                (f64::from(a) - e).abs() <= f64::from(scales[i].bound),
+                                "{w}x{h}, sigma {}, ({x}, {}): {a} against {e}, bound {}",
+                                kernels[i].sigma,
+                                ra + t,
+                                scales[i].bound
+                            );
+                        }
+                    }
+                }
+            }
         }
     }
 }
