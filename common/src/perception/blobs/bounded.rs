@@ -22,7 +22,13 @@
 //!
 //! Images with non-finite values go to the reference.
 
+#[cfg(target_arch = "x86_64")]
+use super::cube_avx512::PaddedImage;
 use super::exact::{ExactCache, ScaleKernels, reflect};
+
+/// No aligned copy where the AVX-512 kernels cannot run.
+#[cfg(not(target_arch = "x86_64"))]
+enum PaddedImage {}
 use super::gray::GrayF32;
 use super::prune::Survivors;
 use super::{Blob, LogSpec, Peak, finish, in_excluded_border};
@@ -131,10 +137,15 @@ pub(crate) fn exact_peaks(spec: &LogSpec, img: &GrayF32) -> Vec<Peak> {
         .map(|k| Scale::new(k, f64::from(max_abs)))
         .collect();
     let n = scales.len();
+    // The image again with aligned rows, for the AVX-512 kernels where the CPU has them.
+    #[cfg(target_arch = "x86_64")]
+    let padded = super::cube_avx512::available().then(|| PaddedImage::new(data, w, h));
+    #[cfg(not(target_arch = "x86_64"))]
+    let padded: Option<PaddedImage> = None;
     let bands: Vec<usize> = (0..h).step_by(BAND).collect();
     let finds: Vec<BandFinds> = bands
         .par_iter()
-        .map(|&y0| classify_band(spec, img, &scales, y0, (y0 + BAND).min(h)))
+        .map(|&y0| classify_band(spec, img, padded.as_ref(), &scales, y0, (y0 + BAND).min(h)))
         .collect();
     let mut certain: Vec<Vec<(u32, u32)>> = vec![Vec::new(); n];
     let mut undecided: Vec<Vec<(u32, u32)>> = vec![Vec::new(); n];
@@ -230,6 +241,7 @@ pub(crate) fn exact_peaks(spec: &LogSpec, img: &GrayF32) -> Vec<Peak> {
 fn classify_band(
     spec: &LogSpec,
     img: &GrayF32,
+    padded: Option<&PaddedImage>,
     scales: &[Scale],
     y0: usize,
     y1: usize,
@@ -241,10 +253,12 @@ fn classify_band(
     let rmax = scales.iter().map(|s| s.k0.len() - 1).max().unwrap_or(0);
     let mut planes: Vec<Vec<f32>> = vec![vec![0.0; rows * w]; n];
     #[cfg(target_arch = "x86_64")]
-    if super::cube_avx512::available() {
-        approximate_band_avx512(img, scales, ra, rows, &mut planes);
+    if let Some(padded) = padded {
+        approximate_band_avx512(padded, (w, h), scales, ra, rows, &mut planes);
         return classify(spec, img, scales, &planes, (ra, y0, y1));
     }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = padded;
     let mut t0 = vec![0.0f32; w];
     let mut t2 = vec![0.0f32; w];
     let mut p0 = vec![0.0f32; w + 2 * rmax];
@@ -275,39 +289,50 @@ fn classify_band(
 }
 
 /// The approximate cube on the `rows` rows from `ra` with the AVX-512 kernels: the vertical
-/// pass of the whole band, strip by strip, then the horizontal pass row by row.
+/// pass of the whole band, strip by strip, into rows with reflected margins, then the
+/// horizontal pass row by row.
 #[cfg(target_arch = "x86_64")]
 fn approximate_band_avx512(
-    img: &GrayF32,
+    img: &PaddedImage,
+    (w, h): (usize, usize),
     scales: &[Scale],
     ra: usize,
     rows: usize,
     planes: &mut [Vec<f32>],
 ) {
-    use super::cube_avx512::{horizontal_row, vertical_band};
-    let (w, h) = (img.width() as usize, img.height() as usize);
+    use super::cube_avx512::{
+        Aligned, horizontal_row, margin, padded_len, reflect_margins, vertical_band,
+    };
     let rmax = scales.iter().map(|s| s.k0.len() - 1).max().unwrap_or(0);
-    let mut t0 = vec![0.0f32; rows * w];
-    let mut t2 = vec![0.0f32; rows * w];
-    let mut p0 = vec![0.0f32; w + 2 * rmax];
-    let mut p2 = vec![0.0f32; w + 2 * rmax];
+    let f = margin(rmax);
+    let len = padded_len(w, f);
+    let mut t0 = Aligned::new(rows * len);
+    let mut t2 = Aligned::new(rows * len);
     let mut rowoff = Vec::with_capacity(rows + 2 * rmax);
+    let stride = img.stride();
     for (s, plane) in scales.iter().zip(planes.iter_mut()) {
         let r = s.k0.len() - 1;
         rowoff.clear();
-        rowoff.extend((0..rows + 2 * r).map(|i| reflect((ra + i) as isize - r as isize, h) * w));
+        rowoff
+            .extend((0..rows + 2 * r).map(|i| reflect((ra + i) as isize - r as isize, h) * stride));
+        let (t0, t2) = (t0.as_mut_slice(), t2.as_mut_slice());
         vertical_band(
             img.data(),
             w,
             &rowoff,
             (&s.k0, &s.k2),
             rows,
-            (&mut t0, &mut t2),
+            (t0, t2),
+            (len, f),
         );
         for (dy, out) in plane.chunks_exact_mut(w).enumerate() {
-            pad_row(&t0[dy * w..(dy + 1) * w], r, &mut p0[..w + 2 * r]);
-            pad_row(&t2[dy * w..(dy + 1) * w], r, &mut p2[..w + 2 * r]);
-            horizontal_row(&p0, &p2, (&s.k0, &s.k2), s.factor, out);
+            let (r0, r2) = (
+                &mut t0[dy * len..(dy + 1) * len],
+                &mut t2[dy * len..(dy + 1) * len],
+            );
+            reflect_margins(r0, f, w, r);
+            reflect_margins(r2, f, w, r);
+            horizontal_row(r0, r2, f, (&s.k0, &s.k2), s.factor, out);
         }
     }
 }
@@ -628,7 +653,8 @@ mod tests {
             let exact: Vec<Vec<f64>> = kernels.iter().map(|k| response_plane(&img, k)).collect();
             for (ra, rows) in [(0, 7), ((h - 34) / 2, 34), (h - 33, 33), (0, h)] {
                 let mut planes = vec![vec![f32::NAN; rows * w]; scales.len()];
-                approximate_band_avx512(&img, &scales, ra, rows, &mut planes);
+                let padded = PaddedImage::new(img.data(), w, h);
+                approximate_band_avx512(&padded, (w, h), &scales, ra, rows, &mut planes);
                 for (i, plane) in planes.iter().enumerate() {
                     for t in 0..rows {
                         for x in 0..w {

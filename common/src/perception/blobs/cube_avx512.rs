@@ -29,8 +29,8 @@ fn lanes(x: usize, w: usize) -> __mmask16 {
 }
 
 /// The vertical pass of a band of `rows` output rows of a `w`-column image `src`:
-/// `t0[t * w + c]` and `t2[t * w + c]` get the Gaussian (`k0`) and second-derivative (`k2`)
-/// filtered values at output row `t`. `rowoff[i]` is the offset in `src` of the (reflected)
+/// `t0[t * stride + off + c]` and `t2[..]` get the Gaussian (`k0`) and second-derivative
+/// (`k2`) filtered values at output row `t` and column `c`. `rowoff[i]` is the offset in `src` of the (reflected)
 /// source row `i - r` relative to the band's first row, for `i` in `0..rows + 2 r` (`r + 1`
 /// weights per kernel).
 ///
@@ -43,15 +43,17 @@ pub(super) fn vertical_band(
     (k0, k2): (&[f32], &[f32]),
     rows: usize,
     (t0, t2): (&mut [f32], &mut [f32]),
+    (stride, off): (usize, usize),
 ) {
     let r = k0.len() - 1;
     assert!(available());
-    assert!(k2.len() == r + 1 && rowoff.len() >= rows + 2 * r);
+    assert!(k2.len() == r + 1 && rowoff.len() >= rows + 2 * r && rows > 0);
     assert!(rowoff[..rows + 2 * r].iter().all(|&o| o + w <= src.len()));
-    assert!(t0.len() >= rows * w && t2.len() >= rows * w);
+    let need = (rows - 1) * stride + off + w;
+    assert!(t0.len() >= need && t2.len() >= need);
     // SAFETY: the CPU has AVX-512F and FMA, and every offset read or written is inside its
     // slice (checked above; the lanes at columns `w` and beyond are masked off).
-    unsafe { vertical_band_avx512(src, w, rowoff, (k0, k2), rows, (t0, t2)) }
+    unsafe { vertical_band_avx512(src, w, rowoff, (k0, k2), rows, (t0, t2), (stride, off)) }
 }
 
 #[target_feature(enable = "avx512f,fma")]
@@ -62,17 +64,18 @@ unsafe fn vertical_band_avx512(
     k: (&[f32], &[f32]),
     rows: usize,
     (t0, t2): (&mut [f32], &mut [f32]),
+    out: (usize, usize),
 ) {
     for x in (0..w).step_by(STRIP) {
         let m = [lanes(x, w), lanes(x + 16, w)];
         let c = src.as_ptr().wrapping_add(x);
         let mut t = 0;
         while t + 2 <= rows {
-            unsafe { vertical_strip::<2>(c, rowoff, k, t, m, (t0, t2), w, x) };
+            unsafe { vertical_strip::<2>(c, rowoff, k, t, m, (t0, t2), out, x) };
             t += 2;
         }
         if t < rows {
-            unsafe { vertical_strip::<1>(c, rowoff, k, t, m, (t0, t2), w, x) };
+            unsafe { vertical_strip::<1>(c, rowoff, k, t, m, (t0, t2), out, x) };
         }
     }
 }
@@ -88,7 +91,7 @@ unsafe fn vertical_strip<const G: usize>(
     t: usize,
     m: [__mmask16; 2],
     (t0, t2): (&mut [f32], &mut [f32]),
-    w: usize,
+    (stride, off): (usize, usize),
     x: usize,
 ) {
     let r = k0.len() - 1;
@@ -130,7 +133,7 @@ unsafe fn vertical_strip<const G: usize>(
         }
     }
     for g in 0..G {
-        let o = (t + g) * w + x;
+        let o = (t + g) * stride + off + x;
         for h in 0..2 {
             unsafe {
                 _mm512_mask_storeu_ps(t0.as_mut_ptr().wrapping_add(o + 16 * h), m[h], a0[g][h]);
@@ -140,78 +143,213 @@ unsafe fn vertical_strip<const G: usize>(
     }
 }
 
-/// The horizontal pass and the response of one row: `out[x] = factor * (Lyy + Lxx)` with
-/// `Lyy` the `k0` filter of `p2` and `Lxx` the `k2` filter of `p0`, where `p0` and `p2` hold
-/// the row's vertical results with `r` reflected samples each side (`out.len() + 2 r` values).
-///
-/// # Panics
-/// If `p0` or `p2` is too short.
-pub(super) fn horizontal_row(
-    p0: &[f32],
-    p2: &[f32],
-    (k0, k2): (&[f32], &[f32]),
-    factor: f32,
-    out: &mut [f32],
-) {
-    let r = k0.len() - 1;
-    assert!(available());
-    assert!(k2.len() == r + 1 && p0.len() >= out.len() + 2 * r && p2.len() >= out.len() + 2 * r);
-    // SAFETY: the CPU has AVX-512F and FMA; every lane read is below `out.len() + 2 r` and
-    // every lane written below `out.len()` (the others are masked off).
-    unsafe { horizontal_row_avx512(p0, p2, (k0, k2), factor, out) }
+/// A zeroed buffer of `f32` whose first value is 64-byte aligned.
+pub(super) struct Aligned {
+    buf: Vec<f32>,
+    off: usize,
+    len: usize,
 }
 
-#[target_feature(enable = "avx512f,fma")]
-unsafe fn horizontal_row_avx512(
-    p0: &[f32],
-    p2: &[f32],
+impl Aligned {
+    pub(super) fn new(len: usize) -> Self {
+        let buf = vec![0.0f32; len + 16];
+        let off = buf.as_ptr().align_offset(64);
+        assert!(off < 16, "a float buffer cannot be aligned to 64 bytes");
+        Aligned { buf, off, len }
+    }
+
+    pub(super) fn as_slice(&self) -> &[f32] {
+        &self.buf[self.off..self.off + self.len]
+    }
+
+    pub(super) fn as_mut_slice(&mut self) -> &mut [f32] {
+        &mut self.buf[self.off..self.off + self.len]
+    }
+}
+
+/// A copy of an image with rows of a multiple of 16 values, 64-byte aligned, so that every
+/// strip of the vertical pass reads whole cache lines.
+pub(super) struct PaddedImage {
+    data: Aligned,
+    stride: usize,
+}
+
+impl PaddedImage {
+    pub(super) fn new(src: &[f32], w: usize, h: usize) -> Self {
+        let stride = w.div_ceil(16) * 16;
+        let mut data = Aligned::new(stride * h);
+        for (dst, row) in data
+            .as_mut_slice()
+            .chunks_exact_mut(stride)
+            .zip(src.chunks_exact(w))
+        {
+            dst[..w].copy_from_slice(row);
+        }
+        PaddedImage { data, stride }
+    }
+
+    pub(super) fn data(&self) -> &[f32] {
+        self.data.as_slice()
+    }
+
+    pub(super) fn stride(&self) -> usize {
+        self.stride
+    }
+}
+
+/// The front margin of a padded row for kernels of radius up to `rmax`: a multiple of 16 above
+/// `rmax`, so that every register the horizontal pass loads is aligned and inside the row.
+pub(super) fn margin(rmax: usize) -> usize {
+    16 * (rmax / 16 + 1)
+}
+
+/// The length of a padded row of `w` values with margin `f`.
+pub(super) fn padded_len(w: usize, f: usize) -> usize {
+    f + w.div_ceil(BLOCK) * BLOCK + f + 16
+}
+
+/// Fills the `r` samples each side of the row `row[f..f + w]` with its `reflect` extension.
+pub(super) fn reflect_margins(row: &mut [f32], f: usize, w: usize, r: usize) {
+    for i in 1..=r {
+        row[f - i] = row[f + super::exact::reflect(-(i as isize), w)];
+        row[f + w - 1 + i] = row[f + super::exact::reflect((w - 1 + i) as isize, w)];
+    }
+}
+
+/// The horizontal pass and the response of one row: `out[x] = factor * (Lyy + Lxx)` with
+/// `Lyy` the `k0` filter of `t2` and `Lxx` the `k2` filter of `t0`, where `t0` and `t2` are
+/// 64-byte aligned rows of [`padded_len`] values holding the row's vertical results at
+/// `f..f + out.len()` (`f` from [`margin`]) and their reflected samples around them. The
+/// shifted samples of each tap come from aligned registers by `valignd`, not from unaligned
+/// loads (which would each straddle two cache lines).
+///
+/// # Panics
+/// If a row is too short or not aligned, or `f` is not a margin for these kernels.
+pub(super) fn horizontal_row(
+    t0: &[f32],
+    t2: &[f32],
+    f: usize,
     (k0, k2): (&[f32], &[f32]),
     factor: f32,
     out: &mut [f32],
 ) {
     let (w, r) = (out.len(), k0.len() - 1);
-    let f = _mm512_set1_ps(factor);
+    assert!(available());
+    assert!(k2.len() == r + 1 && f.is_multiple_of(16) && f > r);
+    assert!(t0.len() >= padded_len(w, f) && t2.len() >= padded_len(w, f));
+    assert!(t0.as_ptr().align_offset(64) == 0 && t2.as_ptr().align_offset(64) == 0);
+    // SAFETY: the CPU has AVX-512F and FMA; the registers read start at
+    // `f + x - 16 (r / 16 + 1) >= 0` and end at `f + x + 32 + 16 (r / 16 + 1) <= padded_len`
+    // for every block `x < w` (a multiple of 32), they are aligned, and only the lanes of
+    // `out` below `w` are written.
+    unsafe { horizontal_row_avx512(t0, t2, f, (k0, k2), factor, out) }
+}
+
+/// `valignd` of `hi:lo` by `S` lanes, on `f32` registers.
+#[target_feature(enable = "avx512f")]
+#[inline]
+fn shift<const S: i32>(hi: __m512, lo: __m512) -> __m512 {
+    _mm512_castsi512_ps(_mm512_alignr_epi32::<S>(
+        _mm512_castps_si512(hi),
+        _mm512_castps_si512(lo),
+    ))
+}
+
+#[target_feature(enable = "avx512f,fma")]
+unsafe fn horizontal_row_avx512(
+    t0: &[f32],
+    t2: &[f32],
+    f: usize,
+    (k0, k2): (&[f32], &[f32]),
+    factor: f32,
+    out: &mut [f32],
+) {
+    let (w, r) = (out.len(), k0.len() - 1);
+    let fac = _mm512_set1_ps(factor);
     let (c0, c2) = (_mm512_set1_ps(k0[0]), _mm512_set1_ps(k2[0]));
-    for x in (0..w).step_by(BLOCK) {
-        let m: [__mmask16; 4] = std::array::from_fn(|q| lanes(x + 16 * q, w));
-        // The padded samples of output x + i are at r + x + i.
-        let (q0, q2) = (
-            p0.as_ptr().wrapping_add(r + x),
-            p2.as_ptr().wrapping_add(r + x),
+    for x in (0..w).step_by(32) {
+        let m = [lanes(x, w), lanes(x + 16, w)];
+        let (b0, b2) = (
+            t0.as_ptr().wrapping_add(f + x),
+            t2.as_ptr().wrapping_add(f + x),
         );
-        let mut yy = [_mm512_setzero_ps(); 4];
-        let mut xx = [_mm512_setzero_ps(); 4];
-        for q in 0..4 {
+        // The aligned register `k` (16 values) from the block's first output.
+        let at = |b: *const f32, k: isize| b.wrapping_offset(16 * k);
+        let mut yy = [_mm512_setzero_ps(); 2];
+        let mut xx = [_mm512_setzero_ps(); 2];
+        for q in 0..2 {
             unsafe {
-                yy[q] = _mm512_mul_ps(_mm512_maskz_loadu_ps(m[q], q2.wrapping_add(16 * q)), c0);
-                xx[q] = _mm512_mul_ps(_mm512_maskz_loadu_ps(m[q], q0.wrapping_add(16 * q)), c2);
+                yy[q] = _mm512_mul_ps(_mm512_load_ps(at(b2, q as isize)), c0);
+                xx[q] = _mm512_mul_ps(_mm512_load_ps(at(b0, q as isize)), c2);
             }
         }
-        for j in 1..=r {
-            let (w0, w2) = unsafe {
-                (
-                    _mm512_set1_ps(*k0.get_unchecked(j)),
-                    _mm512_set1_ps(*k2.get_unchecked(j)),
-                )
-            };
-            for q in 0..4 {
-                let o = 16 * q;
+        let mut a = 0usize;
+        while 16 * a <= r {
+            // Taps j = 16 a + s: the left samples of block q lie in registers q - a - 1 and
+            // q - a, the right ones in q + a and q + a + 1.
+            let ai = a as isize;
+            let (mut l0, mut l2, mut h0, mut h2) = (
+                [_mm512_setzero_ps(); 3],
+                [_mm512_setzero_ps(); 3],
+                [_mm512_setzero_ps(); 3],
+                [_mm512_setzero_ps(); 3],
+            );
+            for i in 0..3 {
                 unsafe {
-                    let s2 = _mm512_add_ps(
-                        _mm512_maskz_loadu_ps(m[q], q2.wrapping_add(o).wrapping_sub(j)),
-                        _mm512_maskz_loadu_ps(m[q], q2.wrapping_add(o + j)),
-                    );
-                    let s0 = _mm512_add_ps(
-                        _mm512_maskz_loadu_ps(m[q], q0.wrapping_add(o).wrapping_sub(j)),
-                        _mm512_maskz_loadu_ps(m[q], q0.wrapping_add(o + j)),
-                    );
-                    yy[q] = _mm512_fmadd_ps(s2, w0, yy[q]);
-                    xx[q] = _mm512_fmadd_ps(s0, w2, xx[q]);
+                    l0[i] = _mm512_load_ps(at(b0, i as isize - ai - 1));
+                    l2[i] = _mm512_load_ps(at(b2, i as isize - ai - 1));
+                    h0[i] = _mm512_load_ps(at(b0, i as isize + ai));
+                    h2[i] = _mm512_load_ps(at(b2, i as isize + ai));
                 }
             }
+            macro_rules! tap {
+                ($s:literal) => {
+                    let j = 16 * a + $s;
+                    if j >= 1 && j <= r {
+                        let (w0, w2) = unsafe {
+                            (
+                                _mm512_set1_ps(*k0.get_unchecked(j)),
+                                _mm512_set1_ps(*k2.get_unchecked(j)),
+                            )
+                        };
+                        for q in 0..2 {
+                            // Left: values q - j.. of the block; right: q + j...
+                            let (la0, la2, ra0, ra2) = if $s == 0 {
+                                (l0[q + 1], l2[q + 1], h0[q], h2[q])
+                            } else {
+                                (
+                                    shift::<{ (16 - $s) % 16 }>(l0[q + 1], l0[q]),
+                                    shift::<{ (16 - $s) % 16 }>(l2[q + 1], l2[q]),
+                                    shift::<$s>(h0[q + 1], h0[q]),
+                                    shift::<$s>(h2[q + 1], h2[q]),
+                                )
+                            };
+                            yy[q] = _mm512_fmadd_ps(_mm512_add_ps(la2, ra2), w0, yy[q]);
+                            xx[q] = _mm512_fmadd_ps(_mm512_add_ps(la0, ra0), w2, xx[q]);
+                        }
+                    }
+                };
+            }
+            tap!(0);
+            tap!(1);
+            tap!(2);
+            tap!(3);
+            tap!(4);
+            tap!(5);
+            tap!(6);
+            tap!(7);
+            tap!(8);
+            tap!(9);
+            tap!(10);
+            tap!(11);
+            tap!(12);
+            tap!(13);
+            tap!(14);
+            tap!(15);
+            a += 1;
         }
-        for q in 0..4 {
-            let v = _mm512_mul_ps(f, _mm512_add_ps(yy[q], xx[q]));
+        for q in 0..2 {
+            let v = _mm512_mul_ps(fac, _mm512_add_ps(yy[q], xx[q]));
             unsafe { _mm512_mask_storeu_ps(out.as_mut_ptr().wrapping_add(x + 16 * q), m[q], v) };
         }
     }
