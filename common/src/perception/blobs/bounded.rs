@@ -358,8 +358,13 @@ fn classify(
         let js = i.saturating_sub(1)..(i + 2).min(n);
         for y in y0..y1 {
             let row = &planes[i][(y - ra) * w..(y - ra + 1) * w];
-            for (x, &a) in row.iter().enumerate() {
-                // The common case, far below the threshold, is one compare (values are finite).
+            // The common case, far below the threshold: a run of 16 values, none above it, is
+            // skipped after one vectorized test (values are finite).
+            let runs = row
+                .chunks(16)
+                .enumerate()
+                .filter(|(_, run)| run.iter().fold(false, |any, &v| any | (v + e > thr)));
+            for (x, &a) in runs.flat_map(|(c, run)| (16 * c..).zip(run)) {
                 if a + e <= thr || in_excluded_border(x, y, w, h, spec.exclude_border()) {
                     continue;
                 }

@@ -70,6 +70,10 @@ unsafe fn vertical_band_avx512(
         let m = [lanes(x, w), lanes(x + 16, w)];
         let c = src.as_ptr().wrapping_add(x);
         let mut t = 0;
+        while t + 4 <= rows {
+            unsafe { vertical_strip::<4>(c, rowoff, k, t, m, (t0, t2), out, x) };
+            t += 4;
+        }
         while t + 2 <= rows {
             unsafe { vertical_strip::<2>(c, rowoff, k, t, m, (t0, t2), out, x) };
             t += 2;
@@ -210,7 +214,14 @@ pub(super) fn padded_len(w: usize, f: usize) -> usize {
 
 /// Fills the `r` samples each side of the row `row[f..f + w]` with its `reflect` extension.
 pub(super) fn reflect_margins(row: &mut [f32], f: usize, w: usize, r: usize) {
-    for i in 1..=r {
+    // Within one reflection (`r < w`), sample -i is sample i - 1 and sample w - 1 + i is
+    // sample w - i.
+    let near = r.min(w);
+    for i in 1..=near {
+        row[f - i] = row[f + i - 1];
+        row[f + w - 1 + i] = row[f + w - i];
+    }
+    for i in near + 1..=r {
         row[f - i] = row[f + super::exact::reflect(-(i as isize), w)];
         row[f + w - 1 + i] = row[f + super::exact::reflect((w - 1 + i) as isize, w)];
     }
