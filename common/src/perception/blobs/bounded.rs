@@ -101,8 +101,9 @@ pub fn exact_blob_log(spec: &LogSpec, img: &GrayF32) -> Vec<Blob> {
 }
 
 /// An upper estimate of the memory (bytes) that [`exact_blob_log`] takes for a
-/// `width x height` image, besides the image itself: each thread's band of every sigma's
-/// approximate cube, the lists of peaks, and the exact stage's caches (a few rows per peak,
+/// `width x height` image, besides the image itself: a copy of the image with aligned rows (for
+/// the AVX-512 kernels), each thread's band of every sigma's approximate cube and of the
+/// vertical pass, the lists of peaks, and the exact stage's caches (a few rows per peak,
 /// counted as one byte per pixel).
 pub fn exact_memory_bytes(spec: &LogSpec, width: u32, height: u32) -> u64 {
     let (w, pixels) = (u64::from(width), u64::from(width) * u64::from(height));
@@ -115,8 +116,12 @@ pub fn exact_memory_bytes(spec: &LogSpec, width: u32, height: u32) -> u64 {
         .map(|&s| (4.0 * s + 0.5) as u64)
         .max()
         .unwrap_or(0);
+    // The vertical pass's two planes of padded rows (see `cube_avx512::padded_len`).
+    let padded_row = w.div_ceil(64) * 64 + 2 * 16 * (rmax / 16 + 1) + 32;
+    let vertical = 2 * 4 * (BAND as u64 + 2) * padded_row;
     let rows = 4 * 5 * (w + 2 * rmax);
-    threads * (band + rows) + pixels
+    let copy = 4 * w.div_ceil(16) * 16 * u64::from(height);
+    threads * (band + vertical + rows) + copy + pixels
 }
 
 /// The reference's peaks (unordered).
