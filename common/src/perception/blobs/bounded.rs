@@ -117,7 +117,7 @@ pub fn exact_memory_bytes(spec: &LogSpec, width: u32, height: u32) -> u64 {
         .max()
         .unwrap_or(0);
     // The vertical pass's two planes of padded rows (see `cube_avx512::padded_len`).
-    let padded_row = w.div_ceil(64) * 64 + 2 * 16 * (rmax / 16 + 1) + 32;
+    let padded_row = w.div_ceil(64) * 64 + 2 * 16 * (rmax / 16 + 1) + 64;
     let vertical = 2 * 4 * (BAND as u64 + 2) * padded_row;
     let rows = 4 * 5 * (w + 2 * rmax);
     let copy = 4 * w.div_ceil(16) * 16 * u64::from(height);

@@ -10,8 +10,8 @@ use std::arch::x86_64::*;
 
 /// Columns of one strip of the vertical pass: two registers.
 const STRIP: usize = 32;
-/// Outputs of one block of the horizontal pass: four registers.
-const BLOCK: usize = 64;
+/// Registers of outputs computed together by the horizontal pass (at most four).
+const HBLOCKS: usize = 4;
 
 /// Whether this CPU runs the kernels (AVX-512F and FMA).
 pub(super) fn available() -> bool {
@@ -209,7 +209,7 @@ pub(super) fn margin(rmax: usize) -> usize {
 
 /// The length of a padded row of `w` values with margin `f`.
 pub(super) fn padded_len(w: usize, f: usize) -> usize {
-    f + w.div_ceil(BLOCK) * BLOCK + f + 16
+    f + w.div_ceil(64) * 64 + f + 64
 }
 
 /// Fills the `r` samples each side of the row `row[f..f + w]` with its `reflect` extension.
@@ -249,11 +249,12 @@ pub(super) fn horizontal_row(
     assert!(k2.len() == r + 1 && f.is_multiple_of(16) && f > r);
     assert!(t0.len() >= padded_len(w, f) && t2.len() >= padded_len(w, f));
     assert!(t0.as_ptr().align_offset(64) == 0 && t2.as_ptr().align_offset(64) == 0);
-    // SAFETY: the CPU has AVX-512F and FMA; the registers read start at
-    // `f + x - 16 (r / 16 + 1) >= 0` and end at `f + x + 32 + 16 (r / 16 + 1) <= padded_len`
-    // for every block `x < w` (a multiple of 32), they are aligned, and only the lanes of
-    // `out` below `w` are written.
-    unsafe { horizontal_row_avx512(t0, t2, f, (k0, k2), factor, out) }
+    // SAFETY: the CPU has AVX-512F and FMA; for every block `x < w` (a multiple of
+    // `16 HBLOCKS`), the registers read start at `f + x - 16 (r / 16 + 1) >= 0` (as
+    // `f >= 16 (r / 16 + 1)`) and end at `f + x + 16 (HBLOCKS + 1 + r / 16) <= padded_len`
+    // (as `HBLOCKS <= 4` and `16 (r / 16) <= f - 16`), they are aligned, and only the lanes
+    // of `out` below `w` are written.
+    unsafe { horizontal_row_avx512::<HBLOCKS>(t0, t2, f, (k0, k2), factor, out) }
 }
 
 /// `valignd` of `hi:lo` by `S` lanes, on `f32` registers.
@@ -267,7 +268,7 @@ fn shift<const S: i32>(hi: __m512, lo: __m512) -> __m512 {
 }
 
 #[target_feature(enable = "avx512f,fma")]
-unsafe fn horizontal_row_avx512(
+unsafe fn horizontal_row_avx512<const NB: usize>(
     t0: &[f32],
     t2: &[f32],
     f: usize,
@@ -278,17 +279,17 @@ unsafe fn horizontal_row_avx512(
     let (w, r) = (out.len(), k0.len() - 1);
     let fac = _mm512_set1_ps(factor);
     let (c0, c2) = (_mm512_set1_ps(k0[0]), _mm512_set1_ps(k2[0]));
-    for x in (0..w).step_by(32) {
-        let m = [lanes(x, w), lanes(x + 16, w)];
+    for x in (0..w).step_by(16 * NB) {
+        let m: [__mmask16; NB] = std::array::from_fn(|q| lanes(x + 16 * q, w));
         let (b0, b2) = (
             t0.as_ptr().wrapping_add(f + x),
             t2.as_ptr().wrapping_add(f + x),
         );
         // The aligned register `k` (16 values) from the block's first output.
         let at = |b: *const f32, k: isize| b.wrapping_offset(16 * k);
-        let mut yy = [_mm512_setzero_ps(); 2];
-        let mut xx = [_mm512_setzero_ps(); 2];
-        for q in 0..2 {
+        let mut yy = [_mm512_setzero_ps(); NB];
+        let mut xx = [_mm512_setzero_ps(); NB];
+        for q in 0..NB {
             unsafe {
                 yy[q] = _mm512_mul_ps(_mm512_load_ps(at(b2, q as isize)), c0);
                 xx[q] = _mm512_mul_ps(_mm512_load_ps(at(b0, q as isize)), c2);
@@ -299,13 +300,10 @@ unsafe fn horizontal_row_avx512(
             // Taps j = 16 a + s: the left samples of block q lie in registers q - a - 1 and
             // q - a, the right ones in q + a and q + a + 1.
             let ai = a as isize;
-            let (mut l0, mut l2, mut h0, mut h2) = (
-                [_mm512_setzero_ps(); 3],
-                [_mm512_setzero_ps(); 3],
-                [_mm512_setzero_ps(); 3],
-                [_mm512_setzero_ps(); 3],
-            );
-            for i in 0..3 {
+            // NB + 1 registers of each kind are used (at most five).
+            let z = _mm512_setzero_ps();
+            let (mut l0, mut l2, mut h0, mut h2) = ([z; 5], [z; 5], [z; 5], [z; 5]);
+            for i in 0..=NB {
                 unsafe {
                     l0[i] = _mm512_load_ps(at(b0, i as isize - ai - 1));
                     l2[i] = _mm512_load_ps(at(b2, i as isize - ai - 1));
@@ -323,7 +321,7 @@ unsafe fn horizontal_row_avx512(
                                 _mm512_set1_ps(*k2.get_unchecked(j)),
                             )
                         };
-                        for q in 0..2 {
+                        for q in 0..NB {
                             // Left: values q - j.. of the block; right: q + j...
                             let (la0, la2, ra0, ra2) = if $s == 0 {
                                 (l0[q + 1], l2[q + 1], h0[q], h2[q])
@@ -359,7 +357,7 @@ unsafe fn horizontal_row_avx512(
             tap!(15);
             a += 1;
         }
-        for q in 0..2 {
+        for q in 0..NB {
             let v = _mm512_mul_ps(fac, _mm512_add_ps(yy[q], xx[q]));
             unsafe { _mm512_mask_storeu_ps(out.as_mut_ptr().wrapping_add(x + 16 * q), m[q], v) };
         }
