@@ -24,7 +24,7 @@
 
 #[cfg(target_arch = "x86_64")]
 use super::cube_avx512::PaddedImage;
-use super::exact::{ExactCache, ScaleKernels, reflect};
+use super::exact::{ExactCache, ScaleKernels, pad_reflect, reflect};
 
 /// No aligned copy where the AVX-512 kernels cannot run.
 #[cfg(not(target_arch = "x86_64"))]
@@ -279,8 +279,8 @@ fn classify_band(
                 &mut t0,
                 &mut t2,
             );
-            pad_row(&t0, r, &mut p0[..w + 2 * r]);
-            pad_row(&t2, r, &mut p2[..w + 2 * r]);
+            pad_reflect(&t0, r, &mut p0[..w + 2 * r]);
+            pad_reflect(&t2, r, &mut p2[..w + 2 * r]);
             horizontal_row(
                 &p0[..w + 2 * r],
                 &p2[..w + 2 * r],
@@ -409,16 +409,6 @@ fn classify(
         }
     }
     finds
-}
-
-/// Copies `row` into `pad` (of `row.len() + 2 r` values) with `r` reflected samples each side.
-fn pad_row(row: &[f32], r: usize, pad: &mut [f32]) {
-    let w = row.len();
-    pad[r..r + w].copy_from_slice(row);
-    for i in 0..r {
-        pad[i] = row[reflect(i as isize - r as isize, w)];
-        pad[r + w + i] = row[reflect((w + i) as isize, w)];
-    }
 }
 
 /// Runs `$body` with fused multiply-adds where the CPU has them (AVX-512F, or AVX2 with FMA),
@@ -621,8 +611,8 @@ mod tests {
             let mut worst = 0.0f64;
             for y in 0..h {
                 vertical_row(img.data(), (w, h), (&s.k0, &s.k2), y, &mut t0, &mut t2);
-                pad_row(&t0, r, &mut p0);
-                pad_row(&t2, r, &mut p2);
+                pad_reflect(&t0, r, &mut p0);
+                pad_reflect(&t2, r, &mut p2);
                 horizontal_row(&p0, &p2, (&s.k0, &s.k2), s.factor, &mut out);
                 for x in 0..w {
                     worst = worst.max((f64::from(out[x]) - exact[y * w + x]).abs());

@@ -20,6 +20,24 @@ pub(crate) fn reflect(i: isize, n: usize) -> usize {
     (if m < n { m } else { p - 1 - m }) as usize
 }
 
+/// Copies `row` into `pad` (at least `row.len() + 2 r` values) with `r` samples of its
+/// `reflect` extension each side.
+pub(crate) fn pad_reflect(row: &[f32], r: usize, pad: &mut [f32]) {
+    let w = row.len();
+    pad[r..r + w].copy_from_slice(row);
+    // Within one reflection (`r <= w`) the samples mirror the row's ends: sample -1 - i is
+    // sample i and sample w + i is sample w - 1 - i. Farther out, `reflect` folds again.
+    let near = r.min(w);
+    for i in 0..near {
+        pad[r - 1 - i] = row[i];
+        pad[r + w + i] = row[w - 1 - i];
+    }
+    for i in near..r {
+        pad[r - 1 - i] = row[reflect(-1 - i as isize, w)];
+        pad[r + w + i] = row[reflect((w + i) as isize, w)];
+    }
+}
+
 /// The 1-D kernels of one sigma, as scipy's `_gaussian_kernel1d` builds them, stored as
 /// halves: `k[j]` is the weight at offsets `+j` and `-j`.
 #[derive(Clone, Debug)]
@@ -419,6 +437,24 @@ mod tests {
         let right: Vec<usize> = (3..10).map(|i| reflect(i, n)).collect();
         assert_eq!(right, vec![2, 1, 0, 0, 1, 2, 2]);
         assert!((-20..20).all(|i| reflect(i, 1) == 0));
+    }
+
+    #[test]
+    fn padding_is_the_reflect_extension() {
+        for w in [1usize, 2, 3, 7, 16] {
+            let row: Vec<f32> = (0..w).map(|i| i as f32 * 1.5 + 1.0).collect();
+            for r in [0usize, 1, 2, 5, 16, 40] {
+                let mut pad = vec![f32::NAN; w + 2 * r];
+                pad_reflect(&row, r, &mut pad);
+                for (i, &v) in pad.iter().enumerate() {
+                    assert_eq!(
+                        v,
+                        row[reflect(i as isize - r as isize, w)],
+                        "w {w} r {r} at {i}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]

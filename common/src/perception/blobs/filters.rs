@@ -6,7 +6,7 @@
 //! Inner loops run over contiguous outputs with the taps outside, so the compiler vectorizes
 //! them without reordering any single output's sum.
 
-use super::exact::reflect;
+use super::exact::{pad_reflect, reflect};
 use crate::simd::dispatch;
 use rayon::prelude::*;
 use std::ops::Range;
@@ -87,23 +87,13 @@ fn vertical_row_body(src: &[f32], w: usize, h: usize, k: &[f32], y: usize, out: 
     }
 }
 
-/// Copies `row` into `pad` with `r` reflected samples on each side.
-fn pad_row(row: &[f32], r: usize, pad: &mut [f32]) {
-    let w = row.len();
-    pad[r..r + w].copy_from_slice(row);
-    for i in 0..r {
-        pad[i] = row[reflect(i as isize - r as isize, w)];
-        pad[r + w + i] = row[reflect((w + i) as isize, w)];
-    }
-}
-
 /// Horizontal symmetric filter of a `w x h` image with kernel halves `k`.
 pub(crate) fn horizontal(src: &[f32], w: usize, h: usize, k: &[f32], dst: &mut [f32]) {
     let r = k.len() - 1;
     par_rows(&mut dst[..w * h], w, |rows, chunk| {
         let mut pad = vec![0.0f32; w + 2 * r];
         for (y, out) in rows.zip(chunk.chunks_exact_mut(w)) {
-            pad_row(&src[y * w..(y + 1) * w], r, &mut pad);
+            pad_reflect(&src[y * w..(y + 1) * w], r, &mut pad);
             horizontal_row(&pad, k, out);
         }
     });
@@ -145,8 +135,8 @@ pub(crate) fn log_pair(
         let mut lxx = vec![0.0f32; w];
         for (y, out) in rows.zip(chunk.chunks_exact_mut(w)) {
             vertical_pair_row(src, w, h, (k0, k2), y, &mut t0, &mut t2);
-            pad_row(&t0, r, &mut p0);
-            pad_row(&t2, r, &mut p2);
+            pad_reflect(&t0, r, &mut p0);
+            pad_reflect(&t2, r, &mut p2);
             horizontal_pair_row(&p0, &p2, (k0, k2), factor, &mut lxx, out);
         }
     });
@@ -368,7 +358,7 @@ pub(crate) fn laplacian9(src: &[f32], w: usize, h: usize, factor: f32, dst: &mut
                 .iter_mut()
                 .zip([y.saturating_sub(1), y, (y + 1).min(h - 1)])
             {
-                pad_row(&src[yy * w..(yy + 1) * w], 1, pad);
+                pad_reflect(&src[yy * w..(yy + 1) * w], 1, pad);
             }
             let [u, c, d] = &pads;
             laplacian9_row(u, c, d, f, out);

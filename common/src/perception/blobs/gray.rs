@@ -116,11 +116,7 @@ impl GrayF32 {
     ) -> Result<(), BlobError> {
         let pixels = check_dims(width, height, rgb.len(), 3, "RGB image")?;
         self.reshape(width, height, pixels);
-        // A table of `v as f32 / 255.0` for every byte: the same values without a division.
-        let table: [f32; 256] = std::array::from_fn(|v| v as f32 / 255.0);
-        for (o, p) in self.data.iter_mut().zip(rgb.chunks_exact(3)) {
-            *o = table[usize::from(p[0].max(p[1]).max(p[2]))];
-        }
+        max_channel(rgb, &mut self.data);
         Ok(())
     }
 
@@ -303,6 +299,52 @@ fn rgb_to_gray<T: Copy + Into<f64>>(samples: &[T], stride: usize, max: f64) -> V
         .collect()
 }
 
+/// `out[i]` = the largest of the bytes `3 i`, `3 i + 1` and `3 i + 2` of `rgb`, divided by 255
+/// (`f32`), with AVX-512 where the CPU has it (the same values: the division is IEEE's
+/// correctly rounded one in both).
+fn max_channel(rgb: &[u8], out: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU supports AVX-512F, checked just above.
+        return unsafe { max_channel_avx512(rgb, out) };
+    }
+    max_channel_body(rgb, out);
+}
+
+#[inline(always)]
+fn max_channel_body(rgb: &[u8], out: &mut [f32]) {
+    for (o, p) in out.iter_mut().zip(rgb.chunks_exact(3)) {
+        *o = f32::from(p[0].max(p[1]).max(p[2])) / 255.0;
+    }
+}
+
+/// [`max_channel`] 16 pixels at a time: the compiler vectorizes the maxima of the interleaved
+/// bytes, the conversion and division are written out.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn max_channel_avx512(rgb: &[u8], out: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let n = out.len().min(rgb.len() / 3);
+    let full = n / 16 * 16;
+    let scale = _mm512_set1_ps(255.0);
+    for (o, p) in out[..full]
+        .chunks_exact_mut(16)
+        .zip(rgb[..3 * full].chunks_exact(48))
+    {
+        let mut m = [0u8; 16];
+        for (i, v) in m.iter_mut().enumerate() {
+            *v = p[3 * i].max(p[3 * i + 1]).max(p[3 * i + 2]);
+        }
+        // SAFETY: `m` holds 16 bytes and `o` 16 values.
+        unsafe {
+            let b = _mm_loadu_si128(m.as_ptr().cast());
+            let v = _mm512_div_ps(_mm512_cvtepi32_ps(_mm512_cvtepu8_epi32(b)), scale);
+            _mm512_storeu_ps(o.as_mut_ptr(), v);
+        }
+    }
+    max_channel_body(&rgb[3 * full..3 * n], &mut out[full..n]);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -311,6 +353,21 @@ mod tests {
         let d = std::env::temp_dir().join(format!("imsl-gray-{}", std::process::id()));
         std::fs::create_dir_all(&d).expect("temp dir");
         d
+    }
+
+    #[test]
+    fn max_channel_matches_the_per_pixel_formula() {
+        let rgb: Vec<u8> = (0..3 * 333u32)
+            .map(|i| (i.wrapping_mul(2654435761) >> 13) as u8)
+            .collect();
+        for n in [0usize, 1, 15, 16, 17, 48, 333] {
+            let mut out = vec![f32::NAN; n];
+            max_channel(&rgb[..3 * n], &mut out);
+            for (i, &v) in out.iter().enumerate() {
+                let want = rgb[3 * i].max(rgb[3 * i + 1]).max(rgb[3 * i + 2]) as f32 / 255.0;
+                assert_eq!(v.to_bits(), want.to_bits(), "pixel {i} of {n}");
+            }
+        }
     }
 
     #[test]
