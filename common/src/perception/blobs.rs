@@ -295,6 +295,16 @@ pub(crate) fn sort_peaks(peaks: &mut Vec<Peak>) {
     peaks.dedup_by(|a, b| a.y == b.y && a.x == b.x && a.scale == b.scale);
 }
 
+/// Whether `pred` holds for any value of `run` (a run of at most 16 values of a row), tested
+/// on all 16 at once for a full run so that the compiler vectorizes it.
+#[inline(always)]
+pub(crate) fn any_in_run(run: &[f32], pred: impl Fn(f32) -> bool) -> bool {
+    match <&[f32; 16]>::try_from(run) {
+        Ok(full) => full.iter().fold(false, |any, &v| any | pred(v)),
+        Err(_) => run.iter().any(|&v| pred(v)),
+    }
+}
+
 /// Whether a peak at `(x, y)` lies inside the excluded border of a `width x height` image.
 pub(crate) fn in_excluded_border(
     x: usize,

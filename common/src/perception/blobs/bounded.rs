@@ -31,7 +31,7 @@ use super::exact::{ExactCache, ScaleKernels, pad_reflect, reflect};
 enum PaddedImage {}
 use super::gray::GrayF32;
 use super::prune::Survivors;
-use super::{Blob, LogSpec, Peak, finish, in_excluded_border};
+use super::{Blob, LogSpec, Peak, any_in_run, finish, in_excluded_border};
 use rayon::prelude::*;
 use std::collections::BTreeMap;
 
@@ -368,7 +368,7 @@ fn classify(
             let runs = row
                 .chunks(16)
                 .enumerate()
-                .filter(|(_, run)| run.iter().fold(false, |any, &v| any | (v + e > thr)));
+                .filter(|(_, run)| any_in_run(run, |v| v + e > thr));
             for (x, &a) in runs.flat_map(|(c, run)| (16 * c..).zip(run)) {
                 if a + e <= thr || in_excluded_border(x, y, w, h, spec.exclude_border()) {
                     continue;

@@ -56,7 +56,7 @@ use super::filters::{
 };
 use super::gray::GrayF32;
 use super::prune::{Survivors, blob_overlap};
-use super::{Blob, LogSpec, Peak, finish, in_excluded_border};
+use super::{Blob, LogSpec, Peak, any_in_run, finish, in_excluded_border};
 use rayon::prelude::*;
 use std::collections::{BTreeMap, HashSet};
 
@@ -483,7 +483,7 @@ impl BlobDetector {
                     // Pixels above the threshold, skipping 16 at a time (a vectorizable test).
                     above.clear();
                     for (cx, chunk) in row.chunks(16).enumerate() {
-                        if chunk.iter().fold(false, |a, &u| a | (u > row_thr)) {
+                        if any_in_run(chunk, |u| u > row_thr) {
                             above.extend(
                                 (0..chunk.len())
                                     .filter(|&k| chunk[k] > row_thr)
