@@ -22,13 +22,8 @@
 //!
 //! Images with non-finite values go to the reference.
 
-#[cfg(target_arch = "x86_64")]
-use super::cube_avx512::PaddedImage;
 use super::exact::{ExactCache, ScaleKernels, pad_reflect, reflect};
 
-/// No aligned copy where the AVX-512 kernels cannot run.
-#[cfg(not(target_arch = "x86_64"))]
-enum PaddedImage {}
 use super::gray::GrayF32;
 use super::prune::Survivors;
 use super::{Blob, LogSpec, Peak, any_in_run, finish, in_excluded_border};
@@ -120,8 +115,9 @@ pub fn exact_memory_bytes(spec: &LogSpec, width: u32, height: u32) -> u64 {
     let padded_row = w.div_ceil(64) * 64 + 2 * 16 * (rmax / 16 + 1) + 64;
     let vertical = 2 * 4 * (BAND as u64 + 2) * padded_row;
     let rows = 4 * 5 * (w + 2 * rmax);
-    let copy = 4 * w.div_ceil(16) * 16 * u64::from(height);
-    threads * (band + vertical + rows) + copy + pixels
+    // The band's source rows, aligned.
+    let source = 4 * w.div_ceil(16) * 16 * (BAND as u64 + 2 + 2 * rmax);
+    threads * (band + vertical + source + rows) + pixels
 }
 
 /// The reference's peaks (unordered).
@@ -142,15 +138,10 @@ pub(crate) fn exact_peaks(spec: &LogSpec, img: &GrayF32) -> Vec<Peak> {
         .map(|k| Scale::new(k, f64::from(max_abs)))
         .collect();
     let n = scales.len();
-    // The image again with aligned rows, for the AVX-512 kernels where the CPU has them.
-    #[cfg(target_arch = "x86_64")]
-    let padded = super::cube_avx512::available().then(|| PaddedImage::new(data, w, h));
-    #[cfg(not(target_arch = "x86_64"))]
-    let padded: Option<PaddedImage> = None;
     let bands: Vec<usize> = (0..h).step_by(BAND).collect();
     let finds: Vec<BandFinds> = bands
         .par_iter()
-        .map(|&y0| classify_band(spec, img, padded.as_ref(), &scales, y0, (y0 + BAND).min(h)))
+        .map(|&y0| classify_band(spec, img, &scales, y0, (y0 + BAND).min(h)))
         .collect();
     let mut certain: Vec<Vec<(u32, u32)>> = vec![Vec::new(); n];
     let mut undecided: Vec<Vec<(u32, u32)>> = vec![Vec::new(); n];
@@ -246,7 +237,6 @@ pub(crate) fn exact_peaks(spec: &LogSpec, img: &GrayF32) -> Vec<Peak> {
 fn classify_band(
     spec: &LogSpec,
     img: &GrayF32,
-    padded: Option<&PaddedImage>,
     scales: &[Scale],
     y0: usize,
     y1: usize,
@@ -258,12 +248,10 @@ fn classify_band(
     let rmax = scales.iter().map(|s| s.k0.len() - 1).max().unwrap_or(0);
     let mut planes: Vec<Vec<f32>> = vec![vec![0.0; rows * w]; n];
     #[cfg(target_arch = "x86_64")]
-    if let Some(padded) = padded {
-        approximate_band_avx512(padded, (w, h), scales, ra, rows, &mut planes);
+    if super::cube_avx512::available() {
+        approximate_band_avx512(img, scales, ra, rows, &mut planes);
         return classify(spec, img, scales, &planes, (ra, y0, y1));
     }
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = padded;
     let mut t0 = vec![0.0f32; w];
     let mut t2 = vec![0.0f32; w];
     let mut p0 = vec![0.0f32; w + 2 * rmax];
@@ -298,8 +286,7 @@ fn classify_band(
 /// horizontal pass row by row.
 #[cfg(target_arch = "x86_64")]
 fn approximate_band_avx512(
-    img: &PaddedImage,
-    (w, h): (usize, usize),
+    img: &GrayF32,
     scales: &[Scale],
     ra: usize,
     rows: usize,
@@ -308,21 +295,30 @@ fn approximate_band_avx512(
     use super::cube_avx512::{
         Aligned, horizontal_row, margin, padded_len, reflect_margins, vertical_band,
     };
+    let (w, h) = (img.width() as usize, img.height() as usize);
     let rmax = scales.iter().map(|s| s.k0.len() - 1).max().unwrap_or(0);
+    // The band's source rows `ra - rmax .. ra + rows + rmax` (reflected), each a multiple of 16
+    // values and 64-byte aligned, so that every strip of the vertical pass reads whole cache
+    // lines.
+    let stride = w.div_ceil(16) * 16;
+    let span = rows + 2 * rmax;
+    let mut source = Aligned::new(span * stride);
+    for (i, dst) in source.as_mut_slice().chunks_exact_mut(stride).enumerate() {
+        let y = reflect((ra + i) as isize - rmax as isize, h);
+        dst[..w].copy_from_slice(&img.data()[y * w..(y + 1) * w]);
+    }
     let f = margin(rmax);
     let len = padded_len(w, f);
     let mut t0 = Aligned::new(rows * len);
     let mut t2 = Aligned::new(rows * len);
-    let mut rowoff = Vec::with_capacity(rows + 2 * rmax);
-    let stride = img.stride();
+    let mut rowoff = Vec::with_capacity(span);
     for (s, plane) in scales.iter().zip(planes.iter_mut()) {
         let r = s.k0.len() - 1;
         rowoff.clear();
-        rowoff
-            .extend((0..rows + 2 * r).map(|i| reflect((ra + i) as isize - r as isize, h) * stride));
+        rowoff.extend((0..rows + 2 * r).map(|i| (i + rmax - r) * stride));
         let (t0, t2) = (t0.as_mut_slice(), t2.as_mut_slice());
         vertical_band(
-            img.data(),
+            source.as_slice(),
             w,
             &rowoff,
             (&s.k0, &s.k2),
@@ -653,8 +649,7 @@ mod tests {
             let exact: Vec<Vec<f64>> = kernels.iter().map(|k| response_plane(&img, k)).collect();
             for (ra, rows) in [(0, 7), ((h - 34) / 2, 34), (h - 33, 33), (0, h)] {
                 let mut planes = vec![vec![f32::NAN; rows * w]; scales.len()];
-                let padded = PaddedImage::new(img.data(), w, h);
-                approximate_band_avx512(&padded, (w, h), &scales, ra, rows, &mut planes);
+                approximate_band_avx512(&img, &scales, ra, rows, &mut planes);
                 for (i, plane) in planes.iter().enumerate() {
                     for t in 0..rows {
                         for x in 0..w {

@@ -171,36 +171,6 @@ impl Aligned {
     }
 }
 
-/// A copy of an image with rows of a multiple of 16 values, 64-byte aligned, so that every
-/// strip of the vertical pass reads whole cache lines.
-pub(super) struct PaddedImage {
-    data: Aligned,
-    stride: usize,
-}
-
-impl PaddedImage {
-    pub(super) fn new(src: &[f32], w: usize, h: usize) -> Self {
-        let stride = w.div_ceil(16) * 16;
-        let mut data = Aligned::new(stride * h);
-        for (dst, row) in data
-            .as_mut_slice()
-            .chunks_exact_mut(stride)
-            .zip(src.chunks_exact(w))
-        {
-            dst[..w].copy_from_slice(row);
-        }
-        PaddedImage { data, stride }
-    }
-
-    pub(super) fn data(&self) -> &[f32] {
-        self.data.as_slice()
-    }
-
-    pub(super) fn stride(&self) -> usize {
-        self.stride
-    }
-}
-
 /// The front margin of a padded row for kernels of radius up to `rmax`: a multiple of 16 above
 /// `rmax`, so that every register the horizontal pass loads is aligned and inside the row.
 pub(super) fn margin(rmax: usize) -> usize {
