@@ -10,6 +10,9 @@
 //! expression in `f64` (`S0`, `S2`: the sums of the absolute kernel weights; `u = 2^-24`;
 //! `g = gamma(radius + 4)`, the usual bound of a sum of `radius + 1` rounded products of rounded
 //! weights and rounded pair sums, whatever the summation order and whether products are fused).
+//! Where the CPU has AVX-512F and FMA, the passes run in the `cube_avx512` kernels: the same
+//! sums in another order, with their partial sums in registers and no load straddling two cache
+//! lines, so the same bound (tested against the exact values).
 //!
 //! # Decisions
 //! A pixel of sigma `i` can only be a peak if `A + E > threshold` and no value of its 26
