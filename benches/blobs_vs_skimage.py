@@ -5,8 +5,8 @@ On scikit-image's Hubble deep field (872x1000) and on a 640x480 frame rendered b
 (the turntable), with `blob_log`'s parameters max_sigma=30, num_sigma=10, threshold=0.1 (imsl's
 defaults): the median time of scikit-image's `blob_log` (grayscale image already in memory), of
 imsl's default (fast) detector and of `--exact` (detection only, `imsl blobs --repeat N`), their
-ratios, whether the exact blobs are scikit-image's, and the recall and precision of the fast
-detector against the exact one. Prints the machine's load.
+ratios (also of the least times), whether the exact blobs are scikit-image's, and the recall
+and precision of the fast detector against the exact one. Prints the machine's load.
 
 Usage: benches/blobs_vs_skimage.py [--imsl PATH] [--runs N]
 (default PATH: target/release/imsl, built with `cargo build --release -p imsl` if missing;
@@ -45,15 +45,17 @@ def ensure_skimage():
 
 
 def imsl_time(imsl, image, runs, exact):
-    """Median detection time (ms) of `imsl blobs` and its blobs as (x, y, sigma) tuples."""
+    """Median and least detection time (ms) of `imsl blobs` and its blobs as (x, y, sigma)
+    tuples."""
     args = [imsl, "blobs", image, "--json", "--repeat", str(runs)]
     if exact:
         args.append("--exact")
     out = subprocess.run(args, check=True, capture_output=True, text=True)
     line = [l for l in out.stderr.splitlines() if l.startswith("detection")][-1]
     median = float(line.split("median ")[1].split(" ms")[0])
+    least = float(line.split("least ")[1].split(" ms")[0])
     blobs = [(b["x"], b["y"], round(b["sigma"], 4)) for b in json.loads(out.stdout)]
-    return median, blobs
+    return (median, least), blobs
 
 
 def main():
@@ -88,7 +90,7 @@ def main():
             t = time.perf_counter()
             sk = feature.blob_log(gray, max_sigma=30, num_sigma=10, threshold=0.1)
             times.append((time.perf_counter() - t) * 1e3)
-        t_sk = statistics.median(times)
+        t_sk = (statistics.median(times), min(times))
         t_exact, exact = imsl_time(args.imsl, path, args.runs, exact=True)
         t_fast, fast = imsl_time(args.imsl, path, max(args.runs, 20), exact=False)
         sk_set = {(float(c), float(r), round(float(s), 4)) for r, c, s in sk}
@@ -101,12 +103,17 @@ def main():
         load = f.read().split()[:3]
     print(f"load average {' '.join(load)} at the end")
     print()
+    print("Median times (least in brackets, the ratios of the least times after them; on a "
+          "loaded machine the least are the less disturbed figures):")
+    print()
     print("| image | scikit-image blob_log | imsl --exact | ratio | imsl (fast, default) | ratio "
           "| blobs skimage / exact (same pixel) | fast recall / precision vs exact |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for name, t_sk, t_ex, t_fa, n_sk, n_ex, same, rec, prec in rows:
-        print(f"| {name} | {t_sk:.0f} ms | {t_ex:.1f} ms | {t_sk / t_ex:.1f}x | {t_fa:.2f} ms "
-              f"| {t_sk / t_fa:.0f}x | {n_sk} / {n_ex} ({same}) | {rec:.4f} / {prec:.4f} |")
+        print(f"| {name} | {t_sk[0]:.0f} ms ({t_sk[1]:.0f}) | {t_ex[0]:.1f} ms ({t_ex[1]:.1f}) "
+              f"| {t_sk[0] / t_ex[0]:.1f}x ({t_sk[1] / t_ex[1]:.1f}x) "
+              f"| {t_fa[0]:.2f} ms ({t_fa[1]:.2f}) | {t_sk[0] / t_fa[0]:.0f}x "
+              f"({t_sk[1] / t_fa[1]:.0f}x) | {n_sk} / {n_ex} ({same}) | {rec:.4f} / {prec:.4f} |")
 
 
 if __name__ == "__main__":
