@@ -314,16 +314,13 @@ fn approximate_band_avx512(
     let len = padded_len(w, f);
     let mut t0 = Aligned::new(rows * len);
     let mut t2 = Aligned::new(rows * len);
-    let mut rowoff = Vec::with_capacity(span);
     for (s, plane) in scales.iter().zip(planes.iter_mut()) {
         let r = s.k0.len() - 1;
-        rowoff.clear();
-        rowoff.extend((0..rows + 2 * r).map(|i| (i + rmax - r) * stride));
         let (t0, t2) = (t0.as_mut_slice(), t2.as_mut_slice());
+        // Source row `i - r` of the band is row `rmax - r + i` of the copy.
         vertical_band(
-            source.as_slice(),
+            (source.as_slice(), rmax - r, stride),
             w,
-            &rowoff,
             (&s.k0, &s.k2),
             rows,
             (t0, t2),

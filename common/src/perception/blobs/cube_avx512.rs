@@ -28,18 +28,17 @@ fn lanes(x: usize, w: usize) -> __mmask16 {
     }
 }
 
-/// The vertical pass of a band of `rows` output rows of a `w`-column image `src`:
-/// `t0[t * stride + off + c]` and `t2[..]` get the Gaussian (`k0`) and second-derivative
-/// (`k2`) filtered values at output row `t` and column `c`. `rowoff[i]` is the offset in `src` of the (reflected)
-/// source row `i - r` relative to the band's first row, for `i` in `0..rows + 2 r` (`r + 1`
-/// weights per kernel).
+/// The vertical pass of a band of `rows` output rows of a `w`-column image: `t0[t * stride +
+/// off + c]` and `t2[..]` get the Gaussian (`k0`) and second-derivative (`k2`) filtered values
+/// at output row `t` and column `c`. The (reflected) source row `i - r` relative to the band's
+/// first row, for `i` in `0..rows + 2 r` (`r + 1` weights per kernel), starts at
+/// `(first + i) * sstride` in `src`.
 ///
 /// # Panics
 /// If a slice is too short for these sizes.
 pub(super) fn vertical_band(
-    src: &[f32],
+    (src, first, sstride): (&[f32], usize, usize),
     w: usize,
-    rowoff: &[usize],
     (k0, k2): (&[f32], &[f32]),
     rows: usize,
     (t0, t2): (&mut [f32], &mut [f32]),
@@ -47,20 +46,28 @@ pub(super) fn vertical_band(
 ) {
     let r = k0.len() - 1;
     assert!(available());
-    assert!(k2.len() == r + 1 && rowoff.len() >= rows + 2 * r && rows > 0);
-    assert!(rowoff[..rows + 2 * r].iter().all(|&o| o + w <= src.len()));
+    assert!(k2.len() == r + 1 && rows > 0 && sstride >= w);
+    assert!((first + rows + 2 * r - 1) * sstride + w <= src.len());
     let need = (rows - 1) * stride + off + w;
     assert!(t0.len() >= need && t2.len() >= need);
     // SAFETY: the CPU has AVX-512F and FMA, and every offset read or written is inside its
     // slice (checked above; the lanes at columns `w` and beyond are masked off).
-    unsafe { vertical_band_avx512(src, w, rowoff, (k0, k2), rows, (t0, t2), (stride, off)) }
+    unsafe {
+        vertical_band_avx512(
+            src.as_ptr().wrapping_add(first * sstride),
+            (w, sstride),
+            (k0, k2),
+            rows,
+            (t0, t2),
+            (stride, off),
+        )
+    }
 }
 
 #[target_feature(enable = "avx512f,fma")]
 unsafe fn vertical_band_avx512(
-    src: &[f32],
-    w: usize,
-    rowoff: &[usize],
+    src: *const f32,
+    (w, sstride): (usize, usize),
     k: (&[f32], &[f32]),
     rows: usize,
     (t0, t2): (&mut [f32], &mut [f32]),
@@ -68,29 +75,30 @@ unsafe fn vertical_band_avx512(
 ) {
     for x in (0..w).step_by(STRIP) {
         let m = [lanes(x, w), lanes(x + 16, w)];
-        let c = src.as_ptr().wrapping_add(x);
+        let c = src.wrapping_add(x);
         let mut t = 0;
         while t + 4 <= rows {
-            unsafe { vertical_strip::<4>(c, rowoff, k, t, m, (t0, t2), out, x) };
+            unsafe { vertical_strip::<4>(c, sstride, k, t, m, (t0, t2), out, x) };
             t += 4;
         }
         while t + 2 <= rows {
-            unsafe { vertical_strip::<2>(c, rowoff, k, t, m, (t0, t2), out, x) };
+            unsafe { vertical_strip::<2>(c, sstride, k, t, m, (t0, t2), out, x) };
             t += 2;
         }
         if t < rows {
-            unsafe { vertical_strip::<1>(c, rowoff, k, t, m, (t0, t2), out, x) };
+            unsafe { vertical_strip::<1>(c, sstride, k, t, m, (t0, t2), out, x) };
         }
     }
 }
 
-/// Output rows `t..t + G` of the strip at column `x` (`c` points at column `x` of `src`).
+/// Output rows `t..t + G` of the strip at column `x` (`c` points at column `x` of source row
+/// `-r`, rows `sstride` apart).
 #[target_feature(enable = "avx512f,fma")]
 #[inline]
 #[allow(clippy::too_many_arguments)]
 unsafe fn vertical_strip<const G: usize>(
     c: *const f32,
-    rowoff: &[usize],
+    sstride: usize,
     (k0, k2): (&[f32], &[f32]),
     t: usize,
     m: [__mmask16; 2],
@@ -102,15 +110,20 @@ unsafe fn vertical_strip<const G: usize>(
     let mut a0 = [[_mm512_setzero_ps(); 2]; G];
     let mut a2 = [[_mm512_setzero_ps(); 2]; G];
     let (c0, c2) = (_mm512_set1_ps(k0[0]), _mm512_set1_ps(k2[0]));
+    // The centre row of output row t; output row t + g is g rows further.
+    let centre = c.wrapping_add((t + r) * sstride);
     for g in 0..G {
-        let p = c.wrapping_add(unsafe { *rowoff.get_unchecked(t + g + r) });
+        let p = centre.wrapping_add(g * sstride);
         for h in 0..2 {
             let v = unsafe { _mm512_maskz_loadu_ps(m[h], p.wrapping_add(16 * h)) };
             a0[g][h] = _mm512_mul_ps(v, c0);
             a2[g][h] = _mm512_mul_ps(v, c2);
         }
     }
+    let (mut up, mut down) = (centre, centre);
     for j in 1..=r {
+        up = up.wrapping_sub(sstride);
+        down = down.wrapping_add(sstride);
         let (w0, w2) = unsafe {
             (
                 _mm512_set1_ps(*k0.get_unchecked(j)),
@@ -118,12 +131,7 @@ unsafe fn vertical_strip<const G: usize>(
             )
         };
         for g in 0..G {
-            let (pa, pb) = unsafe {
-                (
-                    c.wrapping_add(*rowoff.get_unchecked(t + g + r - j)),
-                    c.wrapping_add(*rowoff.get_unchecked(t + g + r + j)),
-                )
-            };
+            let (pa, pb) = (up.wrapping_add(g * sstride), down.wrapping_add(g * sstride));
             for h in 0..2 {
                 let s = unsafe {
                     _mm512_add_ps(
