@@ -1089,7 +1089,12 @@ fn the_sweep_takes_each_host_of_a_run_on_its_own() {
     thread::sleep(SWEEP_GRACE + Duration::from_millis(200));
     let swept = sweep_dead_runs(&|d| !d.starts_with(&run));
     let names: Vec<&str> = swept.iter().map(|(d, _)| d.as_str()).collect();
-    assert_eq!(names, vec![dead.as_str()], "{swept:?}");
+    // Every `imsl` command of a test running beside this one sweeps too, and may have taken
+    // the dead host first; none may take the live one.
+    assert!(
+        names.is_empty() || names == vec![dead.as_str()],
+        "{swept:?}"
+    );
     assert!(leftover_files(&dead).unwrap().is_empty());
     assert_eq!(leftover_files(&live).unwrap(), live_files);
     publisher.send(&command(7)).unwrap();

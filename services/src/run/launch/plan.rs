@@ -410,7 +410,7 @@ impl Launch {
         };
         let mut link = plan.link.clone();
         if let Some(path) = &plan.password_file {
-            link.password = Some(super::validate::read_password(path).map_err(|e| {
+            link.password = Some(read_password(path).map_err(|e| {
                 anyhow::anyhow!(
                     "launch file {}: hosts.{host}.password_file = {}: expected {e}",
                     self.origin,
@@ -483,4 +483,15 @@ impl Launch {
             run
         })
     }
+}
+
+/// The password in `path`: its first line, not empty.
+pub fn read_password(path: &std::path::Path) -> Result<String, String> {
+    let text =
+        std::fs::read_to_string(path).map_err(|e| format!("a readable password file ({e})"))?;
+    let line = text.lines().next().unwrap_or("").trim().to_string();
+    if line.is_empty() {
+        return Err("a password file whose first line is the password".into());
+    }
+    Ok(line)
 }

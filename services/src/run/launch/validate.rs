@@ -3,11 +3,11 @@
 
 use crate::run::clock::{ClockArg, for_camera};
 use crate::run::config::{DEFAULT_OUT, DEFAULT_SEED, DEFAULT_STRATEGY, LoopArgs};
-use crate::run::launch::plan::HostPlan;
 use crate::run::launch::plan::{
     Backoff, CpuSet, DEFAULT_BACKOFF, DEFAULT_DEADLINE, FILE_FPS, Health, Launch, Restart,
     Scheduling, ServicePlan,
 };
+use crate::run::launch::plan::{HostPlan, read_password};
 use crate::run::launch::schema::{
     HealthToml, HostToml, LaunchToml, RestartPolicyToml, RestartToml, SchedulingToml,
 };
@@ -98,17 +98,6 @@ impl Launch {
             })?;
         Validator { origin, base }.launch(file)
     }
-}
-
-/// The password in `path`: its first line, not empty.
-pub fn read_password(path: &Path) -> Result<String, String> {
-    let text =
-        std::fs::read_to_string(path).map_err(|e| format!("a readable password file ({e})"))?;
-    let line = text.lines().next().unwrap_or("").trim().to_string();
-    if line.is_empty() {
-        return Err("a password file whose first line is the password".into());
-    }
-    Ok(line)
 }
 
 struct Validator<'a> {
