@@ -340,6 +340,9 @@ fn a_driver_of_a_split_run_is_swapped_on_its_host() {
     let name = run_name("splitswap");
     let actions = 600;
     let file = launch_file_of(tmp.path(), &name, free_port(), actions, "", "");
+    // The learner is paused below for longer than the other tests' deadlines.
+    let text = read(&file).replace("deadline_ms = 400", "deadline_ms = 20000");
+    std::fs::write(&file, text).unwrap();
     inproc(&tmp.path().join("inproc"), actions);
     let workstation = start_host(&file, "workstation");
     let robot = start_host(&file, "robot");
@@ -353,11 +356,41 @@ fn a_driver_of_a_split_run_is_swapped_on_its_host() {
         assert!(start.elapsed() < WATCHDOG, "the run never reached cycle 20");
         std::thread::sleep(Duration::from_millis(10));
     }
+    // The learner paused, the run cannot end before the swap however fast the machine is.
+    let learner = processes_with(&format!("node\0learner\0--dir\0{}", ws_dir.display()));
+    assert_eq!(learner.len(), 1, "one learner: {learner:?}");
+    signal(learner[0], "STOP");
+    // The introspection commands see the topics of both hosts.
+    let o = run_to_end(imsl().args(["topics", "--run", &name]), WATCHDOG);
+    let topics = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(o.status.success(), "{topics}");
+    for host in ["robot", "workstation"] {
+        assert!(topics.contains(&host_domain(&name, host)), "{topics}");
+    }
+    assert!(
+        topics.contains(&format!("imsl/{name}/actuator_state")),
+        "{topics}"
+    );
+    assert!(
+        topics.contains(&format!("imsl/{name}/features")),
+        "{topics}"
+    );
+    let o = run_to_end(imsl().args(["status", "--run", &name]), WATCHDOG);
+    let status = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(
+        status.contains("host robot, link to workstation"),
+        "{status}"
+    );
+    assert!(
+        status.contains("host workstation, link to robot"),
+        "{status}"
+    );
     let o = run_to_end(
         imsl().args(["swap", "--run", &name, "actuator", "sim"]),
         WATCHDOG,
     );
     let said = String::from_utf8_lossy(&o.stdout).into_owned();
+    signal(learner[0], "CONT");
     let (ws_status, ws_log) = finish(workstation);
     let (robot_status, robot_log) = finish(robot);
     assert!(
