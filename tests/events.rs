@@ -104,7 +104,22 @@ fn a_watching_run_is_the_same_in_both_modes() {
         assert_eq!(sa[key], sb[key], "{key}");
     }
     assert!(leftover_files(&rb).unwrap().is_empty());
-    // A run without --watch reports none of the watch's keys.
+    // The trace's last column records what the watch did: the first habituation here.
+    let trace = read(&a.join("trace.csv"));
+    assert!(trace.lines().next().unwrap().ends_with(",fault,watch"));
+    let marks: Vec<&str> = trace
+        .lines()
+        .skip(1)
+        .map(|l| l.rsplit(',').next().unwrap())
+        .filter(|m| !m.is_empty())
+        .collect();
+    assert_eq!(
+        marks.iter().filter(|m| m.contains("habituated")).count() as u64,
+        sa["habituations"].as_u64().unwrap(),
+        "{marks:?}"
+    );
+    // A run without --watch reports none of the watch's keys, and its trace has the columns
+    // of the contract only.
     let c = tmp.path().join("plain");
     run(
         &world,
@@ -114,19 +129,19 @@ fn a_watching_run_is_the_same_in_both_modes() {
         &["--max-actions", "50"],
     );
     assert!(summary(&c).get("reactivations").is_none());
+    let plain = read(&c.join("trace.csv"));
+    assert_eq!(
+        plain.lines().next().unwrap(),
+        "k,action,theta,aspects,m1,m2_min,m2_median,m2_max,tv_mean,tv_max,pose,belief_argmax,belief_max,true_aspect,fault"
+    );
 }
 
 /// The goal of re-activation (issue 16): on `worlds/room-moved.toml` (ball 4 moved at cycle
 /// 2000 so that bin -0.4 shows another aspect, no aspect created), the watching learner
 /// re-activates within 2000 actions of the event and re-habituates with a model within 0.05
-/// (mean TV) of the new truth.
-///
-/// Ignored: the goal is not met yet (docs/experiments.md, "Re-activation": the re-activation
-/// comes 221-466 actions after the event, but IM's thin model, 2-7 visits per row, leaves rows
-/// the change touched that the second-stage test cannot reject, so the first re-habituation has
-/// `tv_mean` 0.08). Run it with `--ignored`.
+/// (mean TV) of the new truth (the default `--watch-relearn action`; docs/experiments.md,
+/// "Re-activation", has the figures of more seeds and of the `rows` rule, which misses it).
 #[test]
-#[ignore = "goal not met: tv_mean 0.08 at the first re-habituation (docs/experiments.md)"]
 fn the_watch_reactivates_after_the_ball_moves_and_relearns_the_new_truth() {
     let tmp = TempDir::new("goal");
     let world = Path::new(env!("CARGO_MANIFEST_DIR")).join("../worlds/room-moved.toml");
@@ -183,6 +198,18 @@ fn the_watch_reactivates_after_the_ball_moves_and_relearns_the_new_truth() {
         .iter()
         .find(|r| r[k] > first as f64 && r[m1] < 0.001)
         .unwrap_or_else(|| panic!("never re-habituated after cycle {first}: {s}"));
+    // The trace's watch column names the same cycles.
+    let mark = |cycle: f64| {
+        trace
+            .lines()
+            .skip(1)
+            .find(|l| l.split(',').next() == Some(&cycle.to_string()))
+            .and_then(|l| l.rsplit(',').next())
+            .unwrap_or_default()
+            .to_string()
+    };
+    assert!(mark(first as f64).contains("reactivated"), "cycle {first}");
+    assert!(mark(back[k]).contains("habituated"), "cycle {}", back[k]);
     eprintln!(
         "re-activated at {first} ({} after the event), re-habituated at {} with tv_mean {}",
         first - 2000,

@@ -520,6 +520,41 @@ impl Atg {
         row.smoother = Smoother::new(window, initial, exit);
     }
 
+    /// The whole state of row `(s, a)` (counts and reward smoother), to put back later with
+    /// [`Atg::restore_row`].
+    ///
+    /// # Panics
+    /// If `s >= n_aspects()` or `a >= n_actions()`.
+    pub fn row_state(&self, s: usize, a: usize) -> RowState {
+        let row = self.row(s, a);
+        RowState(RowData {
+            counts: row.counts.clone(),
+            samples: row.smoother.samples.clone(),
+            initial: row.smoother.initial,
+        })
+    }
+
+    /// Puts back a state [`Atg::row_state`] took of row `(s, a)`: its counts (zero-padded to
+    /// the aspects known now) and its reward smoother, as they were.
+    ///
+    /// # Panics
+    /// If `s >= n_aspects()` or `a >= n_actions()`.
+    pub fn restore_row(&mut self, s: usize, a: usize, state: &RowState) {
+        let _ = self.row(s, a);
+        let n = self.n_aspects;
+        let row = &mut self.rows[s * self.n_actions + a];
+        let d = &state.0;
+        row.counts = (0..n)
+            .map(|j| d.counts.get(j).copied().unwrap_or(0.0))
+            .collect();
+        row.refresh();
+        row.smoother = Smoother {
+            samples: d.samples.clone(),
+            reward: Smoother::average(&d.samples),
+            initial: d.initial,
+        };
+    }
+
     /// Algorithm 1: counts the transition from `prev_belief` under `action` to `belief` and
     /// updates the rewards of the action's rows according to the graph's [`Reading`].
     ///
@@ -535,6 +570,22 @@ impl Atg {
     /// # Panics
     /// If `action >= n_actions()`.
     pub fn update(&mut self, prev_belief: &[f64], action: usize, belief: &[f64]) -> UpdateReport {
+        self.update_rows(prev_belief, action, belief, |_| true)
+    }
+
+    /// [`Atg::update`] restricted to the rows `(s, action)` with `learn(s)`: the other rows are
+    /// held fixed (no counts, no reward samples; their entries of the report are 0). The
+    /// watch re-learns some rows while holding the rest ([`crate::watch::Relearn::Action`]).
+    ///
+    /// # Panics
+    /// If `action >= n_actions()`.
+    pub fn update_rows(
+        &mut self,
+        prev_belief: &[f64],
+        action: usize,
+        belief: &[f64],
+        learn: impl Fn(usize) -> bool,
+    ) -> UpdateReport {
         assert!(
             action < self.n_actions,
             "action {action} outside {} actions",
@@ -564,6 +615,9 @@ impl Atg {
         let (window, reading, n_actions) = (self.window, self.reading, self.n_actions);
         let exit = self.initial_exit;
         for i in 0..n {
+            if !learn(i) {
+                continue;
+            }
             let p = at(prev_belief, i);
             if p <= 0.0 {
                 // The row gains p * belief[j] = 0 everywhere, so its counts are unchanged. As
@@ -778,11 +832,23 @@ pub struct TransitionExport {
 // rewards are recomputed on load by the same code that maintains them, so a round trip is
 // bit-identical. Loading checks every invariant the methods rely on.
 
-#[derive(Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub(crate) struct RowData {
     counts: Vec<f64>,
     samples: VecDeque<(f64, f64)>,
     initial: bool,
+}
+
+/// One row's saved state ([`Atg::row_state`], [`Atg::restore_row`]): its counts and its
+/// reward smoother's samples.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RowState(RowData);
+
+impl RowState {
+    /// The row's counts when the state was taken.
+    pub fn counts(&self) -> &[f64] {
+        &self.0.counts
+    }
 }
 
 /// The serialized form of an [`Atg`]; [`Atg::from_data`] checks it.

@@ -36,7 +36,7 @@ pub use crate::atg::{InitialExit, Reading};
 use crate::metrics::M2Stats;
 use crate::snapshot::{self, SnapshotError};
 use crate::strategy::{self, Strategy, UnknownStrategy};
-use crate::watch::{self, Watch};
+use crate::watch::{self, Relearn, Watch};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -77,6 +77,10 @@ pub struct LearnerParams {
     /// Keep acting after habituation and watch the model (see [`crate::watch`]): the learner
     /// re-activates when outcomes disagree with it. Default false (stop at habituation).
     pub watch: bool,
+    /// Which rows the watch re-learns when it re-activates (see [`Relearn`]). Default
+    /// `action` (docs/experiments.md, "Re-activation": the rule that re-habituates with the
+    /// new truth on `worlds/room-moved.toml`).
+    pub watch_relearn: Relearn,
 }
 
 impl Default for LearnerParams {
@@ -92,6 +96,7 @@ impl Default for LearnerParams {
             max_actions: None,
             horizon: strategy::DEFAULT_HORIZON,
             watch: false,
+            watch_relearn: Relearn::Action,
         }
     }
 }
@@ -154,6 +159,7 @@ impl LearnerParams {
             threshold: positive("threshold", self.threshold)?,
             max_actions: self.max_actions,
             watch: self.watch,
+            watch_relearn: self.watch_relearn,
         };
         if self.max_actions == Some(0) {
             return Err(ParamError {
@@ -181,6 +187,7 @@ pub struct LearnerConfig {
     max_actions: Option<u64>,
     horizon: u32,
     watch: bool,
+    watch_relearn: Relearn,
 }
 
 impl LearnerConfig {
@@ -251,6 +258,10 @@ impl LearnerConfig {
     pub fn watch(&self) -> bool {
         self.watch
     }
+    /// Which rows the watch re-learns when it re-activates.
+    pub fn watch_relearn(&self) -> Relearn {
+        self.watch_relearn
+    }
 }
 
 impl From<&LearnerConfig> for AtgConfig {
@@ -285,6 +296,7 @@ impl From<LearnerConfig> for LearnerParams {
             max_actions: c.max_actions,
             horizon: c.horizon,
             watch: c.watch,
+            watch_relearn: c.watch_relearn,
         }
     }
 }
@@ -468,7 +480,7 @@ impl Learner {
                 updates: 0,
                 faults: 0,
                 habituated: false,
-                watch: config.watch.then(Watch::new),
+                watch: config.watch.then(|| Watch::new(config.watch_relearn)),
             },
             strategy,
         })

@@ -16,13 +16,81 @@
 //! change touched are found and re-learned too (a change in the world seldom touches one row).
 //! A new aspect re-activates the learner as before, through its initial reward.
 //!
+//! Which rows a re-activation re-learns is [`Relearn`]. Under [`Relearn::Action`] (the default)
+//! a row that fails makes every other row of its action a suspect, re-learned with it: the rows
+//! of one action share the command and the actuator, so a change seen from one aspect (a moved
+//! object, a shifted boundary) is seldom confined to it, and the model's few counts per row
+//! cannot show it in the other rows before the learner would re-habituate. While it re-learns,
+//! only the re-learned rows are counted into the graph; the others stay held fixed as while
+//! watching (their evidence goes into their windows, still tested), so the learner
+//! re-habituates when what it re-learns has settled, not when the noise of a stochastic row it
+//! did not re-learn happens to dip below the threshold. A re-learned row that
+//! the learner cannot reach any more (no row of an aspect reachable from the current belief
+//! leads to its aspect in the model, taking each re-learned row not visited yet to lead where
+//! it used to) and that has no new observation gets its state back ([`Atg::restore_row`]):
+//! nothing can be learned about it, and its initial reward would keep `M1` up for ever. It is
+//! watched again like every row not re-learned, so if its aspect comes back its test goes on.
+//!
 //! Everything here is a pure function of the observations: the learner and the run monitor's
 //! shadow of it run the same watch and stay bit-identical.
 
-use crate::atg::Atg;
+use crate::atg::{Atg, RowState};
 use crate::math;
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
+use std::fmt;
+use std::str::FromStr;
+
+/// Which rows a re-activation re-learns (`--watch-relearn`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Relearn {
+    /// Only the rows the test finds (the first stage's, and the second stage's at 1%).
+    Rows,
+    /// Those rows and every other row of their actions (the suspects), except rows the learner
+    /// can no longer reach (see the module's documentation). The default: on
+    /// `worlds/room-moved.toml` it is the rule that re-habituates with the new truth
+    /// (docs/experiments.md, "Re-activation").
+    #[default]
+    Action,
+}
+
+impl Relearn {
+    /// Every option, in the order of [`Relearn::NAMES`].
+    pub const ALL: [Relearn; 2] = [Relearn::Rows, Relearn::Action];
+    /// The names [`Relearn`] parses and displays.
+    pub const NAMES: [&'static str; 2] = ["rows", "action"];
+
+    /// The kebab-case name of this option.
+    pub fn name(self) -> &'static str {
+        match self {
+            Relearn::Rows => "rows",
+            Relearn::Action => "action",
+        }
+    }
+}
+
+impl fmt::Display for Relearn {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A name that is not one of [`Relearn::NAMES`].
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("unknown watch re-learning rule `{0}`: expected one of rows, action")]
+pub struct UnknownRelearn(pub String);
+
+impl FromStr for Relearn {
+    type Err = UnknownRelearn;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Relearn::ALL
+            .into_iter()
+            .find(|r| r.name() == s)
+            .ok_or_else(|| UnknownRelearn(s.to_string()))
+    }
+}
 
 /// The standard normal quantile of the test's false-alarm rate (1e-6, one-sided).
 pub const WATCH_Z: f64 = 4.753;
@@ -105,10 +173,14 @@ fn window_counts(window: &VecDeque<Vec<f64>>, n: usize) -> Vec<f64> {
 /// What one watched observation did.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct WatchStep {
-    /// The rows `(s, a)` re-learned because of this observation (empty if none).
+    /// The rows `(s, a)` re-learned because of this observation (empty if none), the test's
+    /// first.
     pub relearned: Vec<(usize, usize)>,
     /// Whether this observation re-activated a habituated learner.
     pub reactivated: bool,
+    /// The re-learned rows given their state back because the learner can no longer reach
+    /// them ([`Relearn::Action`]).
+    pub restored: Vec<(usize, usize)>,
 }
 
 /// Since the last habituation: the counts the model had then, what was seen since, and which
@@ -122,13 +194,72 @@ struct Since {
     windows: Vec<VecDeque<Vec<f64>>>,
     /// Rows re-learned since.
     relearned: Vec<bool>,
+    /// The state of each re-learned row when it was re-learned (`None` for the others).
+    saved: Vec<Option<RowState>>,
     /// Whether the learner is learning again (after a re-activation) rather than watching.
     relearning: bool,
+}
+
+impl Since {
+    /// Which aspects the learner can reach from the aspects of `belief`, by the rows of the
+    /// graph (a re-learned row without new counts taken to lead where it led when re-learned).
+    fn reachable(&self, atg: &Atg, belief: &[f64]) -> Vec<bool> {
+        let (n, na) = (atg.n_aspects(), atg.n_actions());
+        let mut reached = vec![false; n];
+        let mut stack: Vec<usize> = Vec::new();
+        for (s, &p) in belief.iter().enumerate().take(n) {
+            if p > 0.0 {
+                reached[s] = true;
+                stack.push(s);
+            }
+        }
+        while let Some(s) = stack.pop() {
+            for a in 0..na {
+                let row = s * na + a;
+                let counts = match &self.saved[row] {
+                    Some(saved) if self.relearned[row] && atg.total(s, a) <= 0.0 => saved.counts(),
+                    _ => atg.counts(s, a),
+                };
+                for (t, &c) in counts.iter().enumerate().take(n) {
+                    if c > 0.0 && !reached[t] {
+                        reached[t] = true;
+                        stack.push(t);
+                    }
+                }
+            }
+        }
+        reached
+    }
+
+    /// Gives their state back to the re-learned rows without new counts of aspects the learner
+    /// cannot reach from `belief` (none when the belief names no aspect); returns them.
+    fn restore_unreachable(&mut self, atg: &mut Atg, belief: &[f64]) -> Vec<(usize, usize)> {
+        if !belief.iter().any(|&p| p > 0.0) {
+            return Vec::new();
+        }
+        let reached = self.reachable(atg, belief);
+        let na = atg.n_actions();
+        let mut restored = Vec::new();
+        for row in 0..self.relearned.len() {
+            let (s, a) = (row / na, row % na);
+            if !self.relearned[row] || reached[s] || atg.total(s, a) > 0.0 {
+                continue;
+            }
+            if let Some(saved) = self.saved[row].take() {
+                atg.restore_row(s, a, &saved);
+                self.relearned[row] = false;
+                restored.push((s, a));
+            }
+        }
+        restored
+    }
 }
 
 /// The watch's state and what it has done.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Watch {
+    /// Which rows a re-activation re-learns.
+    relearn: Relearn,
     /// From the first habituation until a new aspect: the evidence since the last habituation;
     /// `None` while learning before habituation (or after a new aspect).
     since: Option<Since>,
@@ -138,8 +269,10 @@ pub struct Watch {
     habituations: u64,
     /// The cycle of each re-activation.
     reactivated_at: Vec<u64>,
-    /// Rows re-learned so far (each time a row was found to disagree).
+    /// Rows re-learned so far (each time a row was found to disagree, or made a suspect).
     relearned_rows: u64,
+    /// Re-learned rows given their state back so far (unreachable).
+    restored_rows: u64,
 }
 
 /// Counts the transition of cycle `k` into `atg`, through `watch` when the learner has one
@@ -153,13 +286,12 @@ pub fn count(
     action: usize,
     belief: &[f64],
     threshold: f64,
-) {
+) -> WatchStep {
     match watch {
-        Some(w) => {
-            w.update(k, atg, prev, action, belief, threshold);
-        }
+        Some(w) => w.update(k, atg, prev, action, belief, threshold),
         None => {
             atg.update(prev, action, belief);
+            WatchStep::default()
         }
     }
 }
@@ -170,9 +302,22 @@ pub fn is_habituated(atg: &Atg, threshold: f64) -> bool {
 }
 
 impl Watch {
-    /// A watch of a learner that has not habituated yet.
-    pub fn new() -> Watch {
-        Watch::default()
+    /// A watch of a learner that has not habituated yet, re-learning rows as `relearn` says.
+    pub fn new(relearn: Relearn) -> Watch {
+        Watch {
+            relearn,
+            ..Watch::default()
+        }
+    }
+
+    /// Which rows a re-activation re-learns.
+    pub fn relearn(&self) -> Relearn {
+        self.relearn
+    }
+
+    /// Re-learned rows given their state back so far (unreachable, [`Relearn::Action`]).
+    pub fn restored_rows(&self) -> u64 {
+        self.restored_rows
     }
 
     /// Whether the model is being watched (habituated and held fixed) rather than learned.
@@ -206,8 +351,10 @@ impl Watch {
     /// the rows it touched are tested against the graph's counts at habituation. A row that
     /// disagrees is re-learned ([`Atg::relearn_row`] with its window's counts) and the learner
     /// re-activates. While re-learning, transitions are counted into the graph as usual
-    /// ([`Atg::update`]) and still into the windows of the rows not re-learned yet, which are
-    /// still tested, so every row the change touched is found. The graph must already know
+    /// ([`Atg::update`]; under [`Relearn::Action`] into the re-learned rows only,
+    /// [`Atg::update_rows`]) and still into the windows of the rows not re-learned yet, which
+    /// are still tested, so every row the change touched is found. Under [`Relearn::Action`],
+    /// re-learned rows the learner can no longer reach then get their state back. The graph must already know
     /// every aspect of both beliefs; a graph whose `M1` is at least `threshold` while watching
     /// (a new aspect) ends the watch until the next habituation.
     pub fn update(
@@ -228,7 +375,18 @@ impl Watch {
         };
         let was_watching = !since.relearning;
         if since.relearning {
-            atg.update(prev, action, belief);
+            match self.relearn {
+                Relearn::Rows => {
+                    atg.update(prev, action, belief);
+                }
+                Relearn::Action => {
+                    let na = atg.n_actions();
+                    let relearned = &since.relearned;
+                    atg.update_rows(prev, action, belief, |s| {
+                        relearned.get(s * na + action).copied().unwrap_or(true)
+                    });
+                }
+            }
         }
         let (n, na) = (atg.n_aspects(), atg.n_actions());
         let mut flagged = Vec::new();
@@ -250,36 +408,53 @@ impl Watch {
                 flagged.push((i, action));
             }
         }
-        if flagged.is_empty() {
-            return WatchStep::default();
-        }
-        // A change is established: every other row whose window disagrees at the looser level
-        // is re-learned with the rows that showed it.
-        for row in 0..since.windows.len() {
-            let (s, a) = (row / na, row % na);
-            if since.relearned[row] || flagged.contains(&(s, a)) {
-                continue;
+        let mut step = WatchStep::default();
+        if !flagged.is_empty() {
+            // A change is established: every other row whose window disagrees at the looser
+            // level is re-learned with the rows that showed it.
+            for row in 0..since.windows.len() {
+                let (s, a) = (row / na, row % na);
+                if since.relearned[row] || flagged.contains(&(s, a)) {
+                    continue;
+                }
+                let w = window_counts(&since.windows[row], n);
+                if disagrees_at(&since.baseline[row], &w, 0.0, FOLLOW_Z) {
+                    flagged.push((s, a));
+                }
             }
-            let w = window_counts(&since.windows[row], n);
-            if disagrees_at(&since.baseline[row], &w, 0.0, FOLLOW_Z) {
-                flagged.push((s, a));
+            // Under `Action`, so is every other row of the actions that showed it.
+            if self.relearn == Relearn::Action {
+                let mut actions: Vec<usize> = flagged.iter().map(|&(_, a)| a).collect();
+                actions.sort_unstable();
+                actions.dedup();
+                for a in actions {
+                    for s in 0..n {
+                        if !since.relearned[s * na + a] && !flagged.contains(&(s, a)) {
+                            flagged.push((s, a));
+                        }
+                    }
+                }
             }
+            for &(s, a) in &flagged {
+                let row = s * na + a;
+                since.saved[row] = Some(atg.row_state(s, a));
+                atg.relearn_row(s, a, &[]);
+                since.relearned[row] = true;
+            }
+            self.relearned_rows += flagged.len() as u64;
+            since.relearning = true;
+            if was_watching {
+                self.reactivations += 1;
+                self.reactivated_at.push(k);
+            }
+            step.relearned = flagged;
+            step.reactivated = was_watching;
         }
-        for &(s, a) in &flagged {
-            let row = s * na + a;
-            atg.relearn_row(s, a, &[]);
-            since.relearned[row] = true;
+        if self.relearn == Relearn::Action && since.relearning {
+            step.restored = since.restore_unreachable(atg, belief);
+            self.restored_rows += step.restored.len() as u64;
         }
-        self.relearned_rows += flagged.len() as u64;
-        since.relearning = true;
-        if was_watching {
-            self.reactivations += 1;
-            self.reactivated_at.push(k);
-        }
-        WatchStep {
-            relearned: flagged,
-            reactivated: was_watching,
-        }
+        step
     }
 
     /// After the habituation test of a cycle: a learner that has just habituated (first, or
@@ -301,6 +476,7 @@ impl Watch {
                         since.windows[r].clear();
                         since.relearned[r] = false;
                     }
+                    since.saved[r] = None;
                 }
                 since.relearning = false;
             }
@@ -309,6 +485,7 @@ impl Watch {
                     baseline: (0..n * na).map(counts).collect(),
                     windows: vec![VecDeque::new(); n * na],
                     relearned: vec![false; n * na],
+                    saved: vec![None; n * na],
                     relearning: false,
                 });
             }
@@ -363,7 +540,7 @@ mod tests {
         let (mut g, s0, s1) = learned_two_aspects();
         let thr = 0.001;
         assert!(g.m1() < thr);
-        let mut w = Watch::new();
+        let mut w = Watch::new(Relearn::Rows);
         w.after(&g, true);
         assert!(w.watching());
         // Outcomes that agree are never flagged, and the model stays fixed.
@@ -402,7 +579,7 @@ mod tests {
     fn rows_found_while_relearning_are_relearned_without_a_second_reactivation() {
         let (mut g, s0, s1) = learned_two_aspects();
         let thr = 0.001;
-        let mut w = Watch::new();
+        let mut w = Watch::new(Relearn::Rows);
         w.after(&g, true);
         let mut k = 0;
         while !w.update(k, &mut g, &s0, 0, &s1, thr).reactivated {
@@ -432,7 +609,7 @@ mod tests {
             g.update(&s0, 0, &s0);
             g.update(&s0, 1, &s0);
         }
-        let mut w = Watch::new();
+        let mut w = Watch::new(Relearn::Rows);
         w.after(&g, true);
         g.ensure_aspects(2);
         w.update(0, &mut g, &[1.0, 0.0], 0, &[0.0, 1.0], 0.001);
@@ -441,7 +618,119 @@ mod tests {
         assert_eq!(g.counts(0, 0), &[30.0, 1.0]);
     }
 
+    /// A graph of three aspects over three absolute actions, learned 30 times per row: action
+    /// `a` leads to aspect `a` from every aspect.
+    fn learned_three_aspects() -> (Atg, [[f64; 3]; 3]) {
+        let mut g = Atg::new(3, &LearnerParams::default().validate().unwrap());
+        let one = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        for _ in 0..30 {
+            for s in &one {
+                for (a, t) in one.iter().enumerate() {
+                    g.update(s, a, t);
+                }
+            }
+        }
+        (g, one)
+    }
+
+    #[test]
+    fn under_action_a_change_relearns_the_whole_action_and_gives_unreachable_rows_back() {
+        // The room's event in small: action 1 now leads to aspect 2, not 1, from everywhere,
+        // so aspect 1 can no longer be reached.
+        let (mut g, one) = learned_three_aspects();
+        let thr = 0.001;
+        let mut w = Watch::new(Relearn::Action);
+        w.after(&g, true);
+        let old_row_1 = g.row_state(1, 1);
+        let mut k = 0;
+        let step = loop {
+            let step = w.update(k, &mut g, &one[0], 1, &one[2], thr);
+            if step.reactivated {
+                break step;
+            }
+            k += 1;
+            assert!(k < 20, "the change is not found");
+        };
+        // The failing row, and the other rows of its action as suspects.
+        assert_eq!(step.relearned, [(0, 1), (1, 1), (2, 1)]);
+        assert!(
+            step.restored.is_empty(),
+            "aspect 1 is reachable by the old rows"
+        );
+        assert!((0..3).all(|s| g.total(s, 1) == 0.0 && g.reward(s, 1) == 1.0));
+        // The rows not re-learned are held fixed while the learner re-learns.
+        let held = g.counts(2, 0).to_vec();
+        w.update(k + 1, &mut g, &one[2], 0, &one[0], thr);
+        assert_eq!(g.counts(2, 0), held.as_slice());
+        // Aspect 0's row of action 1 re-learned: aspect 1 is still reachable through the row of
+        // aspect 2 (not visited yet, taken to lead where it led).
+        let step = w.update(k + 2, &mut g, &one[0], 1, &one[2], thr);
+        assert!(step.restored.is_empty());
+        assert_eq!(g.counts(0, 1), &[0.0, 0.0, 1.0]);
+        // Once aspect 2's row leads to 2, nothing leads to aspect 1: its row gets its old state
+        // back (it cannot be learned), and the learner is habituated again.
+        let step = w.update(k + 3, &mut g, &one[2], 1, &one[2], thr);
+        assert_eq!(step.restored, [(1, 1)]);
+        assert_eq!(g.row_state(1, 1), old_row_1);
+        assert_eq!((w.restored_rows(), w.relearned_rows()), (1, 3));
+        assert!(g.m1() < thr, "M1 {}", g.m1());
+        w.after(&g, true);
+        assert!(w.watching());
+        assert_eq!(w.habituations(), 2);
+    }
+
+    #[test]
+    fn under_rows_only_the_failing_row_is_relearned_and_the_rest_keeps_learning() {
+        let (mut g, one) = learned_three_aspects();
+        let thr = 0.001;
+        let mut w = Watch::new(Relearn::Rows);
+        w.after(&g, true);
+        let mut k = 0;
+        let step = loop {
+            let step = w.update(k, &mut g, &one[0], 1, &one[2], thr);
+            if step.reactivated {
+                break step;
+            }
+            k += 1;
+        };
+        assert_eq!(step.relearned, [(0, 1)]);
+        assert_eq!(g.total(1, 1), 30.0);
+        let before = g.total(2, 0);
+        w.update(k + 1, &mut g, &one[2], 0, &one[0], thr);
+        assert_eq!(g.total(2, 0), before + 1.0);
+    }
+
+    #[test]
+    fn the_relearning_rule_parses_its_names() {
+        for r in Relearn::ALL {
+            assert_eq!(r.name().parse::<Relearn>(), Ok(r));
+        }
+        assert_eq!(Relearn::default(), Relearn::Action);
+        let e = "all".parse::<Relearn>().unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "unknown watch re-learning rule `all`: expected one of rows, action"
+        );
+    }
+
     proptest! {
+        #[test]
+        fn a_held_row_is_untouched_and_a_learned_row_is_updated_as_by_update(
+            prev in prop::collection::vec(0.0f64..1.0, 3),
+            next in prop::collection::vec(0.0f64..1.0, 3),
+            held in 0usize..3,
+            action in 0usize..3,
+        ) {
+            let (g0, _) = learned_three_aspects();
+            let (mut a, mut b) = (g0.clone(), g0.clone());
+            a.update(&prev, action, &next);
+            b.update_rows(&prev, action, &next, |s| s != held);
+            prop_assert_eq!(b.row_state(held, action), g0.row_state(held, action));
+            for s in (0..3).filter(|&s| s != held) {
+                prop_assert_eq!(b.row_state(s, action), a.row_state(s, action));
+            }
+        }
+
         #[test]
         fn g_is_non_negative_symmetric_and_scale_free(
             a in prop::collection::vec(0.0f64..50.0, 1..6),

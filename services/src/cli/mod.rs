@@ -281,6 +281,11 @@ struct LoopArgsCli {
     /// --max-actions or a signal.
     #[arg(long)]
     watch: bool,
+    /// Which rows the watch re-learns when it re-activates: action (the rows the test finds and
+    /// every other row of their actions, except rows that can no longer be reached) or rows
+    /// (only the rows the test finds).
+    #[arg(long, default_value_t = LoopArgs::default().watch_relearn)]
+    watch_relearn: String,
 }
 
 impl From<LoopArgsCli> for LoopArgs {
@@ -299,6 +304,7 @@ impl From<LoopArgsCli> for LoopArgs {
             pending_belief: c.pending_belief,
             horizon: c.horizon,
             watch: c.watch,
+            watch_relearn: c.watch_relearn,
         }
     }
 }
@@ -319,6 +325,7 @@ impl From<LoopArgs> for LoopArgsCli {
             pending_belief: a.pending_belief,
             horizon: a.horizon,
             watch: a.watch,
+            watch_relearn: a.watch_relearn,
         }
     }
 }

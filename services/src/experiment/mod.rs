@@ -165,6 +165,7 @@ pub(crate) mod tests {
             belief_max: 1.0,
             true_aspect: 0,
             fault: false,
+            watch: None,
         }
     }
 

@@ -508,6 +508,7 @@ mod tests {
             belief_max: 1.0,
             true_aspect: 0,
             fault: false,
+            watch: None,
         }
     }
 

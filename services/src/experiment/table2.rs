@@ -260,6 +260,7 @@ mod tests {
                     belief_max: 1.0,
                     true_aspect: -1,
                     fault: false,
+                    watch: None,
                 })
                 .collect()
         };

@@ -41,6 +41,42 @@ pub struct TraceRow {
     /// Whether a fault (a failed action or a frame without image) came between the previous
     /// action and the observation of cycle `k` (the pending command was re-issued).
     pub fault: bool,
+    /// `--watch` runs only (`None` otherwise, and `trace.csv` then has no `watch` column): what
+    /// the watch did at cycle `k`.
+    pub watch: Option<WatchMark>,
+}
+
+/// What the watch did at one cycle, for `trace.csv`'s `watch` column: the names of what
+/// happened joined by `+`, in this order (empty if nothing): `reactivated` (the test
+/// re-activated the habituated learner), `relearned` (rows re-learned while already learning
+/// again), `restored` (re-learned rows given their state back as unreachable), `habituated`
+/// (the learner habituated and the watch began, the first time or again).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct WatchMark {
+    pub reactivated: bool,
+    pub relearned: bool,
+    pub restored: bool,
+    pub habituated: bool,
+}
+
+impl std::fmt::Display for WatchMark {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let names = [
+            (self.reactivated, "reactivated"),
+            (self.relearned, "relearned"),
+            (self.restored, "restored"),
+            (self.habituated, "habituated"),
+        ];
+        let mut first = true;
+        for (_, name) in names.iter().filter(|(on, _)| *on) {
+            if !first {
+                f.write_str("+")?;
+            }
+            f.write_str(name)?;
+            first = false;
+        }
+        Ok(())
+    }
 }
 
 /// Whether two traces are the same, bit for bit (NaN equal to NaN, unlike `==`).
@@ -89,7 +125,7 @@ impl Monitor {
             truth,
             map: AspectMap::new(n_true),
             shadow: Atg::new(n_actions, config),
-            watch: config.watch().then(Watch::new),
+            watch: config.watch().then(|| Watch::new(config.watch_relearn())),
             config: *config,
             prev_belief: None,
             pending: None,
@@ -115,10 +151,11 @@ impl Monitor {
         }
         self.shadow.ensure_aspects(probs.len());
         let cleaned = self.config.clean_belief(probs);
+        let mut step = watch::WatchStep::default();
         if let (Some(prev), Some(action)) = (&self.prev_belief, self.pending)
             && action != NO_ACTION
         {
-            watch::count(
+            step = watch::count(
                 self.watch.as_mut(),
                 belief.stamp.k,
                 &mut self.shadow,
@@ -128,12 +165,19 @@ impl Monitor {
                 self.config.threshold(),
             );
         }
-        if let Some(w) = self.watch.as_mut() {
+        let mark = self.watch.as_mut().map(|w| {
+            let was_watching = w.watching();
             w.after(
                 &self.shadow,
                 watch::is_habituated(&self.shadow, self.config.threshold()),
             );
-        }
+            WatchMark {
+                reactivated: step.reactivated,
+                relearned: !step.reactivated && !step.relearned.is_empty(),
+                restored: !step.restored.is_empty(),
+                habituated: !was_watching && w.watching(),
+            }
+        });
         self.prev_belief = Some(cleaned.into_owned());
         self.pending = Some(command.action);
         let fault = std::mem::take(&mut self.faulted);
@@ -178,6 +222,7 @@ impl Monitor {
             belief_max: probs.get(argmax).copied().unwrap_or(f64::NAN),
             true_aspect: true_aspect.map_or(-1, |t| t as i64),
             fault,
+            watch: mark,
         });
     }
 

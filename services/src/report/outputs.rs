@@ -66,13 +66,18 @@ fn num(x: f64) -> String {
 /// The header of `trace.csv`.
 pub const TRACE_HEADER: &str = "k,action,theta,aspects,m1,m2_min,m2_median,m2_max,tv_mean,tv_max,pose,belief_argmax,belief_max,true_aspect,fault";
 
-/// The CSV text of a trace.
+/// The CSV text of a trace. A `--watch` run's trace (its rows carry [`TraceRow::watch`]) has
+/// one more, last column, `watch`; every other trace is as before.
 pub fn trace_csv(rows: &[TraceRow]) -> String {
+    let watching = rows.first().is_some_and(|r| r.watch.is_some());
     let mut out = String::with_capacity(64 * (rows.len() + 1));
     out.push_str(TRACE_HEADER);
+    if watching {
+        out.push_str(",watch");
+    }
     out.push('\n');
     for r in rows {
-        let _ = writeln!(
+        let _ = write!(
             out,
             "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             r.k,
@@ -91,6 +96,10 @@ pub fn trace_csv(rows: &[TraceRow]) -> String {
             r.true_aspect,
             u8::from(r.fault)
         );
+        if watching {
+            let _ = write!(out, ",{}", r.watch.unwrap_or_default());
+        }
+        out.push('\n');
     }
     out
 }
@@ -104,4 +113,66 @@ pub fn write_trace(path: &Path, rows: &[TraceRow]) -> Result<()> {
 /// Writes a text file atomically.
 pub fn write_text(path: &Path, text: &str) -> Result<()> {
     write_atomic(path, text.as_bytes()).with_context(|| format!("writing {}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::monitor::WatchMark;
+
+    fn row(k: u64, watch: Option<WatchMark>) -> TraceRow {
+        TraceRow {
+            k,
+            action: 1,
+            theta: -0.7,
+            aspects: 2,
+            m1: 0.5,
+            m2_min: 0.25,
+            m2_median: 0.5,
+            m2_max: 1.0,
+            tv_mean: f64::NAN,
+            tv_max: f64::NAN,
+            pose: -0.7,
+            belief_argmax: 1,
+            belief_max: 1.0,
+            true_aspect: -1,
+            fault: false,
+            watch,
+        }
+    }
+
+    #[test]
+    fn only_a_watching_runs_trace_has_the_watch_column() {
+        // A run without --watch: the contract's columns, as before.
+        let plain = trace_csv(&[row(0, None), row(1, None)]);
+        assert_eq!(
+            plain,
+            format!(
+                "{TRACE_HEADER}\n0,1,-0.7,2,0.5,0.25,0.5,1,,,-0.7,1,1,-1,0\n1,1,-0.7,2,0.5,0.25,0.5,1,,,-0.7,1,1,-1,0\n"
+            )
+        );
+        let marks = [
+            WatchMark::default(),
+            WatchMark {
+                reactivated: true,
+                ..WatchMark::default()
+            },
+            WatchMark {
+                relearned: true,
+                restored: true,
+                habituated: true,
+                ..WatchMark::default()
+            },
+        ];
+        let rows: Vec<TraceRow> = (0..3).map(|k| row(k, Some(marks[k as usize]))).collect();
+        let text = trace_csv(&rows);
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines[0], format!("{TRACE_HEADER},watch"));
+        let last: Vec<&str> = lines[1..]
+            .iter()
+            .map(|l| l.rsplit(',').next().unwrap())
+            .collect();
+        assert_eq!(last, ["", "reactivated", "relearned+restored+habituated"]);
+        assert!(lines.iter().all(|l| l.split(',').count() == 16));
+    }
 }

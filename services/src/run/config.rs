@@ -56,6 +56,8 @@ pub struct LoopArgs {
     pub horizon: u32,
     /// Keep the run going after habituation and watch the model (`--watch`).
     pub watch: bool,
+    /// Which rows the watch re-learns when it re-activates: action or rows.
+    pub watch_relearn: String,
 }
 
 impl Default for LoopArgs {
@@ -77,6 +79,7 @@ impl Default for LoopArgs {
             pending_belief: AspectParams::default().pending_belief.to_string(),
             horizon: learner.horizon,
             watch: false,
+            watch_relearn: learner.watch_relearn.to_string(),
         }
     }
 }
@@ -163,6 +166,10 @@ impl RunSpec {
             .initial_exit
             .parse()
             .map_err(|e| anyhow::anyhow!("--initial-exit: {e}"))?;
+        let watch_relearn = args
+            .watch_relearn
+            .parse()
+            .map_err(|e| anyhow::anyhow!("--watch-relearn: {e}"))?;
         let learner = LearnerParams {
             window: args.window,
             initial_reward: args.initial_reward,
@@ -174,6 +181,7 @@ impl RunSpec {
             max_actions: Some(args.max_actions),
             horizon: args.horizon,
             watch: args.watch,
+            watch_relearn,
         };
         let world_toml = world_text(&args.world)?;
         // The world's own confirm_views, when no option gives one (a world that does not load

@@ -200,6 +200,7 @@ impl Validator<'_> {
             max_actions: Some(max_actions),
             horizon,
             watch: defaults.watch,
+            watch_relearn: LearnerParams::default().watch_relearn,
         };
         let confirm_views = run
             .confirm_views
