@@ -80,6 +80,42 @@ fn a_run_with_an_event_is_the_same_in_both_modes_and_follows_the_moved_ball() {
     assert!(after > 0, "no move to bin -0.4 after the event");
 }
 
+/// `imsl render --cycle K` renders the scene in force at cycle K: on `worlds/room-moved.toml`
+/// pan bin -0.4 shows balls 0 3 before the event at cycle 2000 and balls 0 3 4 from it on, as
+/// the real feature extraction finds them; without `--cycle`, the base scene.
+#[test]
+fn render_follows_the_events() {
+    let tmp = TempDir::new("render-events");
+    let world = Path::new(env!("CARGO_MANIFEST_DIR")).join("../worlds/room-moved.toml");
+    let blobs = |extra: &[&str]| -> String {
+        let mut cmd = imsl();
+        cmd.args(["render", "--action", "4", "--world"])
+            .arg(&world)
+            .arg("--out")
+            .arg(tmp.path().join("frame.png"))
+            .arg("--overlay")
+            .arg(tmp.path().join("overlay.png"))
+            .args(extra);
+        let out = run_to_end(&mut cmd, Duration::from_secs(120));
+        assert_ok(&out, "imsl render");
+        let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+        let of = stdout
+            .split(" of ")
+            .nth(1)
+            .and_then(|t| t.split(' ').next())
+            .unwrap_or_else(|| panic!("no blob count in {stdout}"));
+        of.to_string()
+    };
+    assert_eq!(blobs(&[]), "2");
+    assert_eq!(blobs(&["--cycle", "1999"]), "2");
+    assert_eq!(blobs(&["--cycle", "2000"]), "3");
+    assert_eq!(
+        blobs(&["--k", "2000"]),
+        "2",
+        "--k draws noise in the base scene"
+    );
+}
+
 fn summary(out: &Path) -> serde_json::Value {
     serde_json::from_str(&read(&out.join("summary.json"))).expect("summary.json is json")
 }

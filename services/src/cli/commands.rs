@@ -214,20 +214,18 @@ fn blobs(args: &BlobsArgs) -> Result<ExitCode> {
 fn render(args: &RenderArgs) -> Result<ExitCode> {
     use imsl_sim::render::{PoseArg, render_png};
     let text = crate::run::config::world_text(&args.world)?;
-    let world = imsl_sim::world::World::from_toml_named(&text, &args.world)?;
+    let base = imsl_sim::world::World::from_toml_named(&text, &args.world)?;
+    // The scene of a cycle, or the base scene.
+    let (world, k) = match args.cycle {
+        Some(cycle) => (base.at_cycle(cycle), cycle),
+        None => (base, args.k),
+    };
     let pose = match (args.action, args.theta) {
         (Some(a), _) => PoseArg::Action(a),
         (None, Some(t)) => PoseArg::Theta(t),
         (None, None) => PoseArg::Theta(world.initial_theta()),
     };
-    let header = render_png(
-        &world,
-        pose,
-        args.seed,
-        args.k,
-        &args.out,
-        args.depth.as_deref(),
-    )?;
+    let header = render_png(&world, pose, args.seed, k, &args.out, args.depth.as_deref())?;
     println!(
         "rendered {} at theta {:.4} ({}x{}) to {}",
         world.name(),

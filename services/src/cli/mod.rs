@@ -535,9 +535,14 @@ pub struct RenderArgs {
     /// Seed of the sensor noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Cycle whose noise to draw.
+    /// Cycle whose noise to draw (in the base scene, before any of the world's `[[events]]`).
     #[arg(long, default_value_t = 0)]
     pub k: u64,
+    /// Render the frame of cycle K: the scene in force at cycle K (every `[[events]]` entry with
+    /// `at <= K` applied) with that cycle's noise, as the simulated camera of a run renders it.
+    /// Default: the base scene.
+    #[arg(long, value_name = "K", conflicts_with = "k")]
+    pub cycle: Option<u64>,
     /// Colour image to write (PNG).
     #[arg(long, default_value = "frame.png")]
     pub out: PathBuf,
