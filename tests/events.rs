@@ -80,6 +80,70 @@ fn a_run_with_an_event_is_the_same_in_both_modes_and_follows_the_moved_ball() {
     assert!(after > 0, "no move to bin -0.4 after the event");
 }
 
+/// A turntable whose cube changes mid-run (`worlds/turntable.toml` with face 1's large yellow
+/// disc removed at cycle 40) gives the same trace in both modes, and its ground truth follows:
+/// the poses that show face 1 have another true aspect from cycle 40 on.
+#[test]
+fn a_turntable_whose_marker_goes_is_the_same_in_both_modes() {
+    let tmp = TempDir::new("tt-events");
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../worlds/turntable.toml"),
+    )
+    .expect("read worlds/turntable.toml");
+    let world = tmp.path().join("turntable-marker.toml");
+    std::fs::write(
+        &world,
+        format!(
+            "{text}
+[[events]]
+at = 40
+face = 1
+marker = 0
+remove = true
+"
+        ),
+    )
+    .unwrap();
+    let (a, b) = (tmp.path().join("inproc"), tmp.path().join("processes"));
+    let rb = run_name("ttev1");
+    let extra = ["--max-actions", "100"];
+    run(&world, "inproc", &a, &run_name("ttev0"), &extra);
+    run(&world, "processes", &b, &rb, &extra);
+    let trace = read(&a.join("trace.csv"));
+    assert_eq!(trace, read(&b.join("trace.csv")), "trace.csv differs");
+    assert_eq!(read(&a.join("atg.json")), read(&b.join("atg.json")));
+    assert!(leftover_files(&rb).unwrap().is_empty());
+    let header: Vec<&str> = trace.lines().next().unwrap().split(',').collect();
+    let idx = |name: &str| header.iter().position(|c| *c == name).unwrap();
+    let (k_col, pose_col, true_col) = (idx("k"), idx("pose"), idx("true_aspect"));
+    let (mut before, mut after) = (Vec::new(), Vec::new());
+    for line in trace.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let k: u64 = f[k_col].parse().unwrap();
+        let pose: f64 = f[pose_col].parse().unwrap();
+        if (pose - std::f64::consts::FRAC_PI_2).abs() < 0.1 {
+            let side = if k >= 40 { &mut after } else { &mut before };
+            side.push(f[true_col].to_string());
+        }
+    }
+    assert!(
+        !before.is_empty() && !after.is_empty(),
+        "{before:?} {after:?}"
+    );
+    before.dedup();
+    after.dedup();
+    assert_eq!(
+        before.len(),
+        1,
+        "one true aspect of face 1 before: {before:?}"
+    );
+    assert_eq!(after.len(), 1, "one true aspect of face 1 after: {after:?}");
+    assert_ne!(
+        before, after,
+        "the true aspect of face 1 changes at the event"
+    );
+}
+
 /// `imsl render --cycle K` renders the scene in force at cycle K: on `worlds/room-moved.toml`
 /// pan bin -0.4 shows balls 0 3 before the event at cycle 2000 and balls 0 3 4 from it on, as
 /// the real feature extraction finds them; without `--cycle`, the base scene.
