@@ -408,6 +408,35 @@ impl Watch {
                 flagged.push((i, action));
             }
         }
+        // Under `Action`, the rows of the action are also tested together: the sum of their G
+        // statistics against the sum of their degrees of freedom (the likelihood ratio of "no
+        // row of this action changed"), so a change seen a little in each of several thinly
+        // learned rows is found though no single row could show it (a row learned from one
+        // visit cannot fail alone: its largest G with a full window is 2 (ln 21 + 20 ln 1.05)
+        // = 8.0, below the bound of 23.9).
+        if flagged.is_empty() && self.relearn == Relearn::Action {
+            let (mut g, mut df, mut mass) = (0.0, 0usize, 0.0);
+            let mut seen = Vec::new();
+            for s in 0..n {
+                let row = s * na + action;
+                if row >= since.windows.len() || since.relearned[row] {
+                    continue;
+                }
+                let w = window_counts(&since.windows[row], n);
+                let m: f64 = w.iter().filter(|x| **x > 0.0).sum();
+                if m <= 0.0 {
+                    continue;
+                }
+                let (gs, ds) = g_test(&since.baseline[row], &w);
+                g += gs;
+                df += ds;
+                mass += m;
+                seen.push((s, action));
+            }
+            if mass >= MIN_WINDOW && g > chi2_quantile(df, WATCH_Z) {
+                flagged = seen;
+            }
+        }
         let mut step = WatchStep::default();
         if !flagged.is_empty() {
             // A change is established: every other row whose window disagrees at the looser
@@ -677,6 +706,56 @@ mod tests {
         w.after(&g, true);
         assert!(w.watching());
         assert_eq!(w.habituations(), 2);
+    }
+
+    #[test]
+    fn under_action_a_change_no_single_thin_row_can_show_is_found_by_the_pooled_test() {
+        // Each row learned from two visits: action a leads to aspect a.
+        let mut g = Atg::new(3, &LearnerParams::default().validate().unwrap());
+        let one = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        for _ in 0..2 {
+            for s in &one {
+                for (a, t) in one.iter().enumerate() {
+                    g.update(s, a, t);
+                }
+            }
+        }
+        let thr = 0.001;
+        assert!(g.m1() < thr);
+        for relearn in Relearn::ALL {
+            let (mut g, mut w) = (g.clone(), Watch::new(relearn));
+            w.after(&g, true);
+            // Action 1 now leads to aspect 2 from every aspect, seen 20 times from each.
+            let mut found = None;
+            for k in 0..60u64 {
+                let s = &one[(k % 3) as usize];
+                if w.update(k, &mut g, s, 1, &one[2], thr).reactivated {
+                    found = Some(k);
+                    break;
+                }
+            }
+            match relearn {
+                // Each row's G is at most 13.4 (two counts against twenty): never found.
+                Relearn::Rows => assert_eq!(found, None),
+                // Together the three rows give up to 40.2, above the bound of 3 degrees of
+                // freedom (about 31).
+                Relearn::Action => {
+                    let k = found.expect("not found by the pooled test");
+                    assert!(
+                        k >= 30,
+                        "found after {k} samples, fewer than the evidence needs"
+                    );
+                    assert_eq!(g.total(0, 1), 0.0);
+                }
+            }
+        }
+        // The same outcomes as the model's are not found by either.
+        let (mut g2, mut w) = (g.clone(), Watch::new(Relearn::Action));
+        w.after(&g2, true);
+        for k in 0..200u64 {
+            let s = &one[(k % 3) as usize];
+            assert!(!w.update(k, &mut g2, s, 1, &one[1], thr).reactivated);
+        }
     }
 
     #[test]
