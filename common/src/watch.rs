@@ -216,8 +216,11 @@ impl Since {
         while let Some(s) = stack.pop() {
             for a in 0..na {
                 let row = s * na + a;
-                let counts = match &self.saved[row] {
-                    Some(saved) if self.relearned[row] && atg.total(s, a) <= 0.0 => saved.counts(),
+                // Rows of an aspect found since the last habituation are beyond `saved`.
+                let counts = match self.saved.get(row) {
+                    Some(Some(saved)) if self.relearned[row] && atg.total(s, a) <= 0.0 => {
+                        saved.counts()
+                    }
                     _ => atg.counts(s, a),
                 };
                 for (t, &c) in counts.iter().enumerate().take(n) {
@@ -756,6 +759,47 @@ mod tests {
             let s = &one[(k % 3) as usize];
             assert!(!w.update(k, &mut g2, s, 1, &one[1], thr).reactivated);
         }
+    }
+
+    #[test]
+    fn a_new_aspect_while_relearning_under_action_is_learned_as_usual() {
+        let (mut g, one) = learned_three_aspects();
+        let thr = 0.001;
+        let mut w = Watch::new(Relearn::Action);
+        w.after(&g, true);
+        let mut k = 0;
+        while !w.update(k, &mut g, &one[0], 1, &one[2], thr).reactivated {
+            k += 1;
+        }
+        // A fourth aspect appears while the learner re-learns.
+        g.ensure_aspects(4);
+        let step = w.update(
+            k + 1,
+            &mut g,
+            &[0.0, 0.0, 1.0, 0.0],
+            0,
+            &[0.0, 0.0, 0.0, 1.0],
+            thr,
+        );
+        assert!(!step.reactivated);
+        assert_eq!(g.counts(2, 0)[3], 0.0, "the held row stays fixed");
+        w.update(
+            k + 2,
+            &mut g,
+            &[0.0, 0.0, 0.0, 1.0],
+            0,
+            &[1.0, 0.0, 0.0, 0.0],
+            thr,
+        );
+        assert_eq!(
+            g.counts(3, 0),
+            &[1.0, 0.0, 0.0, 0.0],
+            "the new aspect's row learns"
+        );
+        assert!(g.m1() >= thr);
+        // Its habituation starts a fresh watch over all four aspects.
+        w.after(&g, true);
+        assert!(w.watching());
     }
 
     #[test]
