@@ -185,21 +185,23 @@ fn summary(out: &Path) -> serde_json::Value {
 }
 
 /// A watching run is the same in both modes: the learner and the monitor's shadow of it (whose
-/// model error the trace reports) run the same watch.
+/// model error the trace reports) run the same watch, through a habituation, a re-activation
+/// (the ball moved at cycle 150), rows given their state back and a re-habituation.
 #[test]
 fn a_watching_run_is_the_same_in_both_modes() {
     let tmp = TempDir::new("watch");
     let world = moved_world(tmp.path(), 150);
     let (a, b) = (tmp.path().join("inproc"), tmp.path().join("processes"));
     let rb = run_name("watch1");
-    let extra = ["--watch", "--threshold", "0.02", "--max-actions", "400"];
+    let extra = ["--watch", "--threshold", "0.02", "--max-actions", "600"];
     run(&world, "inproc", &a, &run_name("watch0"), &extra);
     run(&world, "processes", &b, &rb, &extra);
     assert_eq!(read(&a.join("trace.csv")), read(&b.join("trace.csv")));
     assert_eq!(read(&a.join("atg.json")), read(&b.join("atg.json")));
     let (sa, sb) = (summary(&a), summary(&b));
-    assert_eq!(sa["actions"].as_u64(), Some(400), "{sa}");
-    assert!(sa["habituations"].as_u64().unwrap() >= 1, "{sa}");
+    assert_eq!(sa["actions"].as_u64(), Some(600), "{sa}");
+    assert!(sa["habituations"].as_u64().unwrap() >= 2, "{sa}");
+    assert!(sa["reactivations"].as_u64().unwrap() >= 1, "{sa}");
     for key in ["habituations", "reactivations", "reactivated_at"] {
         assert_eq!(sa[key], sb[key], "{key}");
     }
@@ -218,6 +220,13 @@ fn a_watching_run_is_the_same_in_both_modes() {
         sa["habituations"].as_u64().unwrap(),
         "{marks:?}"
     );
+    assert_eq!(
+        marks.iter().filter(|m| m.contains("reactivated")).count() as u64,
+        sa["reactivations"].as_u64().unwrap(),
+        "{marks:?}"
+    );
+    // The row of balls 0 3, which the event made unreachable, is given its state back.
+    assert!(marks.iter().any(|m| m.contains("restored")), "{marks:?}");
     // A run without --watch reports none of the watch's keys, and its trace has the columns
     // of the contract only.
     let c = tmp.path().join("plain");
