@@ -969,6 +969,56 @@ mod tests {
     }
 
     #[test]
+    fn a_watching_learner_round_trips_while_it_relearns() {
+        // Three aspects, action a leads to aspect a; from cycle 1500 action 1 leads to aspect 2.
+        let c = config(|p| p.watch = true);
+        let mut learner = Learner::new(3, c, "im").expect("learner");
+        let one_hot = |s: usize| {
+            let mut b = vec![0.0; 3];
+            b[s] = 1.0;
+            b
+        };
+        let outcome = |k: u64, a: usize| if k >= 1500 && a == 1 { 2 } else { a };
+        let step = |l: &mut Learner, k: u64| {
+            let belief = one_hot(l.last_action().map_or(0, |a| outcome(k, a)));
+            let mut rng = stream_rng(5, Stream::Learner, k);
+            l.observe(k, &belief, false, &mut rng).expect("observe")
+        };
+        let mut k = 0;
+        while learner.watch().unwrap().reactivations() == 0 {
+            step(&mut learner, k);
+            k += 1;
+            assert!(
+                k < 20_000,
+                "no re-activation: {:?} {:?}",
+                learner.watch(),
+                (0..3)
+                    .map(|s| learner.atg().counts(s, 1).to_vec())
+                    .collect::<Vec<_>>()
+            );
+        }
+        assert!(learner.watch().unwrap().reactivated_at()[0] >= 1500);
+        assert!(!learner.habituated());
+        let bytes = learner.to_bytes().expect("encode");
+        let mut restored = Learner::from_bytes(&bytes).expect("decode");
+        assert_eq!(restored, learner);
+        for k in k..k + 300 {
+            assert_eq!(step(&mut restored, k), step(&mut learner, k));
+        }
+        assert_eq!(restored, learner);
+        assert!(learner.habituated(), "re-habituated within 300 cycles");
+        assert_eq!(learner.watch().unwrap().habituations(), 2);
+        // Under `action` every row of action 1 was re-learned: those of aspects 0 and 2 now
+        // lead to aspect 2; aspect 1 cannot be reached any more, so its row got its old state
+        // back.
+        for s in [0, 2] {
+            assert_eq!(learner.atg().distribution(s, 1), one_hot(2), "row ({s}, 1)");
+        }
+        assert_eq!(learner.atg().distribution(1, 1), one_hot(1));
+        assert_eq!(learner.watch().unwrap().restored_rows(), 1);
+    }
+
+    #[test]
     fn save_and_load_through_a_file() {
         let dir = std::env::temp_dir().join(format!("imsl-learner-test-{}", std::process::id()));
         std::fs::create_dir_all(&dir).expect("temp dir");

@@ -17,7 +17,10 @@
 //! A new aspect re-activates the learner as before, through its initial reward.
 //!
 //! Which rows a re-activation re-learns is [`Relearn`]. Under [`Relearn::Action`] (the default)
-//! a row that fails makes every other row of its action a suspect, re-learned with it: the rows
+//! each row's reference also gathers the observations leaving its window (so its test gains
+//! power as the watch goes on), the rows of the observed action are also tested together, the
+//! second stage is not used, and a row that fails makes every other row of its action a
+//! suspect, re-learned with it: the rows
 //! of one action share the command and the actuator, so a change seen from one aspect (a moved
 //! object, a shifted boundary) is seldom confined to it, and the model's few counts per row
 //! cannot show it in the other rows before the learner would re-habituate. While it re-learns,
@@ -47,8 +50,9 @@ use std::str::FromStr;
 pub enum Relearn {
     /// Only the rows the test finds (the first stage's, and the second stage's at 1%).
     Rows,
-    /// Those rows and every other row of their actions (the suspects), except rows the learner
-    /// can no longer reach (see the module's documentation). The default: on
+    /// The rows a row's test (against a growing reference) or its action's pooled test finds,
+    /// and every other row of their actions (the suspects), except rows the learner can no
+    /// longer reach; no second stage (see the module's documentation). The default: on
     /// `worlds/room-moved.toml` it is the rule that re-habituates with the new truth
     /// (docs/experiments.md, "Re-activation").
     #[default]
@@ -96,8 +100,9 @@ impl FromStr for Relearn {
 pub const WATCH_Z: f64 = 4.753;
 /// Least belief mass a row's window needs before it is tested.
 pub const MIN_WINDOW: f64 = 3.0;
-/// The normal quantile of the second stage (about 1%, one-sided): once a row has shown a
-/// change, every other row whose window disagrees at this looser level is re-learned with it.
+/// The normal quantile of the second stage of [`Relearn::Rows`] (about 1%, one-sided): once a
+/// row has shown a change, every other row whose window disagrees at this looser level is
+/// re-learned with it.
 pub const FOLLOW_Z: f64 = 2.326;
 /// Observations of a row its window keeps (the most recent): the window is the world as it is
 /// now, not a mix of before and after a change.
@@ -187,7 +192,9 @@ pub struct WatchStep {
 /// rows were found to disagree.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 struct Since {
-    /// The graph's counts at habituation, `[s * n_actions + a][s']`.
+    /// The test's reference per row, `[s * n_actions + a][s']`: the graph's counts at
+    /// habituation, and under [`Relearn::Action`] also every observation that has left the
+    /// row's window since.
     baseline: Vec<Vec<f64>>,
     /// The last [`WINDOW_SAMPLES`] observations of each row since (each its belief-weighted
     /// counts), oldest first.
@@ -403,8 +410,20 @@ impl Watch {
             for (j, &q) in belief.iter().enumerate() {
                 sample[j] = p * q;
             }
-            if w.len() == WINDOW_SAMPLES {
-                w.pop_front();
+            if w.len() == WINDOW_SAMPLES
+                && let Some(old) = w.pop_front()
+                && self.relearn == Relearn::Action
+            {
+                // The observation leaving the window agreed with the reference (or the row
+                // would have been re-learned): under `Action` it joins the test's reference,
+                // so the test gains power as the watch goes on (the graph stays fixed).
+                let reference = &mut since.baseline[row];
+                if reference.len() < old.len() {
+                    reference.resize(old.len(), 0.0);
+                }
+                for (c, x) in reference.iter_mut().zip(&old) {
+                    *c += x;
+                }
             }
             w.push_back(sample);
             if disagrees(&since.baseline[row], &window_counts(w, n)) {
@@ -442,9 +461,16 @@ impl Watch {
         }
         let mut step = WatchStep::default();
         if !flagged.is_empty() {
-            // A change is established: every other row whose window disagrees at the looser
-            // level is re-learned with the rows that showed it.
+            // A change is established: under `Rows` every other row whose window disagrees at
+            // the looser level is re-learned with the rows that showed it. Under `Action` this
+            // second stage is not used: each row's own test gains power as its reference grows,
+            // and at 1% over every row of the graph the second stage re-learns an unchanged
+            // row at about every other re-activation (a stochastic one then restarts from one
+            // visit).
             for row in 0..since.windows.len() {
+                if self.relearn == Relearn::Action {
+                    break;
+                }
                 let (s, a) = (row / na, row % na);
                 if since.relearned[row] || flagged.contains(&(s, a)) {
                     continue;
@@ -800,6 +826,43 @@ mod tests {
         // Its habituation starts a fresh watch over all four aspects.
         w.after(&g, true);
         assert!(w.watching());
+    }
+
+    #[test]
+    fn under_action_what_leaves_the_window_joins_the_reference() {
+        // Rows learned from one visit each; the learner then watches 100 agreeing outcomes of
+        // row (0, 1) before action 1 flips to aspect 2.
+        let mut g = Atg::new(3, &LearnerParams::default().validate().unwrap());
+        let one = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        for s in &one {
+            for (a, t) in one.iter().enumerate() {
+                g.update(s, a, t);
+            }
+        }
+        let thr = 0.001;
+        for relearn in Relearn::ALL {
+            let (mut g, mut w) = (g.clone(), Watch::new(relearn));
+            w.after(&g, true);
+            for k in 0..100 {
+                assert!(!w.update(k, &mut g, &one[0], 1, &one[1], thr).reactivated);
+            }
+            let found =
+                (100..140u64).find(|&k| w.update(k, &mut g, &one[0], 1, &one[2], thr).reactivated);
+            match relearn {
+                // One count against a window of twenty: G at most 8.0, never found.
+                Relearn::Rows => assert_eq!(found, None),
+                // 81 counts of aspect 1 in the reference: found once the window holds 7 or 8
+                // of aspect 2 (G 25.0 at 7, 29.0 at 8; the bound at one degree is 23.9).
+                Relearn::Action => {
+                    let k = found.expect("found");
+                    assert!(
+                        (6..=8).contains(&(k - 100)),
+                        "found after {} observations",
+                        k - 99
+                    );
+                }
+            }
+        }
     }
 
     #[test]
