@@ -36,7 +36,7 @@ pub use crate::atg::{InitialExit, Reading};
 use crate::metrics::M2Stats;
 use crate::snapshot::{self, SnapshotError};
 use crate::strategy::{self, Strategy, UnknownStrategy};
-use crate::watch::{self, Watch};
+use crate::watch::{self, Relearn, Watch};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -77,6 +77,10 @@ pub struct LearnerParams {
     /// Keep acting after habituation and watch the model (see [`crate::watch`]): the learner
     /// re-activates when outcomes disagree with it. Default false (stop at habituation).
     pub watch: bool,
+    /// Which rows the watch re-learns when it re-activates (see [`Relearn`]). Default
+    /// `action` (docs/experiments.md, "Re-activation": the rule that re-habituates with the
+    /// new truth on `worlds/room-moved.toml`).
+    pub watch_relearn: Relearn,
 }
 
 impl Default for LearnerParams {
@@ -92,6 +96,7 @@ impl Default for LearnerParams {
             max_actions: None,
             horizon: strategy::DEFAULT_HORIZON,
             watch: false,
+            watch_relearn: Relearn::Action,
         }
     }
 }
@@ -154,6 +159,7 @@ impl LearnerParams {
             threshold: positive("threshold", self.threshold)?,
             max_actions: self.max_actions,
             watch: self.watch,
+            watch_relearn: self.watch_relearn,
         };
         if self.max_actions == Some(0) {
             return Err(ParamError {
@@ -181,6 +187,7 @@ pub struct LearnerConfig {
     max_actions: Option<u64>,
     horizon: u32,
     watch: bool,
+    watch_relearn: Relearn,
 }
 
 impl LearnerConfig {
@@ -251,6 +258,10 @@ impl LearnerConfig {
     pub fn watch(&self) -> bool {
         self.watch
     }
+    /// Which rows the watch re-learns when it re-activates.
+    pub fn watch_relearn(&self) -> Relearn {
+        self.watch_relearn
+    }
 }
 
 impl From<&LearnerConfig> for AtgConfig {
@@ -285,6 +296,7 @@ impl From<LearnerConfig> for LearnerParams {
             max_actions: c.max_actions,
             horizon: c.horizon,
             watch: c.watch,
+            watch_relearn: c.watch_relearn,
         }
     }
 }
@@ -468,7 +480,7 @@ impl Learner {
                 updates: 0,
                 faults: 0,
                 habituated: false,
-                watch: config.watch.then(Watch::new),
+                watch: config.watch.then(|| Watch::new(config.watch_relearn)),
             },
             strategy,
         })
@@ -954,6 +966,56 @@ mod tests {
                 learner.to_bytes().expect("encode")
             );
         }
+    }
+
+    #[test]
+    fn a_watching_learner_round_trips_while_it_relearns() {
+        // Three aspects, action a leads to aspect a; from cycle 1500 action 1 leads to aspect 2.
+        let c = config(|p| p.watch = true);
+        let mut learner = Learner::new(3, c, "im").expect("learner");
+        let one_hot = |s: usize| {
+            let mut b = vec![0.0; 3];
+            b[s] = 1.0;
+            b
+        };
+        let outcome = |k: u64, a: usize| if k >= 1500 && a == 1 { 2 } else { a };
+        let step = |l: &mut Learner, k: u64| {
+            let belief = one_hot(l.last_action().map_or(0, |a| outcome(k, a)));
+            let mut rng = stream_rng(5, Stream::Learner, k);
+            l.observe(k, &belief, false, &mut rng).expect("observe")
+        };
+        let mut k = 0;
+        while learner.watch().unwrap().reactivations() == 0 {
+            step(&mut learner, k);
+            k += 1;
+            assert!(
+                k < 20_000,
+                "no re-activation: {:?} {:?}",
+                learner.watch(),
+                (0..3)
+                    .map(|s| learner.atg().counts(s, 1).to_vec())
+                    .collect::<Vec<_>>()
+            );
+        }
+        assert!(learner.watch().unwrap().reactivated_at()[0] >= 1500);
+        assert!(!learner.habituated());
+        let bytes = learner.to_bytes().expect("encode");
+        let mut restored = Learner::from_bytes(&bytes).expect("decode");
+        assert_eq!(restored, learner);
+        for k in k..k + 300 {
+            assert_eq!(step(&mut restored, k), step(&mut learner, k));
+        }
+        assert_eq!(restored, learner);
+        assert!(learner.habituated(), "re-habituated within 300 cycles");
+        assert_eq!(learner.watch().unwrap().habituations(), 2);
+        // Under `action` every row of action 1 was re-learned: those of aspects 0 and 2 now
+        // lead to aspect 2; aspect 1 cannot be reached any more, so its row got its old state
+        // back.
+        for s in [0, 2] {
+            assert_eq!(learner.atg().distribution(s, 1), one_hot(2), "row ({s}, 1)");
+        }
+        assert_eq!(learner.atg().distribution(1, 1), one_hot(1));
+        assert_eq!(learner.watch().unwrap().restored_rows(), 1);
     }
 
     #[test]

@@ -318,6 +318,11 @@ struct LoopArgsCli {
     /// --max-actions or a signal.
     #[arg(long)]
     watch: bool,
+    /// Which rows the watch re-learns when it re-activates: action (the rows the test finds and
+    /// every other row of their actions, except rows that can no longer be reached) or rows
+    /// (only the rows the test finds).
+    #[arg(long, default_value_t = LoopArgs::default().watch_relearn)]
+    watch_relearn: String,
 }
 
 impl From<LoopArgsCli> for LoopArgs {
@@ -336,6 +341,7 @@ impl From<LoopArgsCli> for LoopArgs {
             pending_belief: c.pending_belief,
             horizon: c.horizon,
             watch: c.watch,
+            watch_relearn: c.watch_relearn,
         }
     }
 }
@@ -356,6 +362,7 @@ impl From<LoopArgs> for LoopArgsCli {
             pending_belief: a.pending_belief,
             horizon: a.horizon,
             watch: a.watch,
+            watch_relearn: a.watch_relearn,
         }
     }
 }
@@ -565,9 +572,14 @@ pub struct RenderArgs {
     /// Seed of the sensor noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Cycle whose noise to draw.
+    /// Cycle whose noise to draw (in the base scene, before any of the world's `[[events]]`).
     #[arg(long, default_value_t = 0)]
     pub k: u64,
+    /// Render the frame of cycle K: the scene in force at cycle K (every `[[events]]` entry with
+    /// `at <= K` applied) with that cycle's noise, as the simulated camera of a run renders it.
+    /// Default: the base scene.
+    #[arg(long, value_name = "K", conflicts_with = "k")]
+    pub cycle: Option<u64>,
     /// Colour image to write (PNG).
     #[arg(long, default_value = "frame.png")]
     pub out: PathBuf,
