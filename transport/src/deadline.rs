@@ -11,10 +11,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 /// What the watch saw of a topic.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq, Eq)]
 pub enum DeadlineEvent {
-    /// The topic had a message.
-    Message(Topic),
+    /// The topic had a message; with the cycles (`k % CYCLE_EVENTS`) its data events named,
+    /// in no particular order (empty for a wake-up without a new sample).
+    Message(Topic, Vec<u64>),
     /// The topic had none for its deadline.
     Missed(Topic),
 }
@@ -63,8 +64,13 @@ pub fn watch_deadlines(
                 |id| {
                     for (i, guard) in guards.iter().enumerate() {
                         if id.has_event_from(guard) {
-                            let _ = listeners[i].try_wait(|_| {});
-                            on(DeadlineEvent::Message(Topic::ALL[i]));
+                            let mut cycles = Vec::new();
+                            let _ = listeners[i].try_wait(|activation| {
+                                if let Some(r) = activation.id.as_value().checked_sub(1) {
+                                    cycles.push(r as u64);
+                                }
+                            });
+                            on(DeadlineEvent::Message(Topic::ALL[i], cycles));
                         } else if id.has_missed_deadline(guard) {
                             on(DeadlineEvent::Missed(Topic::ALL[i]));
                         }

@@ -239,8 +239,9 @@ impl FrameLoan<'_> {
             &self.sample.user_header().0,
             self.sample.payload().len(),
         )?;
+        let k = self.sample.user_header().0.stamp.k;
         self.sample.send().map_err(|e| send_error(link.name(), e))?;
-        link.after_send()
+        link.after_send(k)
     }
 }
 

@@ -66,6 +66,7 @@ pub use cleanup::{
 pub use deadline::{DeadlineEvent, watch_deadlines};
 pub use error::TransportError;
 pub use frame::{FrameLoan, FramePublisher, FrameSample, FrameSubscriber};
+pub use link::CYCLE_EVENTS;
 pub use listing::{NodeInfo, TopicInfo, find_runs, live_nodes, run_topics};
 pub use observe::{ObserveError, Observed, Observer, open_run, run_is_live};
 pub use pubsub::{MessageLoan, Publisher, Sample, Subscriber};

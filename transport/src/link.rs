@@ -25,6 +25,16 @@ use std::time::{Duration, Instant};
 pub const EVENT_CONNECT: EventId = EventId::new(1);
 /// Control event: a subscriber attached to every publisher it knows of.
 pub const EVENT_ATTACHED: EventId = EventId::new(2);
+/// Data events name the cycle of the sample they announce, as `1 + k % CYCLE_EVENTS` (event
+/// id 0 is a wake-up without a new sample), so a read-only watch of the events knows how far
+/// each topic has got (the waits of the stages ignore the ids).
+pub const CYCLE_EVENTS: u64 = 250;
+
+/// The data event of a sample of cycle `k`.
+pub fn cycle_event(k: u64) -> EventId {
+    EventId::new(1 + (k % CYCLE_EVENTS) as usize)
+}
+
 /// How long a new publisher waits for subscribers to acknowledge attaching before it sends
 /// more than their queues hold. Only a subscriber that is alive but does not touch its port for
 /// this long can then lose samples of a burst.
@@ -151,10 +161,13 @@ impl PublisherLink {
         }
     }
 
-    /// After a successful send: count it and wake the subscribers.
-    pub(crate) fn after_send(&self) -> Result<(), TransportError> {
+    /// After a successful send of a sample of cycle `k`: count it and wake the subscribers.
+    pub(crate) fn after_send(&self, k: u64) -> Result<(), TransportError> {
         self.sent.set(self.sent.get().saturating_add(1));
-        self.notify_data()
+        self.notifier
+            .notify_with_custom_event_id(cycle_event(k))
+            .map_err(|e| TransportError::ice("notify", &self.name, e))?;
+        Ok(())
     }
 }
 

@@ -131,8 +131,9 @@ impl<T: Message> PublisherInner<T> {
     }
 
     fn send(&self, sample: SampleMut<ipc::Service, Wire<T>, ()>) -> Result<(), TransportError> {
+        let k = sample.payload().0.stamp().k;
         sample.send().map_err(|e| send_error(self.link.name(), e))?;
-        self.link.after_send()
+        self.link.after_send(k)
     }
 }
 

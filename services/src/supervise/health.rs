@@ -9,7 +9,7 @@ use crate::run::launch::plan::{Health, topic_index};
 use crate::run::service::Service;
 use anyhow::{Context, Result, anyhow};
 use imsl_common::msg::Topic;
-use imsl_transport::{DeadlineEvent, watch_deadlines};
+use imsl_transport::{CYCLE_EVENTS, DeadlineEvent, watch_deadlines};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -59,6 +59,8 @@ pub struct Tracker {
     deadlines: [Duration; 5],
     started: Instant,
     last: [Option<Instant>; 5],
+    /// The cycle (`k % CYCLE_EVENTS`) of each topic's latest message, where its events named it.
+    cycle: [Option<u64>; 5],
     misses: [u64; 5],
     stalled: [bool; 5],
     events: Vec<HealthEvent>,
@@ -70,6 +72,7 @@ impl Tracker {
             deadlines: Topic::ALL.map(|t| health.deadline(t)),
             started: now,
             last: [None; 5],
+            cycle: [None; 5],
             misses: [0; 5],
             stalled: [false; 5],
             events: Vec::new(),
@@ -86,6 +89,13 @@ impl Tracker {
         }
     }
 
+    /// `topic` got messages of the cycles `cycles` (`k % CYCLE_EVENTS`, in any order) at `now`.
+    pub fn message_of_cycles(&mut self, topic: Topic, cycles: &[u64], now: Instant) {
+        let i = topic_index(topic);
+        self.cycle[i] = latest_cycle(self.cycle[i], cycles);
+        self.message(topic, now);
+    }
+
     /// `topic` missed its deadline at `now`.
     pub fn missed(&mut self, topic: Topic, now: Instant) {
         let i = topic_index(topic);
@@ -97,11 +107,15 @@ impl Tracker {
         let input = self.last[topic_index(input_of(topic))];
         let own = self.last[i];
         let nothing_yet = self.last.iter().all(Option::is_none);
-        let suspect = match (input, own) {
-            (Some(input), Some(own)) => input > own,
-            (Some(_), None) => true,
+        let cycles = (self.cycle[topic_index(input_of(topic))], self.cycle[i]);
+        let suspect = match (input, own, cycles) {
+            // By the cycles: the stage got an input it owes an output for. (The times of
+            // messages seen in one wake-up of the watch come in no causal order.)
+            (Some(_), Some(_), (Some(input), Some(own))) => owes_output(topic, input, own),
+            (Some(input), Some(own), _) => input > own,
+            (Some(_), None, _) => true,
             // Before the first message the ring starts at the actuator.
-            (None, _) => nothing_yet && topic == Topic::ActuatorState,
+            (None, _, _) => nothing_yet && topic == Topic::ActuatorState,
         };
         self.events.push(HealthEvent::Stalled {
             topic,
@@ -130,6 +144,33 @@ impl Tracker {
             })
             .collect()
     }
+}
+
+/// The latest of a topic's cycles (`k % CYCLE_EVENTS`) after one that was `previous`: the one
+/// furthest ahead of it within half the range (a resend repeats a cycle, it never goes back).
+fn latest_cycle(previous: Option<u64>, cycles: &[u64]) -> Option<u64> {
+    let n = CYCLE_EVENTS;
+    match previous {
+        None => cycles.iter().copied().max().or(previous),
+        Some(p) => Some(
+            cycles
+                .iter()
+                .copied()
+                .filter(|&r| (r + n - p) % n <= n / 2)
+                .max_by_key(|&r| (r + n - p) % n)
+                .unwrap_or(p),
+        ),
+    }
+}
+
+/// Whether the producer of `topic`, whose input is at cycle `input` and output at `own`
+/// (both `k % CYCLE_EVENTS`), owes an output: each stage answers input k with output k, but
+/// the actuator answers command k with state k + 1.
+fn owes_output(topic: Topic, input: u64, own: u64) -> bool {
+    let n = CYCLE_EVENTS;
+    let step = u64::from(topic == Topic::ActuatorState);
+    let ahead = (input + step + n - own) % n;
+    (1..=n / 2).contains(&ahead)
 }
 
 /// The watch thread of a run.
@@ -215,7 +256,7 @@ fn watch(
             .lock()
             .unwrap_or_else(std::sync::PoisonError::into_inner);
         match event {
-            DeadlineEvent::Message(topic) => t.message(topic, now),
+            DeadlineEvent::Message(topic, cycles) => t.message_of_cycles(topic, &cycles, now),
             DeadlineEvent::Missed(topic) => t.missed(topic, now),
         }
     };
@@ -295,6 +336,44 @@ mod tests {
                 topic: Topic::Command
             }]
         );
+    }
+
+    #[test]
+    fn the_cycles_blame_the_stage_that_owes_an_output_whatever_the_times() {
+        let health = Health::uniform(ms(100));
+        let t0 = Instant::now();
+        let at = |n| t0 + ms(n);
+        // Cycle 7 reached the features, whose event the watch happened to stamp before the
+        // frame's (one wake-up); the camera is then stopped: feature extraction owes nothing.
+        let mut t = Tracker::new(&health, t0);
+        t.message_of_cycles(Topic::Command, &[6], at(1));
+        t.message_of_cycles(Topic::ActuatorState, &[7], at(2));
+        t.message_of_cycles(Topic::Features, &[7], at(3));
+        t.message_of_cycles(Topic::Frame, &[7], at(3) + Duration::from_micros(5));
+        t.message_of_cycles(Topic::Belief, &[7], at(4));
+        t.message_of_cycles(Topic::Command, &[7], at(5));
+        t.message_of_cycles(Topic::ActuatorState, &[8], at(6));
+        t.missed(Topic::Features, at(200));
+        t.missed(Topic::Frame, at(201));
+        let blamed: Vec<_> = t
+            .take_events()
+            .into_iter()
+            .filter_map(|e| match e {
+                HealthEvent::Stalled { suspect, .. } => suspect,
+                HealthEvent::Recovered { .. } => None,
+            })
+            .collect();
+        assert_eq!(blamed, vec![Service::Camera]);
+        // The actuator owes state k + 1 for command k, across the wrap of the cycle ids.
+        let last = CYCLE_EVENTS - 1;
+        assert!(owes_output(Topic::ActuatorState, last, last));
+        assert!(!owes_output(Topic::ActuatorState, last, 0));
+        assert!(owes_output(Topic::Frame, 0, last));
+        assert!(!owes_output(Topic::Frame, 3, 3));
+        // A set of cycles seen together: the latest after the previous one, never older.
+        assert_eq!(latest_cycle(Some(last), &[0, last, 1]), Some(1));
+        assert_eq!(latest_cycle(Some(5), &[4]), Some(5));
+        assert_eq!(latest_cycle(None, &[]), None);
     }
 
     #[test]
