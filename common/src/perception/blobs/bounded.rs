@@ -10,6 +10,9 @@
 //! expression in `f64` (`S0`, `S2`: the sums of the absolute kernel weights; `u = 2^-24`;
 //! `g = gamma(radius + 4)`, the usual bound of a sum of `radius + 1` rounded products of rounded
 //! weights and rounded pair sums, whatever the summation order and whether products are fused).
+//! Where the CPU has AVX-512F and FMA, the passes run in the `cube_avx512` kernels: the same
+//! sums in another order, with their partial sums in registers and no load straddling two cache
+//! lines, so the same bound (tested against the exact values).
 //!
 //! # Decisions
 //! A pixel of sigma `i` can only be a peak if `A + E > threshold` and no value of its 26
@@ -22,10 +25,11 @@
 //!
 //! Images with non-finite values go to the reference.
 
-use super::exact::{ExactCache, ScaleKernels, reflect};
+use super::exact::{ExactCache, ScaleKernels, pad_reflect, reflect};
+
 use super::gray::GrayF32;
 use super::prune::Survivors;
-use super::{Blob, LogSpec, Peak, finish, in_excluded_border};
+use super::{Blob, LogSpec, Peak, any_in_run, finish, in_excluded_border};
 use rayon::prelude::*;
 use std::collections::BTreeMap;
 
@@ -95,8 +99,9 @@ pub fn exact_blob_log(spec: &LogSpec, img: &GrayF32) -> Vec<Blob> {
 }
 
 /// An upper estimate of the memory (bytes) that [`exact_blob_log`] takes for a
-/// `width x height` image, besides the image itself: each thread's band of every sigma's
-/// approximate cube, the lists of peaks, and the exact stage's caches (a few rows per peak,
+/// `width x height` image, besides the image itself: a copy of the image with aligned rows (for
+/// the AVX-512 kernels), each thread's band of every sigma's approximate cube and of the
+/// vertical pass, the lists of peaks, and the exact stage's caches (a few rows per peak,
 /// counted as one byte per pixel).
 pub fn exact_memory_bytes(spec: &LogSpec, width: u32, height: u32) -> u64 {
     let (w, pixels) = (u64::from(width), u64::from(width) * u64::from(height));
@@ -109,8 +114,13 @@ pub fn exact_memory_bytes(spec: &LogSpec, width: u32, height: u32) -> u64 {
         .map(|&s| (4.0 * s + 0.5) as u64)
         .max()
         .unwrap_or(0);
+    // The vertical pass's two planes of padded rows (see `cube_avx512::padded_len`).
+    let padded_row = w.div_ceil(64) * 64 + 2 * 16 * (rmax / 16 + 1) + 64;
+    let vertical = 2 * 4 * (BAND as u64 + 2) * padded_row;
     let rows = 4 * 5 * (w + 2 * rmax);
-    threads * (band + rows) + pixels
+    // The band's source rows, aligned.
+    let source = 4 * w.div_ceil(16) * 16 * (BAND as u64 + 2 + 2 * rmax);
+    threads * (band + vertical + source + rows) + pixels
 }
 
 /// The reference's peaks (unordered).
@@ -240,6 +250,11 @@ fn classify_band(
     let n = scales.len();
     let rmax = scales.iter().map(|s| s.k0.len() - 1).max().unwrap_or(0);
     let mut planes: Vec<Vec<f32>> = vec![vec![0.0; rows * w]; n];
+    #[cfg(target_arch = "x86_64")]
+    if super::cube_avx512::available() {
+        approximate_band_avx512(img, scales, ra, rows, &mut planes);
+        return classify(spec, img, scales, &planes, (ra, y0, y1));
+    }
     let mut t0 = vec![0.0f32; w];
     let mut t2 = vec![0.0f32; w];
     let mut p0 = vec![0.0f32; w + 2 * rmax];
@@ -255,8 +270,8 @@ fn classify_band(
                 &mut t0,
                 &mut t2,
             );
-            pad_row(&t0, r, &mut p0[..w + 2 * r]);
-            pad_row(&t2, r, &mut p2[..w + 2 * r]);
+            pad_reflect(&t0, r, &mut p0[..w + 2 * r]);
+            pad_reflect(&t2, r, &mut p2[..w + 2 * r]);
             horizontal_row(
                 &p0[..w + 2 * r],
                 &p2[..w + 2 * r],
@@ -266,6 +281,74 @@ fn classify_band(
             );
         }
     }
+    classify(spec, img, scales, &planes, (ra, y0, y1))
+}
+
+/// The approximate cube on the `rows` rows from `ra` with the AVX-512 kernels: the vertical
+/// pass of the whole band, strip by strip, into rows with reflected margins, then the
+/// horizontal pass row by row.
+#[cfg(target_arch = "x86_64")]
+fn approximate_band_avx512(
+    img: &GrayF32,
+    scales: &[Scale],
+    ra: usize,
+    rows: usize,
+    planes: &mut [Vec<f32>],
+) {
+    use super::cube_avx512::{
+        Aligned, horizontal_row, margin, padded_len, reflect_margins, vertical_band,
+    };
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let rmax = scales.iter().map(|s| s.k0.len() - 1).max().unwrap_or(0);
+    // The band's source rows `ra - rmax .. ra + rows + rmax` (reflected), each a multiple of 16
+    // values and 64-byte aligned, so that every strip of the vertical pass reads whole cache
+    // lines.
+    let stride = w.div_ceil(16) * 16;
+    let span = rows + 2 * rmax;
+    let mut source = Aligned::new(span * stride);
+    for (i, dst) in source.as_mut_slice().chunks_exact_mut(stride).enumerate() {
+        let y = reflect((ra + i) as isize - rmax as isize, h);
+        dst[..w].copy_from_slice(&img.data()[y * w..(y + 1) * w]);
+    }
+    let f = margin(rmax);
+    let len = padded_len(w, f);
+    let mut t0 = Aligned::new(rows * len);
+    let mut t2 = Aligned::new(rows * len);
+    for (s, plane) in scales.iter().zip(planes.iter_mut()) {
+        let r = s.k0.len() - 1;
+        let (t0, t2) = (t0.as_mut_slice(), t2.as_mut_slice());
+        // Source row `i - r` of the band is row `rmax - r + i` of the copy.
+        vertical_band(
+            (source.as_slice(), rmax - r, stride),
+            w,
+            (&s.k0, &s.k2),
+            rows,
+            (t0, t2),
+            (len, f),
+        );
+        for (dy, out) in plane.chunks_exact_mut(w).enumerate() {
+            let (r0, r2) = (
+                &mut t0[dy * len..(dy + 1) * len],
+                &mut t2[dy * len..(dy + 1) * len],
+            );
+            reflect_margins(r0, f, w, r);
+            reflect_margins(r2, f, w, r);
+            horizontal_row(r0, r2, f, (&s.k0, &s.k2), s.factor, out);
+        }
+    }
+}
+
+/// Sorts the pixels of rows `y0..y1` into certain and undecided peaks, from the approximate
+/// cube `planes` of the rows from `ra`.
+fn classify(
+    spec: &LogSpec,
+    img: &GrayF32,
+    scales: &[Scale],
+    planes: &[Vec<f32>],
+    (ra, y0, y1): (usize, usize, usize),
+) -> BandFinds {
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let n = scales.len();
     let thr = spec.threshold() as f32;
     let mut finds = BandFinds {
         certain: vec![Vec::new(); n],
@@ -276,8 +359,13 @@ fn classify_band(
         let js = i.saturating_sub(1)..(i + 2).min(n);
         for y in y0..y1 {
             let row = &planes[i][(y - ra) * w..(y - ra + 1) * w];
-            for (x, &a) in row.iter().enumerate() {
-                // The common case, far below the threshold, is one compare (values are finite).
+            // The common case, far below the threshold: a run of 16 values, none above it, is
+            // skipped after one vectorized test (values are finite).
+            let runs = row
+                .chunks(16)
+                .enumerate()
+                .filter(|(_, run)| any_in_run(run, |v| v + e > thr));
+            for (x, &a) in runs.flat_map(|(c, run)| (16 * c..).zip(run)) {
                 if a + e <= thr || in_excluded_border(x, y, w, h, spec.exclude_border()) {
                     continue;
                 }
@@ -317,16 +405,6 @@ fn classify_band(
         }
     }
     finds
-}
-
-/// Copies `row` into `pad` (of `row.len() + 2 r` values) with `r` reflected samples each side.
-fn pad_row(row: &[f32], r: usize, pad: &mut [f32]) {
-    let w = row.len();
-    pad[r..r + w].copy_from_slice(row);
-    for i in 0..r {
-        pad[i] = row[reflect(i as isize - r as isize, w)];
-        pad[r + w + i] = row[reflect((w + i) as isize, w)];
-    }
 }
 
 /// Runs `$body` with fused multiply-adds where the CPU has them (AVX-512F, or AVX2 with FMA),
@@ -529,8 +607,8 @@ mod tests {
             let mut worst = 0.0f64;
             for y in 0..h {
                 vertical_row(img.data(), (w, h), (&s.k0, &s.k2), y, &mut t0, &mut t2);
-                pad_row(&t0, r, &mut p0);
-                pad_row(&t2, r, &mut p2);
+                pad_reflect(&t0, r, &mut p0);
+                pad_reflect(&t2, r, &mut p2);
                 horizontal_row(&p0, &p2, (&s.k0, &s.k2), s.factor, &mut out);
                 for x in 0..w {
                     worst = worst.max((f64::from(out[x]) - exact[y * w + x]).abs());
@@ -543,6 +621,50 @@ mod tests {
             );
             // The bound is not vacuous: small next to the responses that matter.
             assert!(s.bound < 1e-4, "sigma {sigma}: bound {}", s.bound);
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx512_band_values_stay_within_their_bound() {
+        if !super::super::cube_avx512::available() {
+            eprintln!("no AVX-512F and FMA here: nothing to test");
+            return;
+        }
+        let spec = LogParams::default().validate().expect("valid");
+        // Widths that leave a partial strip and a partial block; bands at the top, inside and
+        // at the bottom, of odd and even heights.
+        for (seed, w, h) in [(3u64, 150usize, 110usize), (5, 97, 61), (8, 64, 40)] {
+            let (img, _) = random_scene(seed, w as u32, h as u32, 8, (1.5, 20.0), 0.05);
+            let max_abs = img.data().iter().fold(0.0f32, |a, &v| a.max(v.abs()));
+            let kernels: Vec<ScaleKernels> = spec
+                .sigmas()
+                .iter()
+                .map(|&s| ScaleKernels::new(s))
+                .collect();
+            let scales: Vec<Scale> = kernels
+                .iter()
+                .map(|k| Scale::new(k, f64::from(max_abs)))
+                .collect();
+            let exact: Vec<Vec<f64>> = kernels.iter().map(|k| response_plane(&img, k)).collect();
+            for (ra, rows) in [(0, 7), ((h - 34) / 2, 34), (h - 33, 33), (0, h)] {
+                let mut planes = vec![vec![f32::NAN; rows * w]; scales.len()];
+                approximate_band_avx512(&img, &scales, ra, rows, &mut planes);
+                for (i, plane) in planes.iter().enumerate() {
+                    for t in 0..rows {
+                        for x in 0..w {
+                            let (a, e) = (plane[t * w + x], exact[i][(ra + t) * w + x]);
+                            assert!(
+                                (f64::from(a) - e).abs() <= f64::from(scales[i].bound),
+                                "{w}x{h}, sigma {}, ({x}, {}): {a} against {e}, bound {}",
+                                kernels[i].sigma,
+                                ra + t,
+                                scales[i].bound
+                            );
+                        }
+                    }
+                }
+            }
         }
     }
 }
