@@ -186,6 +186,22 @@ fn status_of(dir: &Path) -> Option<serde_json::Value> {
     serde_json::from_str(&text).ok()
 }
 
+/// Waits until the supervisor whose folder is `dir` has seen cycle `k`.
+fn wait_for_cycle(dir: &Path, k: u64) {
+    let start = Instant::now();
+    while status_of(dir)
+        .and_then(|s| s["cycle"].as_u64())
+        .unwrap_or(0)
+        < k
+    {
+        assert!(
+            start.elapsed() < WATCHDOG,
+            "the run never reached cycle {k}"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
 /// The robot's bridge, SIGKILLed mid-run, is restarted by the robot's supervisor; meanwhile the
 /// workstation logs the link down and its health check names the link; the run then resumes
 /// and ends with the outputs of the uninterrupted run.
@@ -206,15 +222,7 @@ fn a_killed_bridge_is_restarted_and_the_run_resumes_identically() {
     let workstation = start_host(&file, "workstation");
     let robot = start_host(&file, "robot");
     let ws_dir = tmp.path().join("out/.imsl-workstation");
-    let start = Instant::now();
-    while status_of(&ws_dir)
-        .and_then(|s| s["cycle"].as_u64())
-        .unwrap_or(0)
-        < 20
-    {
-        assert!(start.elapsed() < WATCHDOG, "the run never reached cycle 20");
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    wait_for_cycle(&ws_dir, 20);
     let needle = format!("bridge\0{}\0--host\0robot", file.display());
     let bridges = processes_with(&needle);
     assert_eq!(bridges.len(), 1, "one robot bridge: {bridges:?}");
@@ -270,15 +278,7 @@ fn a_host_killed_and_started_again_resumes_from_its_checkpoints() {
     let workstation = start_host(&file, "workstation");
     let mut robot = start_host(&file, "robot");
     let ws_dir = tmp.path().join("out/.imsl-workstation");
-    let start = Instant::now();
-    while status_of(&ws_dir)
-        .and_then(|s| s["cycle"].as_u64())
-        .unwrap_or(0)
-        < 20
-    {
-        assert!(start.elapsed() < WATCHDOG, "the run never reached cycle 20");
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    wait_for_cycle(&ws_dir, 20);
     signal(robot.id(), "KILL");
     let _ = robot.wait();
     let robot_dir = tmp.path().join("out/.imsl-robot");
@@ -347,15 +347,7 @@ fn a_driver_of_a_split_run_is_swapped_on_its_host() {
     let workstation = start_host(&file, "workstation");
     let robot = start_host(&file, "robot");
     let ws_dir = tmp.path().join("out/.imsl-workstation");
-    let start = Instant::now();
-    while status_of(&ws_dir)
-        .and_then(|s| s["cycle"].as_u64())
-        .unwrap_or(0)
-        < 20
-    {
-        assert!(start.elapsed() < WATCHDOG, "the run never reached cycle 20");
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    wait_for_cycle(&ws_dir, 20);
     // The learner paused, the run cannot end before the swap however fast the machine is.
     let learner = processes_with(&format!("node\0learner\0--dir\0{}", ws_dir.display()));
     assert_eq!(learner.len(), 1, "one learner: {learner:?}");

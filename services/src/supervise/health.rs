@@ -315,14 +315,7 @@ mod tests {
         for topic in Topic::ALL {
             t.missed(topic, t0 + ms(200));
         }
-        let suspects: Vec<_> = t
-            .take_events()
-            .into_iter()
-            .filter_map(|e| match e {
-                HealthEvent::Stalled { suspect, .. } => suspect,
-                HealthEvent::Recovered { .. } => None,
-            })
-            .collect();
+        let suspects = suspects(&mut t);
         assert_eq!(suspects, vec![Service::Learner]);
         // A second miss of a stalled topic is counted, not reported again.
         t.missed(Topic::Command, t0 + ms(300));
@@ -336,6 +329,17 @@ mod tests {
                 topic: Topic::Command
             }]
         );
+    }
+
+    /// The services the tracker's stalls since the last call blame.
+    fn suspects(t: &mut Tracker) -> Vec<Service> {
+        t.take_events()
+            .into_iter()
+            .filter_map(|e| match e {
+                HealthEvent::Stalled { suspect, .. } => suspect,
+                HealthEvent::Recovered { .. } => None,
+            })
+            .collect()
     }
 
     #[test]
@@ -355,14 +359,7 @@ mod tests {
         t.message_of_cycles(Topic::ActuatorState, &[8], at(6));
         t.missed(Topic::Features, at(200));
         t.missed(Topic::Frame, at(201));
-        let blamed: Vec<_> = t
-            .take_events()
-            .into_iter()
-            .filter_map(|e| match e {
-                HealthEvent::Stalled { suspect, .. } => suspect,
-                HealthEvent::Recovered { .. } => None,
-            })
-            .collect();
+        let blamed = suspects(&mut t);
         assert_eq!(blamed, vec![Service::Camera]);
         // The actuator owes state k + 1 for command k, across the wrap of the cycle ids.
         let last = CYCLE_EVENTS - 1;

@@ -814,11 +814,16 @@ mod tests {
             ("[run]\nfps = 5000.0", "run.fps"),
             ("[run]\nfps = \"fast\"", "run.fps"),
         ];
+        assert_keys(&cases);
+    }
+
+    /// Each launch file text is refused naming its key.
+    fn assert_keys<T: AsRef<str>>(cases: &[(T, &str)]) {
         let wrong: Vec<String> = cases
             .iter()
             .filter_map(|(text, key)| {
-                let got = key_of(text);
-                (got != *key).then(|| format!("{text:?}: got {got}, expected {key}"))
+                let got = key_of(text.as_ref());
+                (got != *key).then(|| format!("{:?}: got {got}, expected {key}", text.as_ref()))
             })
             .collect();
         assert!(wrong.is_empty(), "{wrong:#?}");
@@ -876,14 +881,7 @@ mod tests {
                 "services.camera.host",
             ),
         ];
-        let wrong: Vec<String> = cases
-            .iter()
-            .filter_map(|(text, key)| {
-                let got = key_of(text);
-                (got != *key).then(|| format!("{text:?}: got {got}, expected {key}"))
-            })
-            .collect();
-        assert!(wrong.is_empty(), "{wrong:#?}");
+        assert_keys(&cases);
     }
 
     #[test]
