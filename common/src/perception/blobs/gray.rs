@@ -349,10 +349,32 @@ fn max_channel_avx512(rgb: &[u8], out: &mut [f32]) {
 mod tests {
     use super::*;
 
-    fn tmp_dir() -> std::path::PathBuf {
+    /// A folder of this test process, removed with what it holds when dropped.
+    struct TmpDir(std::path::PathBuf);
+
+    impl std::ops::Deref for TmpDir {
+        type Target = std::path::Path;
+        fn deref(&self) -> &std::path::Path {
+            &self.0
+        }
+    }
+
+    impl AsRef<std::path::Path> for TmpDir {
+        fn as_ref(&self) -> &std::path::Path {
+            &self.0
+        }
+    }
+
+    impl Drop for TmpDir {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+
+    fn tmp_dir() -> TmpDir {
         let d = std::env::temp_dir().join(format!("imsl-gray-{}", std::process::id()));
         std::fs::create_dir_all(&d).expect("temp dir");
-        d
+        TmpDir(d)
     }
 
     #[test]
