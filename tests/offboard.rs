@@ -125,13 +125,44 @@ fn processes_with(needle: &str) -> Vec<u32> {
     found
 }
 
-/// Nothing of run `name` is left: no process, no file of either host's domain or the run's.
-fn assert_nothing_left(name: &str, dir: &Path) {
+/// Waits until no process names `dir` on its command line, for at most `limit`.
+fn wait_for_processes_gone(dir: &Path, limit: Duration) {
     let start = Instant::now();
     while !processes_with(&dir.display().to_string()).is_empty() {
-        assert!(start.elapsed() < Duration::from_secs(10), "processes left");
+        assert!(
+            start.elapsed() < limit,
+            "processes of {} left",
+            dir.display()
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
+}
+
+/// Waits until the workstation's status (in `ws_dir`) names the link to the robot as down;
+/// returns that status.
+fn wait_for_link_down(ws_dir: &Path) -> serde_json::Value {
+    let start = Instant::now();
+    loop {
+        let status = status_of(ws_dir);
+        if let Some(s) = &status
+            && s["reason"]
+                .as_str()
+                .is_some_and(|r| r.contains("link to robot down"))
+        {
+            return s.clone();
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "the workstation's status never named the link: {:?}",
+            status.map(|s| s["reason"].clone())
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Nothing of run `name` is left: no process, no file of either host's domain or the run's.
+fn assert_nothing_left(name: &str, dir: &Path) {
+    wait_for_processes_gone(dir, Duration::from_secs(10));
     for domain in [
         name.to_string(),
         host_domain(name, "robot"),
@@ -228,19 +259,8 @@ fn a_killed_bridge_is_restarted_and_the_run_resumes_identically() {
     assert_eq!(bridges.len(), 1, "one robot bridge: {bridges:?}");
     signal(bridges[0], "KILL");
     // While the bridge is down, the workstation's status names the link.
-    let mut named = None;
-    let start = Instant::now();
-    while named.is_none() && start.elapsed() < Duration::from_secs(20) {
-        if let Some(s) = status_of(&ws_dir)
-            && let Some(reason) = s["reason"].as_str()
-            && reason.contains("link to robot down")
-        {
-            named = Some((reason.to_string(), s["links"].clone()));
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let (reason, links) = named.expect("the workstation's status never named the link");
-    assert_eq!(s_state(&links, "robot"), Some("down".into()), "{reason}");
+    let s = wait_for_link_down(&ws_dir);
+    assert_eq!(s_state(&s["links"], "robot"), Some("down".into()), "{s}");
     let (ws_status, ws_log) = finish(workstation);
     let (robot_status, robot_log) = finish(robot);
     assert!(ws_status.success(), "workstation: {ws_log}");
@@ -281,31 +301,9 @@ fn a_host_killed_and_started_again_resumes_from_its_checkpoints() {
     wait_for_cycle(&ws_dir, 20);
     signal(robot.id(), "KILL");
     let _ = robot.wait();
-    let robot_dir = tmp.path().join("out/.imsl-robot");
-    let start = Instant::now();
-    while !processes_with(&robot_dir.display().to_string()).is_empty() {
-        assert!(
-            start.elapsed() < WATCHDOG,
-            "the robot's services outlived it"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    wait_for_processes_gone(&tmp.path().join("out/.imsl-robot"), WATCHDOG);
     // The workstation names the link while the robot is gone.
-    let start = Instant::now();
-    loop {
-        let reason = status_of(&ws_dir).and_then(|s| s["reason"].as_str().map(str::to_string));
-        if reason
-            .as_deref()
-            .is_some_and(|r| r.contains("link to robot down"))
-        {
-            break;
-        }
-        assert!(
-            start.elapsed() < Duration::from_secs(20),
-            "the workstation's status never named the link: {reason:?}"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    wait_for_link_down(&ws_dir);
     let robot = start_host(&file, "robot");
     let (robot_status, robot_log) = finish(robot);
     let (ws_status, ws_log) = finish(workstation);

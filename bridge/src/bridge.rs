@@ -71,19 +71,22 @@ impl LinkState {
             return;
         }
         let now = unix_ms();
-        let text: String = links
-            .iter()
-            .map(|l| {
+        write_links(
+            dir,
+            links.iter().map(|l| {
                 let ms = if l.up { now } else { l.changed_unix_ms };
-                format!("{} down {ms}\n", l.peer)
-            })
-            .collect();
-        write_links(dir, &text);
+                (l.peer.as_str(), false, ms)
+            }),
+        );
     }
 }
 
-/// Replaces the link file in `dir` by `text` (atomically: readers see the old or the new).
-fn write_links(dir: &Path, text: &str) {
+/// Replaces the link file in `dir` by the lines `PEER up|down UNIX_MS` of `links`
+/// (atomically: readers see the old or the new file), the format [`LinkState::read`] reads.
+fn write_links<'a>(dir: &Path, links: impl Iterator<Item = (&'a str, bool, u64)>) {
+    let text: String = links
+        .map(|(peer, up, ms)| format!("{peer} {} {ms}\n", if up { "up" } else { "down" }))
+        .collect();
     let tmp = dir.join(format!("{LINK_FILE}.tmp"));
     if std::fs::write(&tmp, text).is_ok() {
         let _ = std::fs::rename(&tmp, dir.join(LINK_FILE));
@@ -124,11 +127,10 @@ impl Shared {
             "link to {peer} {}",
             if up { "up" } else { "down" }
         ));
-        let text: String = peers
-            .iter()
-            .map(|(p, (up, ms))| format!("{p} {} {ms}\n", if *up { "up" } else { "down" }))
-            .collect();
-        write_links(&self.dir, &text);
+        write_links(
+            &self.dir,
+            peers.iter().map(|(p, &(up, ms))| (p.as_str(), up, ms)),
+        );
     }
 
     fn any_peer_up(&self) -> bool {

@@ -151,7 +151,7 @@ impl Tracker {
 fn latest_cycle(previous: Option<u64>, cycles: &[u64]) -> Option<u64> {
     let n = CYCLE_EVENTS;
     match previous {
-        None => cycles.iter().copied().max().or(previous),
+        None => cycles.iter().copied().max(),
         Some(p) => Some(
             cycles
                 .iter()
