@@ -243,7 +243,7 @@ fn supervise(launch: &Launch, name: &str, quiet: bool, host: Option<&str>) -> Re
     if !quiet {
         eprintln!("imsl: run {name} (follow it with `imsl status --run {name}`)");
     }
-    let primary = host.is_none() || host == launch.primary_host();
+    let primary = launch.writes_outputs(host);
     let line = ProgressLine::new(quiet || !primary);
     let dir = launch.host_run_dir(host);
     let supervised = crate::supervise::supervisor::run_processes(

@@ -668,7 +668,7 @@ fn supervise(
 ) -> Result<Supervised> {
     let domain = imsl_transport::domain_of(&run.spec.run, host);
     // The host with the learner (every run on one host) follows the cycles for the outputs.
-    let primary = host.is_none() || host == launch.primary_host();
+    let primary = launch.writes_outputs(host);
     let local_topics = launch.topics_on(host);
     let transport = Transport::open(&domain, "supervisor")?;
     let mut beliefs = transport.subscriber::<Belief>()?;

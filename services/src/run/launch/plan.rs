@@ -364,6 +364,12 @@ impl Launch {
         self.host_of(Service::Learner)
     }
 
+    /// Whether the supervisor of `host` (`None`: a run on one host) follows the cycles and
+    /// writes the outputs: on one host it does, on a split run the primary host does.
+    pub fn writes_outputs(&self, host: Option<&str>) -> bool {
+        host.is_none() || host == self.primary_host()
+    }
+
     /// The topics host `name`'s bridge carries: (produced here and read elsewhere, read here
     /// and produced elsewhere), in pipeline order.
     pub fn bridge_topics(&self, name: &str) -> (Vec<Topic>, Vec<Topic>) {
