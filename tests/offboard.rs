@@ -365,8 +365,17 @@ fn a_driver_of_a_split_run_is_swapped_on_its_host() {
         topics.contains(&format!("imsl/{name}/features")),
         "{topics}"
     );
-    let o = run_to_end(imsl().args(["status", "--run", &name]), WATCHDOG);
-    let status = String::from_utf8_lossy(&o.stdout).into_owned();
+    // Each host writes its status every 250 ms: the first may predate its link.
+    let start = Instant::now();
+    let status = loop {
+        let o = run_to_end(imsl().args(["status", "--run", &name]), WATCHDOG);
+        let status = String::from_utf8_lossy(&o.stdout).into_owned();
+        let both = ["host robot, link to", "host workstation, link to"];
+        if both.iter().all(|l| status.contains(l)) || start.elapsed() > Duration::from_secs(10) {
+            break status;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
     assert!(
         status.contains("host robot, link to workstation"),
         "{status}"
