@@ -404,9 +404,19 @@ fn bad_drivers_are_refused_with_one_line_and_the_run_finishes_unchanged() {
     // the test asks as `nobody`.
     // SAFETY: geteuid has no preconditions.
     if unsafe { libc::geteuid() } == 0 {
+        use std::os::unix::fs::PermissionsExt as _;
         use std::os::unix::process::CommandExt as _;
+        // `nobody` may not enter the checkout (a clone in a private folder): it runs a copy of
+        // the binary from a folder anyone can read.
+        let public = TempDir::new("swapnobody");
+        let exe = public.path().join("imsl");
+        std::fs::copy(env!("CARGO_BIN_EXE_imsl"), &exe).expect("copy the imsl binary");
+        for path in [public.path(), exe.as_path()] {
+            std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o755))
+                .expect("make it readable");
+        }
         let out = run_to_end(
-            imsl()
+            std::process::Command::new(&exe)
                 .args(["swap", "--run", &live.name, "camera", "sim"])
                 .uid(65534)
                 .gid(65534),
